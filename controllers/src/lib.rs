@@ -5,7 +5,10 @@
 //! Every law takes time as an argument, never reads a clock, never allocates per step and never
 //! fails: parameters are validated at construction, then the step saturates and counts.
 
+pub mod axle;
+pub mod cascade;
 pub mod geometry;
+pub mod interaction;
 pub mod kinematic;
 pub mod supervisor;
 

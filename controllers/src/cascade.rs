@@ -1,0 +1,222 @@
+//! The cascade connection of Sect. V.A: from the centre's v and kappa to each axle's reference
+//! velocities, (35)-(36), generalised to an n-axle serial train.
+//!
+//! Pure bending of a uniform train: every frame module bends by the same relative steering angle
+//! psi (psi_1 = -psi_2 = psi for two axles), all axles lie on one arc of radius L / (2 psi) whose
+//! centre is the instantaneous centre, and O is the midpoint of the chord C_1 C_n. With
+//! b = n - 1 and a_i = n + 1 - 2 i (i = 1 front .. n rear; a = +-1, b = 1 for two axles):
+//! - (35) becomes kappa = 2 psi / (L cos(b psi)), solved in the division-free form
+//!   2 psi - kappa L cos(b psi) = 0;
+//! - axle i's heading is phi + a_i psi and (36) becomes
+//!   v_i = v / cos(b psi) + L psi psi_dot a_i (a_i^2 - 3 b^2) / 12, omega_i = phi_dot + a_i psi_dot.
+//!   For n = 2 this is (36) exactly: the foreshortening term is (-1)^i L psi psi_dot / 6.
+//!   It is the leading order of the exact foreshortening rate of the arc's chord (derived in
+//!   ARCHITECTURE.md); the paper's form is kept so two axles reproduce the paper.
+//!
+//! psi_dot is a filtered derivative (first order, `psi_filter_s`): a raw finite difference of psi
+//! jumps whenever the curvature command does and saturates the axle torques (the robust law's
+//! xi contains v_r_dot). The filter starts at the first psi, so the first step has no 1/dt spike.
+
+use crate::geometry::Pose;
+use crate::kinematic::KinematicCommand;
+
+/// The tolerance to which (35) is solved: |2 psi - kappa L cos(b psi)| <= this.
+pub const PSI_TOLERANCE_RAD: f64 = 1e-12;
+
+/// Solves the generalised (35), 2 psi - kappa L cos(b psi) = 0 with b = n_axles - 1, for psi.
+///
+/// The root is unique in |b psi| < pi/2 and odd in kappa. Newton's method from the small-angle
+/// guess kappa L / 2, safeguarded by bisection on the bracket [0, pi / (2 b)); it converges to
+/// [`PSI_TOLERANCE_RAD`] in a handful of iterations and never allocates.
+pub fn solve_psi(kappa_per_m: f64, frame_length_m: f64, n_axles: usize) -> f64 {
+    let b = (n_axles.max(2) - 1) as f64;
+    let k = kappa_per_m.abs() * frame_length_m;
+    if !(k.is_finite()) || k == 0.0 {
+        return 0.0;
+    }
+    let g = |psi: f64| 2.0 * psi - k * (b * psi).cos();
+    let (mut lo, mut hi) = (0.0, std::f64::consts::FRAC_PI_2 / b);
+    let mut psi = (0.5 * k).min(0.5 * hi);
+    for _ in 0..100 {
+        let gp = g(psi);
+        if gp.abs() <= 0.25 * PSI_TOLERANCE_RAD {
+            break;
+        }
+        if gp > 0.0 {
+            hi = psi;
+        } else {
+            lo = psi;
+        }
+        let dg = 2.0 + k * b * (b * psi).sin();
+        let mut next = psi - gp / dg;
+        if !(next >= lo && next <= hi) {
+            next = 0.5 * (lo + hi);
+        }
+        let step = (next - psi).abs();
+        psi = next;
+        if step <= 1e-3 * PSI_TOLERANCE_RAD {
+            break;
+        }
+    }
+    psi.copysign(kappa_per_m)
+}
+
+/// The reference velocities of one axle, the input of (18).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AxleReference {
+    /// Forward speed v_r,i of the axle midpoint C_i (m/s).
+    pub v_mps: f64,
+    /// Yaw rate omega_r,i (rad/s).
+    pub omega_radps: f64,
+}
+
+/// The cascade state: the filtered psi_dot of (36).
+#[derive(Debug, Clone)]
+pub struct Cascade {
+    frame_length_m: f64,
+    n_axles: usize,
+    filter_s: f64,
+    psi_prev: Option<f64>,
+    psi_dot: f64,
+    psi: f64,
+}
+
+impl Cascade {
+    /// A cascade for `n_axles` axles joined by frames of length `frame_length_m`, with a psi_dot
+    /// filter of time constant `psi_filter_s` (0 = raw finite difference).
+    pub fn new(frame_length_m: f64, n_axles: usize, psi_filter_s: f64) -> Self {
+        Self { frame_length_m, n_axles, filter_s: psi_filter_s, psi_prev: None, psi_dot: 0.0, psi: 0.0 }
+    }
+
+    /// The relative steering angle psi of the last step (rad).
+    pub fn psi_rad(&self) -> f64 {
+        self.psi
+    }
+
+    /// The filtered psi_dot of the last step (rad/s).
+    pub fn psi_dot_radps(&self) -> f64 {
+        self.psi_dot
+    }
+
+    /// One step: solves (35) for the command and writes each axle's reference (36) into `out`
+    /// (front first; `out.len()` is the number of axles). `dt_s` is the kinematic period.
+    pub fn step(&mut self, cmd: &KinematicCommand, dt_s: f64, out: &mut [AxleReference]) {
+        let psi = solve_psi(cmd.kappa_per_m, self.frame_length_m, self.n_axles);
+        let prev = *self.psi_prev.get_or_insert(psi);
+        let raw = (psi - prev) / dt_s;
+        self.psi_dot = if self.filter_s > 0.0 {
+            // Backward-Euler first-order low-pass of the finite difference: stable for any dt.
+            let a = dt_s / (self.filter_s + dt_s);
+            self.psi_dot + a * (raw - self.psi_dot)
+        } else {
+            raw
+        };
+        self.psi_prev = Some(psi);
+        self.psi = psi;
+        let n = out.len();
+        let b = (n.max(2) - 1) as f64;
+        let v_centre = cmd.v_mps / (b * psi).cos();
+        for (i, r) in out.iter_mut().enumerate() {
+            let a = axle_offset(i, n);
+            // (36), generalised; for n = 2 the second term is (-1)^i L psi psi_dot / 6.
+            r.v_mps = v_centre + self.frame_length_m * psi * self.psi_dot * a * (a * a - 3.0 * b * b) / 12.0;
+            r.omega_radps = cmd.phi_dot_radps + a * self.psi_dot;
+        }
+    }
+}
+
+/// a_i = n + 1 - 2 i for the 1-based axle i: the axle's heading offset is a_i psi.
+pub fn axle_offset(index: usize, n_axles: usize) -> f64 {
+    (n_axles as f64 + 1.0) - 2.0 * (index as f64 + 1.0)
+}
+
+/// The poses of the axles of a train in pure bending by `psi_rad` around the centre pose `centre`
+/// (front first): the reference shape (18) starts from at t = 0.
+pub fn bent_shape(centre: Pose, psi_rad: f64, frame_length_m: f64, out: &mut [Pose]) {
+    let n = out.len();
+    let b = (n.max(2) - 1) as f64;
+    let (s, c) = centre.heading_rad.sin_cos();
+    for (i, p) in out.iter_mut().enumerate() {
+        let a = axle_offset(i, n);
+        // In O's frame: x = R sin(a psi), y = R (cos(b psi) - cos(a psi)) with R = L / (2 psi);
+        // written with sinc-like limits so psi -> 0 gives the straight train x = a L / 2, y = 0.
+        let (x, y) = if psi_rad.abs() < 1e-8 {
+            (0.5 * a * frame_length_m, 0.0)
+        } else {
+            let r = frame_length_m / (2.0 * psi_rad);
+            (r * (a * psi_rad).sin(), r * ((b * psi_rad).cos() - (a * psi_rad).cos()))
+        };
+        *p = Pose {
+            x_m: centre.x_m + c * x - s * y,
+            y_m: centre.y_m + s * x + c * y,
+            heading_rad: crate::geometry::wrap_angle(centre.heading_rad + a * psi_rad),
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::centre_pose;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn psi_solves_35_to_1e_12(kappa in -3.0f64..3.0, l in 0.1f64..1.0, n in 2usize..9) {
+            let psi = solve_psi(kappa, l, n);
+            let b = (n - 1) as f64;
+            prop_assert!((2.0 * psi - kappa * l * (b * psi).cos()).abs() <= 1e-12);
+            prop_assert!((b * psi).abs() < std::f64::consts::FRAC_PI_2);
+            if n == 2 && kappa != 0.0 {
+                // The paper's form (35): kappa = 2 psi / (L cos psi).
+                prop_assert!((2.0 * psi / (l * psi.cos()) - kappa).abs() <= 1e-9 * kappa.abs().max(1.0));
+            }
+        }
+
+        #[test]
+        fn bent_shape_is_centred_and_curves_at_kappa(kappa in -3.0f64..3.0, n in 2usize..7) {
+            let l = 0.35;
+            let psi = solve_psi(kappa, l, n);
+            let centre = Pose::new(0.3, -0.2, 0.7);
+            let mut poses = [Pose::default(); 6];
+            let poses = &mut poses[..n];
+            bent_shape(centre, psi, l, poses);
+            let c = centre_pose(poses[0], poses[n - 1]);
+            prop_assert!(c.distance_m(centre) < 1e-12 && (c.heading_rad - centre.heading_rad).abs() < 1e-12);
+            for w in poses.windows(2) {
+                // Neighbours sit on the chord of an arc of length L bent by 2 psi.
+                let chord = if psi == 0.0 { l } else { l * psi.sin() / psi };
+                prop_assert!((w[0].distance_m(w[1]) - chord).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn two_axle_references_follow_36() {
+        let mut c = Cascade::new(0.35, 2, 0.0);
+        let mut out = [AxleReference::default(); 2];
+        let dt = 0.001;
+        c.step(&KinematicCommand { v_mps: 0.3, kappa_per_m: 1.0, phi_dot_radps: 0.3 }, dt, &mut out);
+        // First step: psi_dot starts at 0 (no 1/dt spike).
+        assert_eq!(c.psi_dot_radps(), 0.0);
+        let psi0 = c.psi_rad();
+        c.step(&KinematicCommand { v_mps: 0.3, kappa_per_m: 1.1, phi_dot_radps: 0.33 }, dt, &mut out);
+        let psi = c.psi_rad();
+        let psi_dot = (psi - psi0) / dt;
+        let v = 0.3 / psi.cos();
+        assert!((out[0].v_mps - (v - 0.35 * psi * psi_dot / 6.0)).abs() < 1e-12);
+        assert!((out[1].v_mps - (v + 0.35 * psi * psi_dot / 6.0)).abs() < 1e-12);
+        assert!((out[0].omega_radps - (0.33 + psi_dot)).abs() < 1e-12);
+        assert!((out[1].omega_radps - (0.33 - psi_dot)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn zero_curvature_gives_equal_straight_references() {
+        let mut c = Cascade::new(0.35, 4, 0.05);
+        let mut out = [AxleReference::default(); 4];
+        c.step(&KinematicCommand { v_mps: 0.2, kappa_per_m: 0.0, phi_dot_radps: 0.0 }, 0.001, &mut out);
+        for r in out {
+            assert_eq!(r, AxleReference { v_mps: 0.2, omega_radps: 0.0 });
+        }
+    }
+}
