@@ -1,0 +1,339 @@
+//! The compliant frame F_K of (1): a corotational beam element between neighbouring axles.
+//!
+//! The paper models the frame with a post-buckled FEM element; this is a corotational beam element with
+//! geometric nonlinearity instead (DESIGN.md, Plant). It is conservative: a strain energy U(q_a, q_b) of
+//! the two node poses, and the generalized forces on the nodes are -grad U, computed analytically.
+//! Node a is the front axle i, node b the rear axle i + 1.
+//!
+//! With d = p_a - p_b, l = |d|, beta = atan2(d_y, d_x), e = d / l and n = (-e_y, e_x):
+//! theta_a = wrap(phi_a - beta), theta_b = wrap(phi_b - beta) are the end rotations from the chord,
+//! psi = (theta_a - theta_b) / 2 is the bending half-angle, and L_c(psi) = L sin(psi) / psi is the chord
+//! of a circular arc of length L subtending 2 psi. The axial deviation u = l - L_c(psi) measures the
+//! stretch away from the pure-bending shape, so a pure bend carries no axial force; this is the
+//! foreshortening of the bent (post-buckled) frame. Then
+//! U = k_ax u^2 / 2 + k_b (theta_a^2 + theta_a theta_b + theta_b^2), with k_b = 2 EI / L the
+//! Euler-Bernoulli end-rotation stiffness.
+//!
+//! An optional viscous damper c_ax acts on the axial deformation rate u_dot (from the node velocities),
+//! adding -c_ax u_dot grad u to the generalized forces, so the stiff axial mode does not ring. It enters
+//! as an effective axial force N = k_ax u + c_ax u_dot.
+
+use crate::geometry::wrap_angle;
+use crate::params::FrameParams;
+
+/// Below this bending half-angle, sin(psi)/psi and its derivative use their Taylor series, which avoids
+/// the 0/0 at psi = 0 and the cancellation just above it.
+const SERIES_HALF_ANGLE_RAD: f64 = 1.0e-3;
+
+/// Below this chord length (m), the direction of the chord is undefined; the length is floored here so
+/// that the forces stay finite (they are then meaningless, but the step must not produce NaN).
+const MIN_CHORD_M: f64 = 1.0e-12;
+
+/// Pose and velocity of one frame node (an axle midpoint C_i) in the global frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameNode {
+    /// Position X (m).
+    pub x_m: f64,
+    /// Position Y (m).
+    pub y_m: f64,
+    /// Heading phi (rad).
+    pub heading_rad: f64,
+    /// Velocity along X (m/s); only the damper uses it.
+    pub vx_mps: f64,
+    /// Velocity along Y (m/s); only the damper uses it.
+    pub vy_mps: f64,
+    /// Yaw rate (rad/s); only the damper uses it.
+    pub yaw_rate_radps: f64,
+}
+
+/// Generalized forces of one frame element on its two nodes, and its internal stress resultants.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameElementForces {
+    /// Force X (N), force Y (N) and moment (N m) on the front node a.
+    pub on_front: [f64; 3],
+    /// Force X (N), force Y (N) and moment (N m) on the rear node b.
+    pub on_rear: [f64; 3],
+    /// Axial force N = k_ax u + c_ax u_dot (N), positive in tension.
+    pub axial_force_n: f64,
+    /// Bending end moment M_a = k_b (2 theta_a + theta_b) at the front node (N m).
+    pub front_moment_nm: f64,
+    /// Bending end moment M_b = k_b (theta_a + 2 theta_b) at the rear node (N m).
+    pub rear_moment_nm: f64,
+}
+
+/// Chord geometry shared by the energy and the forces.
+struct Chord {
+    e_x: f64,
+    e_y: f64,
+    l_m: f64,
+    theta_a: f64,
+    theta_b: f64,
+    /// Chord length of the pure-bending arc, L_c(psi).
+    arc_chord_m: f64,
+    /// dL_c/dpsi (m/rad).
+    arc_chord_slope_m: f64,
+}
+
+/// sin(x)/x and its derivative, with Taylor series near zero.
+#[inline]
+fn sinc_and_slope(x: f64) -> (f64, f64) {
+    if x.abs() < SERIES_HALF_ANGLE_RAD {
+        let x2 = x * x;
+        let sinc = 1.0 - x2 / 6.0 * (1.0 - x2 / 20.0);
+        let slope = -x / 3.0 * (1.0 - x2 / 10.0);
+        (sinc, slope)
+    } else {
+        let (s, c) = x.sin_cos();
+        let sinc = s / x;
+        (sinc, (c - sinc) / x)
+    }
+}
+
+/// A frame element with its stiffness constants precomputed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameElement {
+    length_m: f64,
+    axial_stiffness_n_per_m: f64,
+    rotation_stiffness_nm_per_rad: f64,
+    axial_damping_ns_per_m: f64,
+}
+
+impl FrameElement {
+    /// Precomputes k_b = 2 EI / L; the parameters are assumed validated.
+    pub fn new(params: &FrameParams) -> Self {
+        Self {
+            length_m: params.length_m,
+            axial_stiffness_n_per_m: params.axial_stiffness_n_per_m,
+            rotation_stiffness_nm_per_rad: 2.0 * params.bending_stiffness_nm2 / params.length_m,
+            axial_damping_ns_per_m: params.axial_damping_ns_per_m,
+        }
+    }
+
+    /// End-rotation stiffness k_b = 2 EI / L (N m/rad).
+    pub fn rotation_stiffness_nm_per_rad(&self) -> f64 {
+        self.rotation_stiffness_nm_per_rad
+    }
+
+    #[inline]
+    fn chord(&self, a: &FrameNode, b: &FrameNode) -> Chord {
+        let d_x = a.x_m - b.x_m;
+        let d_y = a.y_m - b.y_m;
+        let l_m = (d_x * d_x + d_y * d_y).sqrt().max(MIN_CHORD_M);
+        let beta = d_y.atan2(d_x);
+        let theta_a = wrap_angle(a.heading_rad - beta);
+        let theta_b = wrap_angle(b.heading_rad - beta);
+        let (sinc, slope) = sinc_and_slope(0.5 * (theta_a - theta_b));
+        Chord {
+            e_x: d_x / l_m,
+            e_y: d_y / l_m,
+            l_m,
+            theta_a,
+            theta_b,
+            arc_chord_m: self.length_m * sinc,
+            arc_chord_slope_m: self.length_m * slope,
+        }
+    }
+
+    /// Strain energy U of the element (J); the damper stores none.
+    pub fn energy_j(&self, a: &FrameNode, b: &FrameNode) -> f64 {
+        let c = self.chord(a, b);
+        let u = c.l_m - c.arc_chord_m;
+        0.5 * self.axial_stiffness_n_per_m * u * u
+            + self.rotation_stiffness_nm_per_rad
+                * (c.theta_a * c.theta_a + c.theta_a * c.theta_b + c.theta_b * c.theta_b)
+    }
+
+    /// Generalized forces -grad U - c_ax u_dot grad u on both nodes.
+    ///
+    /// With the node velocities zero (or c_ax = 0) this is exactly -grad U. The forces on the two nodes
+    /// sum to zero; the moments do not, because the force pair has a lever arm.
+    #[inline]
+    pub fn forces(&self, a: &FrameNode, b: &FrameNode) -> FrameElementForces {
+        let c = self.chord(a, b);
+        let u = c.l_m - c.arc_chord_m;
+        // u_dot = e . (v_a - v_b) - L_c'/2 (omega_a - omega_b), from du/dq below.
+        let u_dot = c.e_x * (a.vx_mps - b.vx_mps) + c.e_y * (a.vy_mps - b.vy_mps)
+            - 0.5 * c.arc_chord_slope_m * (a.yaw_rate_radps - b.yaw_rate_radps);
+        let axial = self.axial_stiffness_n_per_m * u + self.axial_damping_ns_per_m * u_dot;
+        let k_b = self.rotation_stiffness_nm_per_rad;
+        let m_a = k_b * (2.0 * c.theta_a + c.theta_b);
+        let m_b = k_b * (c.theta_a + 2.0 * c.theta_b);
+        // dbeta/dp_a = n / l, so the bending energy pulls p_a along n with (M_a + M_b) / l (a shear).
+        let shear = (m_a + m_b) / c.l_m;
+        let n_x = -c.e_y;
+        let n_y = c.e_x;
+        // grad_{p_a} U = N e - shear n; the force is its negative, and the rear node gets the opposite.
+        let f_x = -(axial * c.e_x - shear * n_x);
+        let f_y = -(axial * c.e_y - shear * n_y);
+        let half_slope_force = 0.5 * axial * c.arc_chord_slope_m;
+        FrameElementForces {
+            on_front: [f_x, f_y, -(m_a - half_slope_force)],
+            on_rear: [-f_x, -f_y, -(m_b + half_slope_force)],
+            axial_force_n: axial,
+            front_moment_nm: m_a,
+            rear_moment_nm: m_b,
+        }
+    }
+}
+
+/// Generalized forces of one frame element on its front (a) and rear (b) nodes.
+///
+/// A convenience over [`FrameElement::forces`] for callers that do not keep the element around.
+pub fn frame_element_forces(
+    params: &FrameParams,
+    front: &FrameNode,
+    rear: &FrameNode,
+) -> FrameElementForces {
+    FrameElement::new(params).forces(front, rear)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::PlantParams;
+    use proptest::prelude::*;
+
+    fn element() -> FrameElement {
+        FrameElement::new(&PlantParams::default().frame)
+    }
+
+    fn node(x_m: f64, y_m: f64, heading_rad: f64) -> FrameNode {
+        FrameNode {
+            x_m,
+            y_m,
+            heading_rad,
+            ..FrameNode::default()
+        }
+    }
+
+    /// Central finite differences of U in the six node coordinates.
+    fn numeric_gradient(el: &FrameElement, a: &FrameNode, b: &FrameNode) -> [f64; 6] {
+        let mut grad = [0.0; 6];
+        for (k, g) in grad.iter_mut().enumerate() {
+            let h = if k % 3 == 2 { 1.0e-6 } else { 1.0e-7 };
+            let shifted = |sign: f64| {
+                let mut a2 = *a;
+                let mut b2 = *b;
+                let target = match k {
+                    0 => &mut a2.x_m,
+                    1 => &mut a2.y_m,
+                    2 => &mut a2.heading_rad,
+                    3 => &mut b2.x_m,
+                    4 => &mut b2.y_m,
+                    _ => &mut b2.heading_rad,
+                };
+                *target += sign * h;
+                el.energy_j(&a2, &b2)
+            };
+            *g = (shifted(1.0) - shifted(-1.0)) / (2.0 * h);
+        }
+        grad
+    }
+
+    fn check_gradient(
+        el: &FrameElement,
+        a: &FrameNode,
+        b: &FrameNode,
+    ) -> Result<(), TestCaseError> {
+        let f = el.forces(a, b);
+        let analytic = [
+            -f.on_front[0],
+            -f.on_front[1],
+            -f.on_front[2],
+            -f.on_rear[0],
+            -f.on_rear[1],
+            -f.on_rear[2],
+        ];
+        let numeric = numeric_gradient(el, a, b);
+        let scale = analytic.iter().fold(1.0e-3f64, |m, g| m.max(g.abs()));
+        for k in 0..6 {
+            prop_assert!(
+                (analytic[k] - numeric[k]).abs() <= 1.0e-6 * scale,
+                "component {} analytic {} numeric {} scale {}",
+                k,
+                analytic[k],
+                numeric[k],
+                scale
+            );
+        }
+        Ok(())
+    }
+
+    /// Builds a node pair from chord and end-rotation coordinates, away from the wrap cut.
+    fn pair(
+        x_b: f64,
+        y_b: f64,
+        beta: f64,
+        stretch: f64,
+        theta_a: f64,
+        theta_b: f64,
+    ) -> (FrameNode, FrameNode) {
+        let l = 0.35 * stretch;
+        let b = node(x_b, y_b, beta + theta_b);
+        let a = node(x_b + l * beta.cos(), y_b + l * beta.sin(), beta + theta_a);
+        (a, b)
+    }
+
+    #[test]
+    fn gradient_matches_in_the_series_region() {
+        let el = element();
+        for psi in [0.0, 1.0e-7, -3.0e-5, 2.0e-4, 9.9e-4, 1.01e-3] {
+            let (a, b) = pair(0.3, -0.2, 0.4, 0.999, 0.01 + psi, 0.01 - psi);
+            assert!(check_gradient(&el, &a, &b).is_ok(), "psi = {psi}");
+        }
+    }
+
+    #[test]
+    fn straight_unstrained_frame_has_no_force() {
+        let el = element();
+        let f = el.forces(&node(0.175, 0.0, 0.0), &node(-0.175, 0.0, 0.0));
+        assert_eq!(f.on_front, [0.0, 0.0, 0.0]);
+        assert_eq!(f.on_rear, [0.0, 0.0, 0.0]);
+    }
+
+    proptest! {
+        #[test]
+        fn analytic_gradient_matches_finite_differences(
+            x_b in -2.0f64..2.0, y_b in -2.0f64..2.0, beta in -3.1f64..3.1,
+            stretch in 0.5f64..1.2, theta_a in -1.2f64..1.2, theta_b in -1.2f64..1.2,
+        ) {
+            let (a, b) = pair(x_b, y_b, beta, stretch, theta_a, theta_b);
+            check_gradient(&element(), &a, &b)?;
+        }
+
+        #[test]
+        fn internal_forces_sum_to_zero(
+            x_b in -2.0f64..2.0, y_b in -2.0f64..2.0, beta in -3.1f64..3.1,
+            stretch in 0.5f64..1.2, theta_a in -1.2f64..1.2, theta_b in -1.2f64..1.2,
+            v in proptest::array::uniform6(-1.0f64..1.0),
+        ) {
+            let (mut a, mut b) = pair(x_b, y_b, beta, stretch, theta_a, theta_b);
+            (a.vx_mps, a.vy_mps, a.yaw_rate_radps) = (v[0], v[1], v[2]);
+            (b.vx_mps, b.vy_mps, b.yaw_rate_radps) = (v[3], v[4], v[5]);
+            let f = element().forces(&a, &b);
+            let scale = f.on_front[0].abs().max(f.on_front[1].abs()).max(1.0);
+            prop_assert!((f.on_front[0] + f.on_rear[0]).abs() <= 1e-12 * scale);
+            prop_assert!((f.on_front[1] + f.on_rear[1]).abs() <= 1e-12 * scale);
+        }
+
+        #[test]
+        fn pure_bending_has_no_axial_force_and_no_shear(
+            x_b in -2.0f64..2.0, y_b in -2.0f64..2.0, beta in -3.1f64..3.1, psi in -1.4f64..1.4,
+        ) {
+            let el = element();
+            let arc_chord = if psi == 0.0 { 0.35 } else { 0.35 * psi.sin() / psi };
+            let stretch = arc_chord / 0.35;
+            let (a, b) = pair(x_b, y_b, beta, stretch, psi, -psi);
+            let f = el.forces(&a, &b);
+            let k_b = el.rotation_stiffness_nm_per_rad();
+            prop_assert!(f.axial_force_n.abs() < 1e-9, "axial {}", f.axial_force_n);
+            prop_assert!((f.front_moment_nm + f.rear_moment_nm).abs() < 1e-12);
+            prop_assert!((f.front_moment_nm - k_b * psi).abs() < 1e-12);
+            prop_assert!((f.rear_moment_nm + k_b * psi).abs() < 1e-12);
+            // No shear and no axial force: no net force on either node, only the end moments.
+            prop_assert!(f.on_front[0].abs() < 1e-9 && f.on_front[1].abs() < 1e-9);
+            prop_assert!((f.on_front[2] + k_b * psi).abs() < 1e-9);
+            prop_assert!((f.on_rear[2] - k_b * psi).abs() < 1e-9);
+        }
+    }
+}

@@ -1,0 +1,609 @@
+//! The CFMMR plant: n axle modules (16) coupled by compliant frames, integrated with fixed-step RK4.
+//!
+//! Per axle i the state is the pose (X_i, Y_i, phi_i) of the axle midpoint C_i, the forward speed v_i,
+//! the yaw rate omega_i and the two wheel angles, ordered [left, right]. With (4), (5) and
+//! S^T M S = diag(m, J), S^T M S_dot = 0, the reduced dynamics (16) of each axle are
+//!
+//! ```text
+//! m v_dot     = F - b_v v     - Fc tanh(v / v_s)         + dist_F + f_frame . (cos phi, sin phi)
+//! J omega_dot = M - b_w omega - Mc tanh(omega d / v_s)   + dist_M + m_frame
+//! X_dot = v cos phi - v_lat sin phi,  Y_dot = v sin phi + v_lat cos phi,  phi_dot = omega
+//! thL_dot = (v - d omega + s_L) / r_w,  thR_dot = (v + d omega + s_R) / r_w
+//! ```
+//!
+//! with F = (tau_L + tau_R) / r_w and M = d (tau_R - tau_L) / r_w from E (4). Deviation: Coulomb friction is
+//! smoothed with tanh, because RK4 needs a smooth right-hand side. The lateral component of the frame force
+//! is carried by the nonholonomic constraint (the lambda of (1)) unless lateral slip is enabled.
+//!
+//! Inputs (saturated torques, disturbances, slip) are computed once per plant step and held over all RK4
+//! stages and substeps. Slip is lagged by one step: it uses the wheel forces and lateral frame forces of
+//! the previous step, because a slip that reacts to the torque of the same step would be an algebraic loop.
+//!
+//! The plant is pure and deterministic: no clock, no I/O, no threads, a fixed order of operations, and all
+//! buffers allocated at construction, so [`Plant::step`] allocates nothing and cannot fail. Results are
+//! bit-identical for the same parameters and seed wherever the platform's f64 `sin`, `cos`, `atan2`, `tanh`
+//! and `exp` agree (Rust's std calls the platform math library for those).
+
+use std::f64::consts::PI;
+
+use crate::disturbance::Disturbances;
+use crate::frame::{FrameElement, FrameNode};
+use crate::geometry::{Pose, centre_pose};
+use crate::params::{PlantParams, PlantParamsError};
+
+/// Commanded wheel torques of one axle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WheelTorques {
+    /// Left wheel torque (N m).
+    pub left_nm: f64,
+    /// Right wheel torque (N m).
+    pub right_nm: f64,
+}
+
+/// Ground truth of one axle after a step; only telemetry should see it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AxleTruth {
+    /// Pose of the axle midpoint C_i; the heading is unwrapped (it accumulates whole turns).
+    pub pose: Pose,
+    /// Forward speed v_i (m/s).
+    pub speed_mps: f64,
+    /// Yaw rate omega_i (rad/s).
+    pub yaw_rate_radps: f64,
+    /// Wheel angles [left, right] (rad).
+    pub wheel_angle_rad: [f64; 2],
+    /// Total frame force on this axle: [F_x N, F_y N, M N m], global frame, at the current state.
+    pub frame_force: [f64; 3],
+    /// Lateral slip velocity of the axle during the last step (m/s), along (-sin phi, cos phi).
+    pub lateral_slip_mps: f64,
+    /// Wheel torques [left, right] applied during the last step, after saturation (N m).
+    pub applied_torque_nm: [f64; 2],
+    /// Forward disturbance force during the last step (N).
+    pub disturbance_force_n: f64,
+    /// Yaw disturbance moment during the last step (N m).
+    pub disturbance_torque_nm: f64,
+}
+
+/// What the sensors of one axle report after a step; this is all a controller may see.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AxleSensors {
+    /// Encoder counts [left, right], floor(theta * CPR / 2 pi) of the true wheel angle.
+    pub counts: [i64; 2],
+    /// Forward speed from the count increments over the last step (m/s).
+    pub speed_mps: f64,
+    /// Yaw rate from the count increments over the last step (rad/s).
+    pub yaw_rate_radps: f64,
+    /// Dead-reckoned pose from the count increments, starting at the true initial pose.
+    pub odometry: Pose,
+    /// Strain-gauge frame load sqrt(F_x^2 + F_y^2 + M^2) of the true frame force on this axle
+    /// (mixed units: N and N m added as numbers).
+    pub frame_load: f64,
+}
+
+/// Events the step path counted instead of failing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PlantCounters {
+    /// Finite wheel torque commands clamped to +-torque_max_nm.
+    pub torque_saturations: u64,
+    /// Non-finite wheel torque commands replaced by zero.
+    pub non_finite_commands: u64,
+    /// Steps whose torque slice did not have n_axles entries (missing axles got zero torque).
+    pub command_length_mismatches: u64,
+}
+
+/// Index of each quantity in an axle's state array.
+const X: usize = 0;
+const Y: usize = 1;
+const PHI: usize = 2;
+const V: usize = 3;
+const OMEGA: usize = 4;
+const TH_L: usize = 5;
+const TH_R: usize = 6;
+const STATE_LEN: usize = 7;
+
+type AxleState = [f64; STATE_LEN];
+
+/// Inputs of one axle, held constant over a plant step.
+#[derive(Debug, Clone, Copy, Default)]
+struct AxleInputs {
+    force_n: f64,
+    moment_nm: f64,
+    dist_force_n: f64,
+    dist_moment_nm: f64,
+    wheel_slip_mps: [f64; 2],
+    lateral_slip_mps: f64,
+}
+
+/// Per-axle scratch of one right-hand-side evaluation.
+#[derive(Debug, Clone, Copy, Default)]
+struct NodeScratch {
+    cos_phi: f64,
+    sin_phi: f64,
+    frame: [f64; 3],
+}
+
+/// The right-hand side with its constants precomputed.
+#[derive(Debug, Clone, Copy)]
+struct Dynamics {
+    inv_mass_per_kg: f64,
+    inv_inertia_per_kgm2: f64,
+    inv_wheel_radius_per_m: f64,
+    half_track_m: f64,
+    viscous_force_per_mps: f64,
+    viscous_torque_per_radps: f64,
+    coulomb_force_n: f64,
+    coulomb_torque_nm: f64,
+    inv_speed_smoothing_s_per_m: f64,
+    inv_yaw_smoothing_s_per_rad: f64,
+    element: FrameElement,
+}
+
+impl Dynamics {
+    fn new(params: &PlantParams) -> Self {
+        let a = &params.axle;
+        Self {
+            inv_mass_per_kg: 1.0 / a.mass_kg,
+            inv_inertia_per_kgm2: 1.0 / a.inertia_kgm2,
+            inv_wheel_radius_per_m: 1.0 / a.wheel_radius_m,
+            half_track_m: a.half_track_m,
+            viscous_force_per_mps: a.viscous_force_per_mps,
+            viscous_torque_per_radps: a.viscous_torque_per_radps,
+            coulomb_force_n: a.coulomb_force_n,
+            coulomb_torque_nm: a.coulomb_torque_nm,
+            inv_speed_smoothing_s_per_m: 1.0 / a.coulomb_smoothing_mps,
+            // The yaw smoothing rate is the speed smoothing seen at the wheels: v_s / d.
+            inv_yaw_smoothing_s_per_rad: a.half_track_m / a.coulomb_smoothing_mps,
+            element: FrameElement::new(&params.frame),
+        }
+    }
+
+    /// Fills each axle's heading cosine and sine and its total frame force at `states`.
+    #[inline]
+    fn frame_forces(
+        &self,
+        states: &[AxleState],
+        inputs: &[AxleInputs],
+        scratch: &mut [NodeScratch],
+    ) {
+        for (s, x) in scratch.iter_mut().zip(states) {
+            let (sin_phi, cos_phi) = x[PHI].sin_cos();
+            *s = NodeScratch {
+                cos_phi,
+                sin_phi,
+                frame: [0.0; 3],
+            };
+        }
+        let node = |x: &AxleState, s: &NodeScratch, input: &AxleInputs| {
+            let v = x[V];
+            let v_lat = input.lateral_slip_mps;
+            FrameNode {
+                x_m: x[X],
+                y_m: x[Y],
+                heading_rad: x[PHI],
+                vx_mps: v * s.cos_phi - v_lat * s.sin_phi,
+                vy_mps: v * s.sin_phi + v_lat * s.cos_phi,
+                yaw_rate_radps: x[OMEGA],
+            }
+        };
+        let n = states.len().min(inputs.len()).min(scratch.len());
+        for j in 1..n {
+            let front = node(&states[j - 1], &scratch[j - 1], &inputs[j - 1]);
+            let rear = node(&states[j], &scratch[j], &inputs[j]);
+            let f = self.element.forces(&front, &rear);
+            for k in 0..3 {
+                scratch[j - 1].frame[k] += f.on_front[k];
+                scratch[j].frame[k] += f.on_rear[k];
+            }
+        }
+    }
+
+    /// Writes the state derivative of every axle, (16) with the frame and slip terms.
+    #[inline]
+    fn derivative(
+        &self,
+        states: &[AxleState],
+        inputs: &[AxleInputs],
+        scratch: &mut [NodeScratch],
+        out: &mut [AxleState],
+        reuse_frame: bool,
+    ) {
+        if !reuse_frame {
+            self.frame_forces(states, inputs, scratch);
+        }
+        let d = self.half_track_m;
+        for (((o, x), input), s) in out.iter_mut().zip(states).zip(inputs).zip(scratch.iter()) {
+            let v = x[V];
+            let omega = x[OMEGA];
+            let v_lat = input.lateral_slip_mps;
+            let frame_forward_n = s.frame[0] * s.cos_phi + s.frame[1] * s.sin_phi;
+            let force_n = input.force_n
+                - self.viscous_force_per_mps * v
+                - self.coulomb_force_n * (v * self.inv_speed_smoothing_s_per_m).tanh()
+                + input.dist_force_n
+                + frame_forward_n;
+            let moment_nm = input.moment_nm
+                - self.viscous_torque_per_radps * omega
+                - self.coulomb_torque_nm * (omega * self.inv_yaw_smoothing_s_per_rad).tanh()
+                + input.dist_moment_nm
+                + s.frame[2];
+            *o = [
+                v * s.cos_phi - v_lat * s.sin_phi,
+                v * s.sin_phi + v_lat * s.cos_phi,
+                omega,
+                force_n * self.inv_mass_per_kg,
+                moment_nm * self.inv_inertia_per_kgm2,
+                (v - d * omega + input.wheel_slip_mps[0]) * self.inv_wheel_radius_per_m,
+                (v + d * omega + input.wheel_slip_mps[1]) * self.inv_wheel_radius_per_m,
+            ];
+        }
+    }
+}
+
+/// Clamps a torque command to +-max, counting saturations and replacing non-finite values by zero.
+#[inline]
+fn saturate(command_nm: f64, max_nm: f64, counters: &mut PlantCounters) -> f64 {
+    if !command_nm.is_finite() {
+        counters.non_finite_commands += 1;
+        0.0
+    } else if command_nm.abs() > max_nm {
+        counters.torque_saturations += 1;
+        command_nm.clamp(-max_nm, max_nm)
+    } else {
+        command_nm
+    }
+}
+
+/// out = x + h k, element-wise over all axles.
+#[inline]
+fn stage_state(out: &mut [AxleState], x: &[AxleState], h: f64, k: &[AxleState]) {
+    for ((o, x), k) in out.iter_mut().zip(x).zip(k) {
+        for i in 0..STATE_LEN {
+            o[i] = x[i] + h * k[i];
+        }
+    }
+}
+
+/// sum += a k, element-wise over all axles.
+#[inline]
+fn accumulate(sum: &mut [AxleState], a: f64, k: &[AxleState]) {
+    for (s, k) in sum.iter_mut().zip(k) {
+        for i in 0..STATE_LEN {
+            s[i] += a * k[i];
+        }
+    }
+}
+
+/// The simulated CFMMR; see the module documentation for the model.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    params: PlantParams,
+    dynamics: Dynamics,
+    state: Vec<AxleState>,
+    stage: Vec<AxleState>,
+    slope: Vec<AxleState>,
+    slope_sum: Vec<AxleState>,
+    scratch: Vec<NodeScratch>,
+    inputs: Vec<AxleInputs>,
+    /// Wheel forces [left, right] (N) of the previous step, for the lagged longitudinal slip.
+    prev_wheel_force_n: Vec<[f64; 2]>,
+    disturbances: Disturbances,
+    truth: Vec<AxleTruth>,
+    sensors: Vec<AxleSensors>,
+    counters: PlantCounters,
+    step_count: u64,
+    substep_s: f64,
+    counts_per_rad: f64,
+    metres_per_count: f64,
+}
+
+impl Plant {
+    /// Builds a straight train (psi = 0) whose centre point O sits at `start`, axles along its heading:
+    /// C_i = O + ((n - 1) / 2 - i) L (cos h, sin h) for 0-based i, all at rest, wheel angles zero.
+    pub fn new(params: &PlantParams, start: Pose, seed: u64) -> Result<Self, PlantParamsError> {
+        params.validate()?;
+        if !start.is_finite() {
+            return Err(PlantParamsError::PoseNotFinite {
+                index: 0,
+                pose: start,
+            });
+        }
+        let (sin_h, cos_h) = start.heading_rad.sin_cos();
+        let half_span = 0.5 * (params.n_axles as f64 - 1.0);
+        let poses: Vec<Pose> = (0..params.n_axles)
+            .map(|i| {
+                let offset_m = (half_span - i as f64) * params.frame.length_m;
+                Pose::new(
+                    start.x_m + offset_m * cos_h,
+                    start.y_m + offset_m * sin_h,
+                    start.heading_rad,
+                )
+            })
+            .collect();
+        Self::with_axle_poses(params, &poses, seed)
+    }
+
+    /// Builds a train from explicit axle poses (index 0 = front), all at rest, wheel angles zero.
+    pub fn with_axle_poses(
+        params: &PlantParams,
+        poses: &[Pose],
+        seed: u64,
+    ) -> Result<Self, PlantParamsError> {
+        params.validate()?;
+        let n = params.n_axles;
+        if poses.len() != n {
+            return Err(PlantParamsError::PoseCount {
+                expected: n,
+                got: poses.len(),
+            });
+        }
+        if let Some((index, pose)) = poses.iter().enumerate().find(|(_, p)| !p.is_finite()) {
+            return Err(PlantParamsError::PoseNotFinite { index, pose: *pose });
+        }
+        for (index, pair) in poses.windows(2).enumerate() {
+            let distance_m = (pair[0].x_m - pair[1].x_m).hypot(pair[0].y_m - pair[1].y_m);
+            if distance_m.is_nan() || distance_m <= 0.0 {
+                return Err(PlantParamsError::PosesCoincide { index, distance_m });
+            }
+        }
+        let state: Vec<AxleState> = poses
+            .iter()
+            .map(|p| [p.x_m, p.y_m, p.heading_rad, 0.0, 0.0, 0.0, 0.0])
+            .collect();
+        let cpr = params.encoder.counts_per_rev as f64;
+        let mut plant = Self {
+            params: *params,
+            dynamics: Dynamics::new(params),
+            stage: state.clone(),
+            slope: state.clone(),
+            slope_sum: state.clone(),
+            state,
+            scratch: vec![NodeScratch::default(); n],
+            inputs: vec![AxleInputs::default(); n],
+            prev_wheel_force_n: vec![[0.0; 2]; n],
+            disturbances: Disturbances::new(&params.disturbance, n, params.dt_s, seed),
+            truth: vec![AxleTruth::default(); n],
+            sensors: vec![AxleSensors::default(); n],
+            counters: PlantCounters::default(),
+            step_count: 0,
+            substep_s: params.dt_s / f64::from(params.substeps),
+            counts_per_rad: cpr / (2.0 * PI),
+            metres_per_count: 2.0 * PI * params.axle.wheel_radius_m / cpr,
+        };
+        plant.update_truth();
+        for ((s, t), p) in plant.sensors.iter_mut().zip(&plant.truth).zip(poses) {
+            *s = AxleSensors {
+                counts: [0, 0],
+                speed_mps: 0.0,
+                yaw_rate_radps: 0.0,
+                odometry: *p,
+                frame_load: frame_load(&t.frame_force),
+            };
+        }
+        Ok(plant)
+    }
+
+    /// Advances the plant by one step of `dt_s`, holding `torques` (one per axle, front first).
+    ///
+    /// Commands are clamped to +-torque_max_nm and non-finite ones replaced by zero, both counted. A slice
+    /// of the wrong length is counted too: missing axles get zero torque and extra entries are ignored.
+    /// This never panics and never allocates.
+    pub fn step(&mut self, torques: &[WheelTorques]) {
+        if torques.len() != self.state.len() {
+            self.counters.command_length_mismatches += 1;
+        }
+        self.disturbances.advance();
+        self.set_inputs(torques);
+        // With slip off the lateral slip is always zero, so the frame forces computed at the end of the
+        // last step are exactly those the first RK4 stage would compute; reuse them.
+        let mut reuse_frame = !self.params.slip.enabled;
+        for _ in 0..self.params.substeps {
+            self.rk4_substep(reuse_frame);
+            reuse_frame = false;
+        }
+        self.step_count += 1;
+        self.update_truth();
+        self.update_sensors();
+    }
+
+    /// Computes this step's held inputs from the commands, the disturbances and last step's forces.
+    #[inline]
+    fn set_inputs(&mut self, torques: &[WheelTorques]) {
+        let torque_max_nm = self.params.axle.torque_max_nm;
+        let inv_r = self.dynamics.inv_wheel_radius_per_m;
+        let d = self.dynamics.half_track_m;
+        let slip = self.params.slip;
+        let axles = self
+            .inputs
+            .iter_mut()
+            .zip(self.prev_wheel_force_n.iter_mut())
+            .zip(self.truth.iter_mut())
+            .zip(self.disturbances.values())
+            .enumerate();
+        for (i, (((input, prev_force), truth), dist)) in axles {
+            let command = torques.get(i).copied().unwrap_or_default();
+            let left_nm = saturate(command.left_nm, torque_max_nm, &mut self.counters);
+            let right_nm = saturate(command.right_nm, torque_max_nm, &mut self.counters);
+            let (wheel_slip_mps, lateral_slip_mps) = if slip.enabled {
+                let clamp = |s: f64| s.clamp(-slip.max_slip_mps, slip.max_slip_mps);
+                let (sin_phi, cos_phi) = truth.pose.heading_rad.sin_cos();
+                let lateral_n = -truth.frame_force[0] * sin_phi + truth.frame_force[1] * cos_phi;
+                (
+                    [
+                        clamp(slip.longitudinal_mps_per_n * prev_force[0]),
+                        clamp(slip.longitudinal_mps_per_n * prev_force[1]),
+                    ],
+                    clamp(slip.lateral_mps_per_n * lateral_n),
+                )
+            } else {
+                ([0.0; 2], 0.0)
+            };
+            *prev_force = [left_nm * inv_r, right_nm * inv_r];
+            *input = AxleInputs {
+                force_n: (left_nm + right_nm) * inv_r,
+                moment_nm: d * (right_nm - left_nm) * inv_r,
+                dist_force_n: dist[0],
+                dist_moment_nm: dist[1],
+                wheel_slip_mps,
+                lateral_slip_mps,
+            };
+            truth.applied_torque_nm = [left_nm, right_nm];
+            truth.disturbance_force_n = dist[0];
+            truth.disturbance_torque_nm = dist[1];
+            truth.lateral_slip_mps = lateral_slip_mps;
+        }
+    }
+
+    /// One classic RK4 substep of length dt_s / substeps.
+    #[inline]
+    fn rk4_substep(&mut self, reuse_frame: bool) {
+        let h = self.substep_s;
+        let dy = &self.dynamics;
+        let (x, stage, k, sum) = (
+            &mut self.state,
+            &mut self.stage,
+            &mut self.slope,
+            &mut self.slope_sum,
+        );
+        dy.derivative(x, &self.inputs, &mut self.scratch, k, reuse_frame);
+        sum.copy_from_slice(k);
+        stage_state(stage, x, 0.5 * h, k);
+        dy.derivative(stage, &self.inputs, &mut self.scratch, k, false);
+        accumulate(sum, 2.0, k);
+        stage_state(stage, x, 0.5 * h, k);
+        dy.derivative(stage, &self.inputs, &mut self.scratch, k, false);
+        accumulate(sum, 2.0, k);
+        stage_state(stage, x, h, k);
+        dy.derivative(stage, &self.inputs, &mut self.scratch, k, false);
+        let h6 = h / 6.0;
+        for ((x, s), k) in x.iter_mut().zip(sum.iter()).zip(k.iter()) {
+            for i in 0..STATE_LEN {
+                x[i] += h6 * (s[i] + k[i]);
+            }
+        }
+    }
+
+    /// Copies the state and the frame forces at it into the ground truth.
+    ///
+    /// This leaves `scratch` holding the frame forces at the current state, which the next step's first
+    /// RK4 stage may reuse.
+    fn update_truth(&mut self) {
+        self.dynamics
+            .frame_forces(&self.state, &self.inputs, &mut self.scratch);
+        for ((t, x), s) in self.truth.iter_mut().zip(&self.state).zip(&self.scratch) {
+            t.pose = Pose::new(x[X], x[Y], x[PHI]);
+            t.speed_mps = x[V];
+            t.yaw_rate_radps = x[OMEGA];
+            t.wheel_angle_rad = [x[TH_L], x[TH_R]];
+            t.frame_force = s.frame;
+        }
+    }
+
+    /// Quantises the wheel angles and derives speeds and odometry from the count increments.
+    fn update_sensors(&mut self) {
+        let per_count = self.metres_per_count;
+        let inv_dt = 1.0 / self.params.dt_s;
+        let inv_track = 0.5 / self.dynamics.half_track_m;
+        let counts_per_rad = self.counts_per_rad;
+        let quantise = |angle_rad: f64| (angle_rad * counts_per_rad).floor() as i64;
+        for (s, t) in self.sensors.iter_mut().zip(&self.truth) {
+            let counts = [
+                quantise(t.wheel_angle_rad[0]),
+                quantise(t.wheel_angle_rad[1]),
+            ];
+            let ds_left_m = counts[0].wrapping_sub(s.counts[0]) as f64 * per_count;
+            let ds_right_m = counts[1].wrapping_sub(s.counts[1]) as f64 * per_count;
+            let ds_m = 0.5 * (ds_right_m + ds_left_m);
+            let dphi_rad = (ds_right_m - ds_left_m) * inv_track;
+            s.speed_mps = ds_m * inv_dt;
+            s.yaw_rate_radps = dphi_rad * inv_dt;
+            let (sin_mid, cos_mid) = (s.odometry.heading_rad + 0.5 * dphi_rad).sin_cos();
+            s.odometry.x_m += ds_m * cos_mid;
+            s.odometry.y_m += ds_m * sin_mid;
+            s.odometry.heading_rad += dphi_rad;
+            s.counts = counts;
+            s.frame_load = frame_load(&t.frame_force);
+        }
+    }
+
+    /// Ground truth per axle (index 0 = front), as of the last step.
+    pub fn truth(&self) -> &[AxleTruth] {
+        &self.truth
+    }
+
+    /// Sensor readings per axle (index 0 = front), as of the last step.
+    pub fn sensors(&self) -> &[AxleSensors] {
+        &self.sensors
+    }
+
+    /// Simulated time: step_count * dt_s, computed rather than accumulated (s).
+    pub fn time_s(&self) -> f64 {
+        self.step_count as f64 * self.params.dt_s
+    }
+
+    /// Number of steps taken since construction.
+    pub fn step_count(&self) -> u64 {
+        self.step_count
+    }
+
+    /// Saturation and bad-command counts since construction.
+    pub fn counters(&self) -> PlantCounters {
+        self.counters
+    }
+
+    /// Number of axles n.
+    pub fn n_axles(&self) -> usize {
+        self.state.len()
+    }
+
+    /// The validated parameters the plant was built with.
+    pub fn params(&self) -> &PlantParams {
+        &self.params
+    }
+
+    /// True pose of the centre point O (midpoint of the front and rear axles).
+    pub fn truth_centre(&self) -> Pose {
+        match (self.truth.first(), self.truth.last()) {
+            (Some(front), Some(rear)) => centre_pose(front.pose, rear.pose),
+            _ => Pose::default(),
+        }
+    }
+
+    /// Pose of the centre point O according to the axles' odometry.
+    pub fn odometry_centre(&self) -> Pose {
+        match (self.sensors.first(), self.sensors.last()) {
+            (Some(front), Some(rear)) => centre_pose(front.odometry, rear.odometry),
+            _ => Pose::default(),
+        }
+    }
+
+    /// Kinetic energy of the axles plus the strain energy of the frames (J).
+    pub fn mechanical_energy_j(&self) -> f64 {
+        let a = &self.params.axle;
+        let kinetic: f64 = self
+            .state
+            .iter()
+            .map(|x| 0.5 * a.mass_kg * x[V] * x[V] + 0.5 * a.inertia_kgm2 * x[OMEGA] * x[OMEGA])
+            .sum();
+        let node = |x: &AxleState| FrameNode {
+            x_m: x[X],
+            y_m: x[Y],
+            heading_rad: x[PHI],
+            ..FrameNode::default()
+        };
+        let strain: f64 = self
+            .state
+            .windows(2)
+            .map(|pair| {
+                self.dynamics
+                    .element
+                    .energy_j(&node(&pair[0]), &node(&pair[1]))
+            })
+            .sum();
+        kinetic + strain
+    }
+}
+
+/// The strain-gauge reading of a frame force [F_x, F_y, M].
+#[inline]
+fn frame_load(force: &[f64; 3]) -> f64 {
+    (force[0] * force[0] + force[1] * force[1] + force[2] * force[2]).sqrt()
+}
