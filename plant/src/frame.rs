@@ -62,31 +62,67 @@ pub struct FrameElementForces {
 }
 
 /// Chord geometry shared by the energy and the forces.
-struct Chord {
+///
+/// The plant keeps the chord of each element at the start of an RK4 substep as a base, so the later
+/// stages can get their angles from small increments instead of `atan2` and `sin_cos` (see
+/// [`FrameElement::chord_near`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Chord {
     e_x: f64,
     e_y: f64,
     l_m: f64,
+    inv_l_per_m: f64,
+    beta: f64,
     theta_a: f64,
     theta_b: f64,
+    psi: f64,
+    sin_psi: f64,
+    cos_psi: f64,
     /// Chord length of the pure-bending arc, L_c(psi).
     arc_chord_m: f64,
     /// dL_c/dpsi (m/rad).
     arc_chord_slope_m: f64,
 }
 
-/// sin(x)/x and its derivative, with Taylor series near zero.
+/// sin(x)/x and its derivative from x, sin x and cos x, with Taylor series near zero.
 #[inline]
-fn sinc_and_slope(x: f64) -> (f64, f64) {
+fn sinc_and_slope(x: f64, sin_x: f64, cos_x: f64) -> (f64, f64) {
     if x.abs() < SERIES_HALF_ANGLE_RAD {
         let x2 = x * x;
-        let sinc = 1.0 - x2 / 6.0 * (1.0 - x2 / 20.0);
-        let slope = -x / 3.0 * (1.0 - x2 / 10.0);
+        let sinc = 1.0 - x2 * (1.0 / 6.0) * (1.0 - x2 * (1.0 / 20.0));
+        let slope = -x * (1.0 / 3.0) * (1.0 - x2 * (1.0 / 10.0));
         (sinc, slope)
     } else {
-        let (s, c) = x.sin_cos();
-        let sinc = s / x;
-        (sinc, (c - sinc) / x)
+        let inv_x = 1.0 / x;
+        let sinc = sin_x * inv_x;
+        (sinc, (cos_x - sinc) * inv_x)
     }
+}
+
+/// Largest angle increment (rad) taken by the series in [`rotate_small`] and [`atan_small`]; their
+/// truncation errors are then below 1e-18.
+const SMALL_INCREMENT_RAD: f64 = 0.02;
+
+/// (sin, cos) of x0 + delta from (sin x0, cos x0) when |delta| is small, else `None`.
+#[inline]
+pub(crate) fn rotate_small(sin0: f64, cos0: f64, delta: f64) -> Option<(f64, f64)> {
+    if delta.abs() < SMALL_INCREMENT_RAD {
+        let d2 = delta * delta;
+        // Reciprocal constants, not divisions: a division by a non-power of two is not folded.
+        let c = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));
+        let s = delta
+            * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))));
+        Some((sin0 * c + cos0 * s, cos0 * c - sin0 * s))
+    } else {
+        None
+    }
+}
+
+/// atan(t) for |t| < SMALL_INCREMENT_RAD by its series.
+#[inline]
+fn atan_small(t: f64) -> f64 {
+    let t2 = t * t;
+    t * (1.0 - t2 * (1.0 / 3.0 - t2 * (1.0 / 5.0 - t2 * (1.0 / 7.0 - t2 * (1.0 / 9.0)))))
 }
 
 /// A frame element with its stiffness constants precomputed.
@@ -114,21 +150,71 @@ impl FrameElement {
         self.rotation_stiffness_nm_per_rad
     }
 
+    /// The chord of the pair, every angle computed from scratch.
     #[inline]
-    fn chord(&self, a: &FrameNode, b: &FrameNode) -> Chord {
+    pub(crate) fn chord(&self, a: &FrameNode, b: &FrameNode) -> Chord {
         let d_x = a.x_m - b.x_m;
         let d_y = a.y_m - b.y_m;
-        let l_m = (d_x * d_x + d_y * d_y).sqrt().max(MIN_CHORD_M);
         let beta = d_y.atan2(d_x);
         let theta_a = wrap_angle(a.heading_rad - beta);
         let theta_b = wrap_angle(b.heading_rad - beta);
-        let (sinc, slope) = sinc_and_slope(0.5 * (theta_a - theta_b));
+        let psi = 0.5 * (theta_a - theta_b);
+        let (sin_psi, cos_psi) = psi.sin_cos();
+        self.finish_chord(d_x, d_y, beta, theta_a, theta_b, psi, sin_psi, cos_psi)
+    }
+
+    /// The chord of the pair from a nearby `base` chord, the same as [`Self::chord`] to a few ulps.
+    ///
+    /// When the chord direction and the bending half-angle moved by less than 0.02 rad since `base`, the
+    /// new angles come from series in the increments instead of `atan2` and `sin_cos`; this is the hot
+    /// path of the later RK4 stages, whose states differ from the substep's start by h times a slope.
+    #[inline]
+    pub(crate) fn chord_near(&self, a: &FrameNode, b: &FrameNode, base: &Chord) -> Chord {
+        let d_x = a.x_m - b.x_m;
+        let d_y = a.y_m - b.y_m;
+        // The angle from the base chord direction to d, as atan(cross / dot).
+        let dot = base.e_x * d_x + base.e_y * d_y;
+        let cross = base.e_x * d_y - base.e_y * d_x;
+        let beta = if dot > 0.0 && cross.abs() < SMALL_INCREMENT_RAD * dot {
+            base.beta + atan_small(cross / dot)
+        } else {
+            d_y.atan2(d_x)
+        };
+        let theta_a = wrap_angle(a.heading_rad - beta);
+        let theta_b = wrap_angle(b.heading_rad - beta);
+        let psi = 0.5 * (theta_a - theta_b);
+        let (sin_psi, cos_psi) = rotate_small(base.sin_psi, base.cos_psi, psi - base.psi)
+            .unwrap_or_else(|| psi.sin_cos());
+        self.finish_chord(d_x, d_y, beta, theta_a, theta_b, psi, sin_psi, cos_psi)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn finish_chord(
+        &self,
+        d_x: f64,
+        d_y: f64,
+        beta: f64,
+        theta_a: f64,
+        theta_b: f64,
+        psi: f64,
+        sin_psi: f64,
+        cos_psi: f64,
+    ) -> Chord {
+        let l_m = (d_x * d_x + d_y * d_y).sqrt().max(MIN_CHORD_M);
+        let inv_l = 1.0 / l_m;
+        let (sinc, slope) = sinc_and_slope(psi, sin_psi, cos_psi);
         Chord {
-            e_x: d_x / l_m,
-            e_y: d_y / l_m,
+            e_x: d_x * inv_l,
+            e_y: d_y * inv_l,
             l_m,
+            inv_l_per_m: inv_l,
+            beta,
             theta_a,
             theta_b,
+            psi,
+            sin_psi,
+            cos_psi,
             arc_chord_m: self.length_m * sinc,
             arc_chord_slope_m: self.length_m * slope,
         }
@@ -149,7 +235,12 @@ impl FrameElement {
     /// sum to zero; the moments do not, because the force pair has a lever arm.
     #[inline]
     pub fn forces(&self, a: &FrameNode, b: &FrameNode) -> FrameElementForces {
-        let c = self.chord(a, b);
+        self.forces_at(&self.chord(a, b), a, b)
+    }
+
+    /// Generalized forces from an already computed chord of the pair `a`, `b`.
+    #[inline]
+    pub(crate) fn forces_at(&self, c: &Chord, a: &FrameNode, b: &FrameNode) -> FrameElementForces {
         let u = c.l_m - c.arc_chord_m;
         // u_dot = e . (v_a - v_b) - L_c'/2 (omega_a - omega_b), from du/dq below.
         let u_dot = c.e_x * (a.vx_mps - b.vx_mps) + c.e_y * (a.vy_mps - b.vy_mps)
@@ -159,7 +250,7 @@ impl FrameElement {
         let m_a = k_b * (2.0 * c.theta_a + c.theta_b);
         let m_b = k_b * (c.theta_a + 2.0 * c.theta_b);
         // dbeta/dp_a = n / l, so the bending energy pulls p_a along n with (M_a + M_b) / l (a shear).
-        let shear = (m_a + m_b) / c.l_m;
+        let shear = (m_a + m_b) * c.inv_l_per_m;
         let n_x = -c.e_y;
         let n_y = c.e_x;
         // grad_{p_a} U = N e - shear n; the force is its negative, and the rear node gets the opposite.
@@ -299,6 +390,33 @@ mod tests {
         ) {
             let (a, b) = pair(x_b, y_b, beta, stretch, theta_a, theta_b);
             check_gradient(&element(), &a, &b)?;
+        }
+
+        #[test]
+        fn incremental_chord_matches_the_exact_one(
+            x_b in -2.0f64..2.0, y_b in -2.0f64..2.0, beta in -3.1f64..3.1,
+            stretch in 0.5f64..1.2, theta_a in -1.2f64..1.2, theta_b in -1.2f64..1.2,
+            delta in proptest::array::uniform4(-0.03f64..0.03),
+            turns in -50.0f64..50.0,
+        ) {
+            let el = element();
+            // Unwrapped headings several turns away exercise the wrap as the plant does.
+            let turn = 2.0 * std::f64::consts::PI * turns.round();
+            let (mut a, mut b) = pair(x_b, y_b, beta, stretch, theta_a, theta_b);
+            a.heading_rad += turn;
+            b.heading_rad -= turn;
+            let base = el.chord(&a, &b);
+            a.x_m += delta[0] * 0.1;
+            a.heading_rad += delta[1];
+            b.y_m += delta[2] * 0.1;
+            b.heading_rad += delta[3];
+            let near = el.forces_at(&el.chord_near(&a, &b, &base), &a, &b);
+            let exact = el.forces(&a, &b);
+            let scale = exact.on_front.iter().chain(&exact.on_rear).fold(1.0f64, |m, f| m.max(f.abs()));
+            for k in 0..3 {
+                prop_assert!((near.on_front[k] - exact.on_front[k]).abs() <= 1e-11 * scale);
+                prop_assert!((near.on_rear[k] - exact.on_rear[k]).abs() <= 1e-11 * scale);
+            }
         }
 
         #[test]

@@ -42,7 +42,7 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
         return angle_rad;
     }
     let two_pi = 2.0 * PI;
-    let mut wrapped = angle_rad - two_pi * ((angle_rad + PI) / two_pi).floor();
+    let mut wrapped = angle_rad - two_pi * floor_f64((angle_rad + PI) * (1.0 / (2.0 * PI)));
     // Rounding in the line above can land just outside the interval; fold it back in.
     if wrapped <= -PI {
         wrapped += two_pi;
@@ -51,6 +51,35 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
         wrapped -= two_pi;
     }
     wrapped
+}
+
+/// floor(x) through an integer conversion.
+///
+/// Without SSE4.1 in the target features, `f64::floor` is a library call; this is the same value for
+/// finite inputs (up to the sign of a zero) and is cheap. Non-finite inputs give NaN or infinity.
+#[inline]
+pub(crate) fn floor_f64(x: f64) -> f64 {
+    if x.abs() < 4.5e15 {
+        let truncated = x as i64 as f64;
+        if truncated > x {
+            truncated - 1.0
+        } else {
+            truncated
+        }
+    } else {
+        x.floor()
+    }
+}
+
+/// floor(x) as an i64, saturating at the ends of the i64 range; NaN gives 0.
+#[inline]
+pub(crate) fn floor_to_i64(x: f64) -> i64 {
+    let truncated = x as i64;
+    if (truncated as f64) > x {
+        truncated.saturating_sub(1)
+    } else {
+        truncated
+    }
 }
 
 /// Pose of the centre point O from the front (axle 1) and rear (axle n) poses.
@@ -94,7 +123,36 @@ mod tests {
         assert!((wrap_angle(centre.heading_rad).abs() - PI).abs() < 1e-12);
     }
 
+    #[test]
+    fn fast_floors_agree_with_floor() {
+        for x in [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.9999,
+            -2.0001,
+            1.0e15 + 0.5,
+            -7.0e18,
+            1.0e300,
+        ] {
+            assert_eq!(floor_f64(x), x.floor(), "{x}");
+            assert_eq!(floor_to_i64(x), x.floor() as i64, "{x}");
+        }
+        assert_eq!(floor_to_i64(f64::NAN), 0);
+        assert_eq!(floor_to_i64(-1.0e300), i64::MIN);
+        assert!(floor_f64(f64::NAN).is_nan());
+    }
+
     proptest! {
+        #[test]
+        fn fast_floor_matches(x in -1.0e6f64..1.0e6) {
+            prop_assert_eq!(floor_f64(x), x.floor());
+            prop_assert_eq!(floor_to_i64(x), x.floor() as i64);
+        }
+
         #[test]
         fn wrap_angle_is_in_range_and_equivalent(angle in -1.0e4f64..1.0e4) {
             let wrapped = wrap_angle(angle);

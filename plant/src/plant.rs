@@ -27,8 +27,8 @@
 use std::f64::consts::PI;
 
 use crate::disturbance::Disturbances;
-use crate::frame::{FrameElement, FrameNode};
-use crate::geometry::{Pose, centre_pose};
+use crate::frame::{Chord, FrameElement, FrameNode, rotate_small};
+use crate::geometry::{Pose, centre_pose, floor_to_i64};
 use crate::params::{PlantParams, PlantParamsError};
 
 /// Commanded wheel torques of one axle.
@@ -118,7 +118,25 @@ struct AxleInputs {
 struct NodeScratch {
     cos_phi: f64,
     sin_phi: f64,
+    /// Total frame force [F_x, F_y, M] on the axle.
     frame: [f64; 3],
+    /// Heading and its sine and cosine at the last exact evaluation (the substep's start).
+    base_phi: f64,
+    base_sin_phi: f64,
+    base_cos_phi: f64,
+    /// Chord of the frame behind this axle at the last exact evaluation (unused on the rear axle).
+    base_chord: Chord,
+}
+
+/// How a right-hand-side evaluation gets its frame forces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FrameEval {
+    /// The scratch already holds the frame forces at this state.
+    Reuse,
+    /// Compute every angle from scratch and keep it as the base for [`FrameEval::Near`].
+    Exact,
+    /// Compute the angles from small increments over the base (the later RK4 stages).
+    Near,
 }
 
 /// The right-hand side with its constants precomputed.
@@ -157,20 +175,31 @@ impl Dynamics {
     }
 
     /// Fills each axle's heading cosine and sine and its total frame force at `states`.
+    ///
+    /// With `exact` every trigonometric value is computed afresh and kept as the base; otherwise they
+    /// come from small increments over the base where the increments are small, which gives the same
+    /// numbers to a few ulps at a fraction of the cost.
     #[inline]
     fn frame_forces(
         &self,
         states: &[AxleState],
         inputs: &[AxleInputs],
         scratch: &mut [NodeScratch],
+        exact: bool,
     ) {
         for (s, x) in scratch.iter_mut().zip(states) {
-            let (sin_phi, cos_phi) = x[PHI].sin_cos();
-            *s = NodeScratch {
-                cos_phi,
-                sin_phi,
-                frame: [0.0; 3],
+            let phi = x[PHI];
+            let (sin_phi, cos_phi) = if exact {
+                let (sin_phi, cos_phi) = phi.sin_cos();
+                (s.base_phi, s.base_sin_phi, s.base_cos_phi) = (phi, sin_phi, cos_phi);
+                (sin_phi, cos_phi)
+            } else {
+                rotate_small(s.base_sin_phi, s.base_cos_phi, phi - s.base_phi)
+                    .unwrap_or_else(|| phi.sin_cos())
             };
+            s.cos_phi = cos_phi;
+            s.sin_phi = sin_phi;
+            s.frame = [0.0; 3];
         }
         let node = |x: &AxleState, s: &NodeScratch, input: &AxleInputs| {
             let v = x[V];
@@ -188,7 +217,15 @@ impl Dynamics {
         for j in 1..n {
             let front = node(&states[j - 1], &scratch[j - 1], &inputs[j - 1]);
             let rear = node(&states[j], &scratch[j], &inputs[j]);
-            let f = self.element.forces(&front, &rear);
+            let chord = if exact {
+                let chord = self.element.chord(&front, &rear);
+                scratch[j - 1].base_chord = chord;
+                chord
+            } else {
+                self.element
+                    .chord_near(&front, &rear, &scratch[j - 1].base_chord)
+            };
+            let f = self.element.forces_at(&chord, &front, &rear);
             for k in 0..3 {
                 scratch[j - 1].frame[k] += f.on_front[k];
                 scratch[j].frame[k] += f.on_rear[k];
@@ -204,10 +241,12 @@ impl Dynamics {
         inputs: &[AxleInputs],
         scratch: &mut [NodeScratch],
         out: &mut [AxleState],
-        reuse_frame: bool,
+        eval: FrameEval,
     ) {
-        if !reuse_frame {
-            self.frame_forces(states, inputs, scratch);
+        match eval {
+            FrameEval::Reuse => {}
+            FrameEval::Exact => self.frame_forces(states, inputs, scratch, true),
+            FrameEval::Near => self.frame_forces(states, inputs, scratch, false),
         }
         let d = self.half_track_m;
         for (((o, x), input), s) in out.iter_mut().zip(states).zip(inputs).zip(scratch.iter()) {
@@ -394,10 +433,14 @@ impl Plant {
         self.set_inputs(torques);
         // With slip off the lateral slip is always zero, so the frame forces computed at the end of the
         // last step are exactly those the first RK4 stage would compute; reuse them.
-        let mut reuse_frame = !self.params.slip.enabled;
+        let mut first = if self.params.slip.enabled {
+            FrameEval::Exact
+        } else {
+            FrameEval::Reuse
+        };
         for _ in 0..self.params.substeps {
-            self.rk4_substep(reuse_frame);
-            reuse_frame = false;
+            self.rk4_substep(first);
+            first = FrameEval::Exact;
         }
         self.step_count += 1;
         self.update_truth();
@@ -454,7 +497,7 @@ impl Plant {
 
     /// One classic RK4 substep of length dt_s / substeps.
     #[inline]
-    fn rk4_substep(&mut self, reuse_frame: bool) {
+    fn rk4_substep(&mut self, first: FrameEval) {
         let h = self.substep_s;
         let dy = &self.dynamics;
         let (x, stage, k, sum) = (
@@ -463,16 +506,16 @@ impl Plant {
             &mut self.slope,
             &mut self.slope_sum,
         );
-        dy.derivative(x, &self.inputs, &mut self.scratch, k, reuse_frame);
+        dy.derivative(x, &self.inputs, &mut self.scratch, k, first);
         sum.copy_from_slice(k);
         stage_state(stage, x, 0.5 * h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, false);
+        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
         accumulate(sum, 2.0, k);
         stage_state(stage, x, 0.5 * h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, false);
+        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
         accumulate(sum, 2.0, k);
         stage_state(stage, x, h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, false);
+        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
         let h6 = h / 6.0;
         for ((x, s), k) in x.iter_mut().zip(sum.iter()).zip(k.iter()) {
             for i in 0..STATE_LEN {
@@ -487,7 +530,7 @@ impl Plant {
     /// RK4 stage may reuse.
     fn update_truth(&mut self) {
         self.dynamics
-            .frame_forces(&self.state, &self.inputs, &mut self.scratch);
+            .frame_forces(&self.state, &self.inputs, &mut self.scratch, true);
         for ((t, x), s) in self.truth.iter_mut().zip(&self.state).zip(&self.scratch) {
             t.pose = Pose::new(x[X], x[Y], x[PHI]);
             t.speed_mps = x[V];
@@ -503,7 +546,7 @@ impl Plant {
         let inv_dt = 1.0 / self.params.dt_s;
         let inv_track = 0.5 / self.dynamics.half_track_m;
         let counts_per_rad = self.counts_per_rad;
-        let quantise = |angle_rad: f64| (angle_rad * counts_per_rad).floor() as i64;
+        let quantise = |angle_rad: f64| floor_to_i64(angle_rad * counts_per_rad);
         for (s, t) in self.sensors.iter_mut().zip(&self.truth) {
             let counts = [
                 quantise(t.wheel_angle_rad[0]),
