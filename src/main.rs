@@ -1,1 +1,160 @@
-fn main(){}
+//! The `cfmmr` command: parses arguments and the config, calls into the runtime, prints, and
+//! returns an exit status (0 success, 1 failure, 2 bad input).
+
+use anyhow::Context;
+use cfmmr_runtime::config::{Config, ConfigLoadError};
+use cfmmr_runtime::scan::{ScanReport, scan};
+use cfmmr_runtime::{SimulationReport, simulate};
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "cfmmr", version, about = "Real-time control runtime for compliant framed wheeled modular mobile robots")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the whole closed loop in one process, deterministically, and print the summary.
+    Simulate {
+        /// Scenario config (TOML).
+        config: PathBuf,
+        /// Override a config key with a TOML value, e.g. --set scenario.case=2 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Print one JSON object instead of the human summary.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Sweep start poses (distances x bearings x headings) and report how many converge.
+    Scan {
+        /// Scenario config (TOML); its [scan] table sets the grid.
+        config: PathBuf,
+        /// Override a config key with a TOML value (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Print one JSON object instead of the human summary.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn load(path: &PathBuf, set: &[String]) -> Result<Config, ExitCode> {
+    Config::load(path, set).map_err(|e: ConfigLoadError| {
+        eprintln!("cfmmr: {e}");
+        ExitCode::from(2)
+    })
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            // Printing the usage can only fail on a closed terminal; nothing is left to do then.
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let result = match cli.command {
+        Command::Simulate { config, set, json } => match load(&config, &set) {
+            Ok(cfg) => run_simulate(&cfg, json),
+            Err(code) => return code,
+        },
+        Command::Scan { config, set, json } => match load(&config, &set) {
+            Ok(cfg) => run_scan(&cfg, json),
+            Err(code) => return code,
+        },
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("cfmmr: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_simulate(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
+    let report = simulate(cfg).context("building the closed loop")?;
+    if json {
+        println!("{}", serde_json::to_string(&report).context("encoding the report")?);
+    } else {
+        print_simulation(cfg, &report);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_simulation(cfg: &Config, r: &SimulationReport) {
+    let s = &r.summary;
+    let f = &s.final_errors;
+    let [tx, ty, th] = cfg.scenario.target;
+    let [sx, sy, sh] = cfg.scenario.start;
+    println!(
+        "cfmmr simulate: {} axles, Case {}, {:.1} s, {} steps, start ({sx}, {sy}, {sh}) -> target ({tx}, {ty}, {th})",
+        r.n_axles, r.case, r.duration_s, s.steps
+    );
+    let verdict = if s.converged { "converged" } else { "NOT converged" };
+    match s.time_to_5cm_s {
+        Some(t) => println!("  {verdict}: actual error below 5 cm from t = {t:.3} s"),
+        None => println!("  {verdict}: actual error {:.4} m at the end", f.actual_x_m.hypot(f.actual_y_m)),
+    }
+    println!(
+        "  bounds: max speed {:.4} m/s (v_max {}), max |curvature| {:.4} 1/m (kappa_max {}), {} violations",
+        s.max_speed_mps, cfg.kinematic.v_max_mps, s.max_abs_curvature_per_m, cfg.kinematic.kappa_max_per_m, s.bound_violations
+    );
+    println!("  manoeuvres: {}", r.manoeuvres);
+    println!("  Table 1 (final; positions in the target frame, m and rad):");
+    println!("    e {:.4}  theta {:.4}  alpha {:.4}", f.e_m, f.theta_rad, f.alpha_rad);
+    println!("    Xo-d {:.4}  Yo-d {:.4}", f.xo_d_m, f.yo_d_m);
+    println!(
+        "    odometry Xo {:.4}  Yo {:.4}  |Xo,Yo| {:.4}",
+        f.odometry_x_m,
+        f.odometry_y_m,
+        f.odometry_x_m.hypot(f.odometry_y_m)
+    );
+    println!(
+        "    actual   XA {:.4}  YA {:.4}  |XA,YA| {:.4}   DEV {:.4}",
+        f.actual_x_m,
+        f.actual_y_m,
+        f.actual_x_m.hypot(f.actual_y_m),
+        f.dev_m
+    );
+    let c = &r.counters;
+    println!(
+        "  guards: singular (13) {} steps, v clamped {}, kappa clamped {}; axle torque saturations {}, xi clamps {}",
+        c.singular_denominator_steps, c.speed_clamp_steps, c.curvature_clamp_steps, c.axle_torque_saturations, c.axle_xi_clamps
+    );
+}
+
+fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
+    let report: ScanReport = scan(cfg).context("scanning start poses")?;
+    if json {
+        println!("{}", serde_json::to_string(&report).context("encoding the report")?);
+    } else {
+        println!(
+            "cfmmr scan: {} poses ({} distances in [{}, {}] m x {} bearings x {} headings), {:.0} s each, supervisor {}",
+            report.poses,
+            cfg.scan.distances,
+            cfg.scan.distance_range_m[0],
+            cfg.scan.distance_range_m[1],
+            cfg.scan.bearings,
+            cfg.scan.headings,
+            cfg.scan.duration_s,
+            if cfg.kinematic.supervisor { "on" } else { "off" }
+        );
+        println!(
+            "  converged {:.2} %  stalled {:.2} %  other {:.2} %",
+            100.0 * report.converged_share,
+            100.0 * report.stalled_share,
+            100.0 * (1.0 - report.converged_share - report.stalled_share)
+        );
+        println!("  bound violations: {} steps", report.bound_violations);
+        println!("  manoeuvres: {} in all, {:.3} per pose", report.manoeuvres, report.manoeuvres as f64 / report.poses.max(1) as f64);
+        println!("  wall time {:.1} s on {} threads", report.wall_time_s, report.threads);
+    }
+    Ok(ExitCode::SUCCESS)
+}

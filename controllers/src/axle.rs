@@ -44,7 +44,7 @@ pub struct AxleGains {
 
 impl Default for AxleGains {
     fn default() -> Self {
-        Self { k_x: 5.0, k_y: 40.0, k_phi: 8.0, k1: 40.0, k2: 0.5, reference_filter_s: 0.05, use_frame_load: true }
+        Self { k_x: 5.0, k_y: 40.0, k_phi: 15.0, k1: 40.0, k2: 0.5, reference_filter_s: 0.05, use_frame_load: true }
     }
 }
 
@@ -198,6 +198,11 @@ impl AxleController {
     /// The current reference pose q_r,i.
     pub fn reference(&self) -> Pose {
         self.reference
+    }
+
+    /// Restarts the reference (18) at `pose` (the bent shape of psi(0) at the start of a run).
+    pub fn set_reference(&mut self, pose: Pose) {
+        self.reference = pose;
     }
 
     /// The largest ||xi||^2 the step lets through.

@@ -42,7 +42,7 @@ impl Default for KinematicLimits {
             v_max_mps: 0.5,
             kappa_max_per_m: 3.0,
             radius_m: 0.4,
-            epsilon: 1e-3,
+            epsilon: 1e-4,
             v_des_mps: 0.0,
             kappa_des_per_m: 0.0,
         }

@@ -7,7 +7,9 @@
 //! manoeuvre from that new initial condition. The supervisor does exactly that:
 //! 1. it detects trouble: inside the circles (z < 0) or a singular denominator of (13) when (13)
 //!    takes over, or no progress (e did not shrink by `progress_min_m` within `progress_window_s`)
-//!    while the robot is farther than `done_radius_m` from the target;
+//!    while the robot is farther than `done_radius_m` from the target and either off the path
+//!    manifold (|theta + alpha| > 0.1 rad) or facing away (cos alpha < 0): the law's own final
+//!    approach along the manifold is slow but not stuck;
 //! 2. it plans the shortest forward path of bounded curvature (a Dubins path, turning radius r of
 //!    (7), so |kappa| = 1/r <= kappa_max) to the staging pose `standoff_m` behind the target, facing
 //!    it, where e = standoff, theta = alpha = 0: the law then drives straight in;
@@ -23,6 +25,9 @@ use crate::kinematic::{
 use dubins_paths::SegmentType;
 use dubins_paths::f64::{DubinsPath, PosRot};
 use thiserror::Error;
+
+/// |theta + alpha| within which the robot counts as on the path manifold (7) (rad).
+pub const MANIFOLD_TOLERANCE_RAD: f64 = 0.1;
 
 /// Parameters of the supervisor, validated by [`SupervisorParams::validate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -244,7 +249,12 @@ impl KinematicController {
         if !e_at_t0.is_finite() {
             self.checkpoint = (self.time_s, err.e_m);
         } else if self.time_s - t0 >= self.sup.progress_window_s {
-            if e_at_t0 - err.e_m < self.sup.progress_min_m {
+            // The law's own final approach is slow (v ~ k_1 z near the target) but runs on the
+            // manifold (theta + alpha ~ 0) facing the target; a stall is off the manifold, and
+            // driving away faces away (cos alpha < 0).
+            let off_manifold = (err.theta_rad + err.alpha_rad).abs() > MANIFOLD_TOLERANCE_RAD;
+            let facing_away = err.alpha_rad.cos() < 0.0;
+            if e_at_t0 - err.e_m < self.sup.progress_min_m && (off_manifold || facing_away) {
                 return Some(ManoeuvreCause::NoProgress);
             }
             self.checkpoint = (self.time_s, err.e_m);

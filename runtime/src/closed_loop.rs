@@ -1,0 +1,269 @@
+//! The in-process closed loop: plant, kinematic layer and one robust controller per axle stepped in
+//! one fixed order, deterministic (the same config and seed give bit-identical results on any
+//! machine and load). This is `cfmmr simulate`, the reference the multi-process lockstep run must
+//! equal, and the engine of `cfmmr scan`.
+//!
+//! Order within plant step k (t_k = k / plant_hz):
+//! 1. the plant's sensors at t_k become the axles' measurements;
+//! 2. if k is a multiple of plant_hz / kinematic_hz: the kinematic layer steps (pose per case,
+//!    supervised law (13), cascade (35)-(36)) and updates every axle's reference velocities;
+//!    at k = 0 the axles' reference poses (18) are set to the bent shape of psi(0);
+//! 3. if k is a multiple of plant_hz / axle_hz: each axle controller steps, front to rear;
+//! 4. the plant integrates t_k -> t_k+1 under the held torques.
+//!
+//! Nothing here allocates after construction.
+
+use crate::config::{Config, ConfigLoadError};
+use cfmmr_controllers::Pose;
+use cfmmr_controllers::axle::{AxleController, AxleCounters, AxleMeasurement};
+use cfmmr_controllers::cascade::AxleReference;
+use cfmmr_controllers::interaction::{Case, KinematicLayer, LayerOutput};
+use cfmmr_controllers::supervisor::{KinematicCounters, Mode};
+use cfmmr_plant::{Plant, PlantCounters, WheelTorques};
+use cfmmr_telemetry::summary::{RunSummary, StepObservation, SummaryBuilder};
+use serde::Serialize;
+
+fn to_plant(p: Pose) -> cfmmr_plant::Pose {
+    cfmmr_plant::Pose { x_m: p.x_m, y_m: p.y_m, heading_rad: p.heading_rad }
+}
+
+fn from_plant(p: cfmmr_plant::Pose) -> Pose {
+    Pose::new(p.x_m, p.y_m, p.heading_rad)
+}
+
+fn xyh(p: Pose) -> [f64; 3] {
+    [p.x_m, p.y_m, p.heading_rad]
+}
+
+/// Counters of a run, reported beside the summary.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct RunCounters {
+    /// Steps (13)'s denominator was singular (v = 0).
+    pub singular_denominator_steps: u64,
+    /// Steps (13)'s v was clamped into [0, v_max].
+    pub speed_clamp_steps: u64,
+    /// Steps kappa was clamped into [-kappa_max, kappa_max].
+    pub curvature_clamp_steps: u64,
+    /// Manoeuvres started from a non-conforming pose (inside the circles).
+    pub manoeuvres_non_conforming: u32,
+    /// Manoeuvres started for lack of progress (a stall, or driving away).
+    pub manoeuvres_no_progress: u32,
+    /// Axle controller steps whose torques hit the motor limit (all axles).
+    pub axle_torque_saturations: u64,
+    /// Axle controller steps whose ||xi||^2 was clamped for sampled stability (all axles).
+    pub axle_xi_clamps: u64,
+    /// Axle controller steps that refused a non-finite input (all axles).
+    pub axle_rejected_inputs: u64,
+    /// Wheel torque commands the plant clamped to the motor limit.
+    pub plant_torque_saturations: u64,
+    /// Non-finite wheel torque commands the plant replaced by 0.
+    pub plant_non_finite_commands: u64,
+}
+
+/// The summary of a run plus what it did: the object `simulate --json` prints.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimulationReport {
+    /// Table 1 and the run-wide figures.
+    #[serde(flatten)]
+    pub summary: RunSummary,
+    /// Manoeuvres the supervisor ran.
+    pub manoeuvres: u32,
+    /// Interaction case, 1 to 3.
+    pub case: u8,
+    /// Number of axles.
+    pub n_axles: usize,
+    /// Simulated time (s).
+    pub duration_s: f64,
+    /// Guard and saturation counters.
+    pub counters: RunCounters,
+}
+
+/// A closed loop ready to step.
+#[derive(Debug)]
+pub struct ClosedLoop {
+    plant: Plant,
+    layer: KinematicLayer,
+    axles: Vec<AxleController>,
+    measurements: Vec<AxleMeasurement>,
+    references: Vec<AxleReference>,
+    torques: Vec<WheelTorques>,
+    scratch_poses: Vec<Pose>,
+    kinematic_every: u64,
+    axle_every: u64,
+    last_layer: Option<LayerOutput>,
+    summary: SummaryBuilder,
+    case: Case,
+    plant_dt_s: f64,
+}
+
+impl ClosedLoop {
+    /// Builds the loop for a validated config.
+    pub fn new(config: &Config) -> Result<Self, ConfigLoadError> {
+        Self::with_start(config, config.start_pose())
+    }
+
+    /// Builds the loop for a validated config from another start pose (the scan uses it).
+    pub fn with_start(config: &Config, start: Pose) -> Result<Self, ConfigLoadError> {
+        let plant_params = config.plant_params();
+        let n = plant_params.n_axles;
+        let plant = Plant::new(&plant_params, to_plant(start), config.scenario.seed).map_err(|e| {
+            ConfigLoadError::Invalid { key: "robot".into(), value: "?".into(), allowed: e.to_string() }
+        })?;
+        let case = config.case().ok_or_else(|| ConfigLoadError::Invalid {
+            key: "scenario.case".into(),
+            value: config.scenario.case.to_string(),
+            allowed: "must be 1, 2 or 3".into(),
+        })?;
+        let layer = KinematicLayer::new(
+            case,
+            config.kinematic_limits(),
+            config.supervisor_params(),
+            config.target_pose(),
+            config.frame.length_m,
+            n,
+            config.kinematic.psi_filter_s,
+            config.kinematic_dt_s(),
+        );
+        let mut axles = Vec::with_capacity(n);
+        for _ in 0..n {
+            let axle = AxleController::new(config.axle_gains(), config.axle_model(), config.axle_dt_s(), Pose::default())
+                .map_err(|e| ConfigLoadError::Invalid {
+                    key: "axle_controller".into(),
+                    value: "?".into(),
+                    allowed: e.to_string(),
+                })?;
+            axles.push(axle);
+        }
+        let limits = config.kinematic_limits();
+        let plant_hz = u64::from(config.rates.plant_hz);
+        Ok(Self {
+            plant,
+            layer,
+            axles,
+            measurements: vec![AxleMeasurement::default(); n],
+            references: vec![AxleReference::default(); n],
+            torques: vec![WheelTorques::default(); n],
+            scratch_poses: vec![Pose::default(); n],
+            kinematic_every: plant_hz / u64::from(config.rates.kinematic_hz),
+            axle_every: plant_hz / u64::from(config.rates.axle_hz),
+            last_layer: None,
+            summary: SummaryBuilder::new(limits.v_max_mps, limits.kappa_max_per_m),
+            case,
+            plant_dt_s: config.plant_dt_s(),
+        })
+    }
+
+    /// One plant step in the fixed order of the module doc.
+    pub fn step(&mut self) {
+        let k = self.plant.step_count();
+        for (m, s) in self.measurements.iter_mut().zip(self.plant.sensors()) {
+            *m = AxleMeasurement {
+                pose: from_plant(s.odometry),
+                speed_mps: s.speed_mps,
+                yaw_rate_radps: s.yaw_rate_radps,
+                frame_load: s.frame_load,
+            };
+        }
+        if k % self.kinematic_every == 0 {
+            let out = self.layer.step(&self.measurements, &mut self.references);
+            if k == 0 {
+                self.layer.initial_references(out.pose, out.psi_rad, &mut self.scratch_poses);
+                for (axle, pose) in self.axles.iter_mut().zip(&self.scratch_poses) {
+                    axle.set_reference(*pose);
+                }
+            }
+            self.last_layer = Some(out);
+        }
+        if k % self.axle_every == 0 {
+            for ((axle, (r, m)), t) in
+                self.axles.iter_mut().zip(self.references.iter().zip(&self.measurements)).zip(self.torques.iter_mut())
+            {
+                let (cmd, _) = axle.step(r, m);
+                *t = WheelTorques { left_nm: cmd.left_nm, right_nm: cmd.right_nm };
+            }
+        }
+        self.observe(k);
+        self.plant.step(&self.torques);
+    }
+
+    fn observe(&mut self, k: u64) {
+        let Some(out) = self.last_layer else { return };
+        let n = self.axles.len();
+        let reference_centre =
+            cfmmr_controllers::centre_pose(self.axles[0].reference(), self.axles[n - 1].reference());
+        self.summary.observe(&StepObservation {
+            time_s: k as f64 * self.plant_dt_s,
+            v_mps: out.law.cmd.v_mps,
+            kappa_per_m: out.law.cmd.kappa_per_m,
+            kinematic_error: [out.law.err.e_m, out.law.err.theta_rad, out.law.err.alpha_rad],
+            truth_centre: xyh(from_plant(self.plant.truth_centre())),
+            odometry_centre: xyh(from_plant(self.plant.odometry_centre())),
+            reference_centre: xyh(reference_centre),
+            target: xyh(self.layer.controller().target()),
+        });
+    }
+
+    /// Runs `steps` plant steps.
+    pub fn run(&mut self, steps: u64) {
+        for _ in 0..steps {
+            self.step();
+        }
+    }
+
+    /// The plant (ground truth and sensors).
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// The kinematic layer.
+    pub fn layer(&self) -> &KinematicLayer {
+        &self.layer
+    }
+
+    /// The last kinematic output.
+    pub fn last_layer_output(&self) -> Option<LayerOutput> {
+        self.last_layer
+    }
+
+    /// True while the supervisor is manoeuvring.
+    pub fn manoeuvring(&self) -> bool {
+        self.last_layer.is_some_and(|o| o.law.mode == Mode::Manoeuvre)
+    }
+
+    /// The report of the run so far.
+    pub fn report(&self) -> SimulationReport {
+        let k: KinematicCounters = self.layer.controller().counters();
+        let axles = self.axles.iter().map(AxleController::counters).fold(AxleCounters::default(), |a, c| AxleCounters {
+            torque_saturations: a.torque_saturations + c.torque_saturations,
+            xi_clamps: a.xi_clamps + c.xi_clamps,
+            rejected_inputs: a.rejected_inputs + c.rejected_inputs,
+        });
+        let p: PlantCounters = self.plant.counters();
+        SimulationReport {
+            summary: self.summary.summary(),
+            manoeuvres: k.manoeuvres,
+            case: self.case.number(),
+            n_axles: self.axles.len(),
+            duration_s: self.plant.time_s(),
+            counters: RunCounters {
+                singular_denominator_steps: k.singular_denominator_steps,
+                speed_clamp_steps: k.speed_clamp_steps,
+                curvature_clamp_steps: k.curvature_clamp_steps,
+                manoeuvres_non_conforming: k.non_conforming_starts,
+                manoeuvres_no_progress: k.no_progress,
+                axle_torque_saturations: axles.torque_saturations,
+                axle_xi_clamps: axles.xi_clamps,
+                axle_rejected_inputs: axles.rejected_inputs,
+                plant_torque_saturations: p.torque_saturations,
+                plant_non_finite_commands: p.non_finite_commands,
+            },
+        }
+    }
+}
+
+/// Runs the scenario of `config` for its duration and returns the report.
+pub fn simulate(config: &Config) -> Result<SimulationReport, ConfigLoadError> {
+    let mut run = ClosedLoop::new(config)?;
+    run.run(config.steps_for(config.scenario.duration_s));
+    Ok(run.report())
+}
