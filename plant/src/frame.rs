@@ -62,26 +62,45 @@ pub struct FrameElementForces {
 }
 
 /// Chord geometry shared by the energy and the forces.
-///
-/// The plant keeps the chord of each element at the start of an RK4 substep as a base, so the later
-/// stages can get their angles from small increments instead of `atan2` and `sin_cos` (see
-/// [`FrameElement::chord_near`]).
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Chord {
     e_x: f64,
     e_y: f64,
     l_m: f64,
     inv_l_per_m: f64,
-    beta: f64,
     theta_a: f64,
     theta_b: f64,
-    psi: f64,
-    sin_psi: f64,
-    cos_psi: f64,
     /// Chord length of the pure-bending arc, L_c(psi).
     arc_chord_m: f64,
     /// dL_c/dpsi (m/rad).
     arc_chord_slope_m: f64,
+}
+
+/// Exact angles of one element at some recent state, from which nearby states get theirs by series
+/// (see [`FrameElement::chord_near`]); it refreshes itself whenever a state is too far from it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ChordBase {
+    /// Unit chord direction (cos beta, sin beta); zero means "no base yet".
+    e_x: f64,
+    e_y: f64,
+    beta: f64,
+    psi: f64,
+    sin_psi: f64,
+    cos_psi: f64,
+}
+
+impl Default for ChordBase {
+    /// No chord direction yet (the first use computes it), and the exact angle data of psi = 0.
+    fn default() -> Self {
+        Self {
+            e_x: 0.0,
+            e_y: 0.0,
+            beta: 0.0,
+            psi: 0.0,
+            sin_psi: 0.0,
+            cos_psi: 1.0,
+        }
+    }
 }
 
 /// sin(x)/x and its derivative from x, sin x and cos x, with Taylor series near zero.
@@ -152,7 +171,7 @@ impl FrameElement {
 
     /// The chord of the pair, every angle computed from scratch.
     #[inline]
-    pub(crate) fn chord(&self, a: &FrameNode, b: &FrameNode) -> Chord {
+    fn chord(&self, a: &FrameNode, b: &FrameNode) -> Chord {
         let d_x = a.x_m - b.x_m;
         let d_y = a.y_m - b.y_m;
         let beta = d_y.atan2(d_x);
@@ -160,32 +179,43 @@ impl FrameElement {
         let theta_b = wrap_angle(b.heading_rad - beta);
         let psi = 0.5 * (theta_a - theta_b);
         let (sin_psi, cos_psi) = psi.sin_cos();
-        self.finish_chord(d_x, d_y, beta, theta_a, theta_b, psi, sin_psi, cos_psi)
+        self.finish_chord(d_x, d_y, theta_a, theta_b, psi, sin_psi, cos_psi)
     }
 
-    /// The chord of the pair from a nearby `base` chord, the same as [`Self::chord`] to a few ulps.
+    /// The chord of the pair, the same as the exact one to a few ulps, from the angles in `base`.
     ///
-    /// When the chord direction and the bending half-angle moved by less than 0.02 rad since `base`, the
-    /// new angles come from series in the increments instead of `atan2` and `sin_cos`; this is the hot
-    /// path of the later RK4 stages, whose states differ from the substep's start by h times a slope.
+    /// When the chord direction and the bending half-angle are within 0.02 rad of `base`, the new angles
+    /// come from series in the increments instead of `atan2` and `sin_cos`; otherwise they are computed
+    /// exactly and become the new base. The increments are always taken from an exact base, never
+    /// chained, so rounding errors do not accumulate. This is the plant's hot path: between plant steps
+    /// and RK4 stages the frame angles move by far less than 0.02 rad.
     #[inline]
-    pub(crate) fn chord_near(&self, a: &FrameNode, b: &FrameNode, base: &Chord) -> Chord {
+    pub(crate) fn chord_near(&self, a: &FrameNode, b: &FrameNode, base: &mut ChordBase) -> Chord {
         let d_x = a.x_m - b.x_m;
         let d_y = a.y_m - b.y_m;
-        // The angle from the base chord direction to d, as atan(cross / dot).
+        // The angle from the base chord direction to d is atan(cross / dot).
         let dot = base.e_x * d_x + base.e_y * d_y;
         let cross = base.e_x * d_y - base.e_y * d_x;
         let beta = if dot > 0.0 && cross.abs() < SMALL_INCREMENT_RAD * dot {
             base.beta + atan_small(cross / dot)
         } else {
-            d_y.atan2(d_x)
+            let beta = d_y.atan2(d_x);
+            let (sin_beta, cos_beta) = beta.sin_cos();
+            (base.e_x, base.e_y, base.beta) = (cos_beta, sin_beta, beta);
+            beta
         };
         let theta_a = wrap_angle(a.heading_rad - beta);
         let theta_b = wrap_angle(b.heading_rad - beta);
         let psi = 0.5 * (theta_a - theta_b);
-        let (sin_psi, cos_psi) = rotate_small(base.sin_psi, base.cos_psi, psi - base.psi)
-            .unwrap_or_else(|| psi.sin_cos());
-        self.finish_chord(d_x, d_y, beta, theta_a, theta_b, psi, sin_psi, cos_psi)
+        let (sin_psi, cos_psi) = match rotate_small(base.sin_psi, base.cos_psi, psi - base.psi) {
+            Some(sin_cos) => sin_cos,
+            None => {
+                let (sin_psi, cos_psi) = psi.sin_cos();
+                (base.psi, base.sin_psi, base.cos_psi) = (psi, sin_psi, cos_psi);
+                (sin_psi, cos_psi)
+            }
+        };
+        self.finish_chord(d_x, d_y, theta_a, theta_b, psi, sin_psi, cos_psi)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -194,7 +224,6 @@ impl FrameElement {
         &self,
         d_x: f64,
         d_y: f64,
-        beta: f64,
         theta_a: f64,
         theta_b: f64,
         psi: f64,
@@ -209,12 +238,8 @@ impl FrameElement {
             e_y: d_y * inv_l,
             l_m,
             inv_l_per_m: inv_l,
-            beta,
             theta_a,
             theta_b,
-            psi,
-            sin_psi,
-            cos_psi,
             arc_chord_m: self.length_m * sinc,
             arc_chord_slope_m: self.length_m * slope,
         }
@@ -365,6 +390,24 @@ mod tests {
         (a, b)
     }
 
+    /// Checks two force sets agree to 1e-11 of their largest component.
+    fn close(x: &FrameElementForces, y: &FrameElementForces) -> Result<(), TestCaseError> {
+        let scale = y
+            .on_front
+            .iter()
+            .chain(&y.on_rear)
+            .fold(1.0f64, |m, f| m.max(f.abs()));
+        for (p, q) in x
+            .on_front
+            .iter()
+            .chain(&x.on_rear)
+            .zip(y.on_front.iter().chain(&y.on_rear))
+        {
+            prop_assert!((p - q).abs() <= 1e-11 * scale, "{:?} vs {:?}", x, y);
+        }
+        Ok(())
+    }
+
     #[test]
     fn gradient_matches_in_the_series_region() {
         let el = element();
@@ -405,18 +448,15 @@ mod tests {
             let (mut a, mut b) = pair(x_b, y_b, beta, stretch, theta_a, theta_b);
             a.heading_rad += turn;
             b.heading_rad -= turn;
-            let base = el.chord(&a, &b);
+            let mut base = ChordBase::default();
+            let first = el.forces_at(&el.chord_near(&a, &b, &mut base), &a, &b);
+            close(&first, &el.forces(&a, &b))?;
             a.x_m += delta[0] * 0.1;
             a.heading_rad += delta[1];
             b.y_m += delta[2] * 0.1;
             b.heading_rad += delta[3];
-            let near = el.forces_at(&el.chord_near(&a, &b, &base), &a, &b);
-            let exact = el.forces(&a, &b);
-            let scale = exact.on_front.iter().chain(&exact.on_rear).fold(1.0f64, |m, f| m.max(f.abs()));
-            for k in 0..3 {
-                prop_assert!((near.on_front[k] - exact.on_front[k]).abs() <= 1e-11 * scale);
-                prop_assert!((near.on_rear[k] - exact.on_rear[k]).abs() <= 1e-11 * scale);
-            }
+            let near = el.forces_at(&el.chord_near(&a, &b, &mut base), &a, &b);
+            close(&near, &el.forces(&a, &b))?;
         }
 
         #[test]

@@ -27,7 +27,7 @@
 use std::f64::consts::PI;
 
 use crate::disturbance::Disturbances;
-use crate::frame::{Chord, FrameElement, FrameNode, rotate_small};
+use crate::frame::{ChordBase, FrameElement, FrameNode, rotate_small};
 use crate::geometry::{Pose, centre_pose, floor_to_i64};
 use crate::params::{PlantParams, PlantParamsError};
 
@@ -113,6 +113,65 @@ struct AxleInputs {
     lateral_slip_mps: f64,
 }
 
+/// The sine and cosine of an angle near an exactly evaluated base angle.
+///
+/// The plant's angles move by far less than 0.02 rad per RK4 stage or plant step, so most evaluations
+/// rotate the exact base by a small increment (a series, see [`rotate_small`]) instead of calling
+/// `sin_cos`; an angle further away is evaluated exactly and becomes the new base. Increments are
+/// always taken from an exact base, so rounding errors do not accumulate.
+#[derive(Debug, Clone, Copy)]
+struct NearAngle {
+    base_rad: f64,
+    sin_base: f64,
+    cos_base: f64,
+}
+
+impl Default for NearAngle {
+    fn default() -> Self {
+        Self {
+            base_rad: 0.0,
+            sin_base: 0.0,
+            cos_base: 1.0,
+        }
+    }
+}
+
+impl NearAngle {
+    /// (sin, cos) of `angle_rad`, to a few ulps.
+    #[inline]
+    fn sin_cos(&mut self, angle_rad: f64) -> (f64, f64) {
+        match rotate_small(self.sin_base, self.cos_base, angle_rad - self.base_rad) {
+            Some(sin_cos) => sin_cos,
+            None => {
+                let (sin, cos) = angle_rad.sin_cos();
+                *self = Self {
+                    base_rad: angle_rad,
+                    sin_base: sin,
+                    cos_base: cos,
+                };
+                (sin, cos)
+            }
+        }
+    }
+}
+
+/// tanh(x), as `f64::tanh` to a few ulps, with the saturated range inline.
+///
+/// Coulomb friction is smoothed by tanh (a deviation from a sign function: RK4 needs a smooth
+/// right-hand side). The argument is usually far into saturation while the robot moves, where
+/// tanh is exactly +-1 in f64; checking that here skips the library call.
+#[inline]
+fn tanh(x: f64) -> f64 {
+    let a = x.abs();
+    if a >= 22.0 {
+        1.0f64.copysign(x)
+    } else {
+        // tanh(a) = -expm1(-2a) / (2 + expm1(-2a)), accurate also for tiny a.
+        let e = (-2.0 * a).exp_m1();
+        (-e / (2.0 + e)).copysign(x)
+    }
+}
+
 /// Per-axle scratch of one right-hand-side evaluation.
 #[derive(Debug, Clone, Copy, Default)]
 struct NodeScratch {
@@ -120,12 +179,10 @@ struct NodeScratch {
     sin_phi: f64,
     /// Total frame force [F_x, F_y, M] on the axle.
     frame: [f64; 3],
-    /// Heading and its sine and cosine at the last exact evaluation (the substep's start).
-    base_phi: f64,
-    base_sin_phi: f64,
-    base_cos_phi: f64,
-    /// Chord of the frame behind this axle at the last exact evaluation (unused on the rear axle).
-    base_chord: Chord,
+    /// Base for the heading's sine and cosine.
+    heading: NearAngle,
+    /// Base angles of the frame behind this axle (unused on the rear axle).
+    chord: ChordBase,
 }
 
 /// How a right-hand-side evaluation gets its frame forces.
@@ -133,10 +190,8 @@ struct NodeScratch {
 enum FrameEval {
     /// The scratch already holds the frame forces at this state.
     Reuse,
-    /// Compute every angle from scratch and keep it as the base for [`FrameEval::Near`].
-    Exact,
-    /// Compute the angles from small increments over the base (the later RK4 stages).
-    Near,
+    /// Compute them.
+    Compute,
 }
 
 /// The right-hand side with its constants precomputed.
@@ -175,28 +230,15 @@ impl Dynamics {
     }
 
     /// Fills each axle's heading cosine and sine and its total frame force at `states`.
-    ///
-    /// With `exact` every trigonometric value is computed afresh and kept as the base; otherwise they
-    /// come from small increments over the base where the increments are small, which gives the same
-    /// numbers to a few ulps at a fraction of the cost.
     #[inline]
     fn frame_forces(
         &self,
         states: &[AxleState],
         inputs: &[AxleInputs],
         scratch: &mut [NodeScratch],
-        exact: bool,
     ) {
         for (s, x) in scratch.iter_mut().zip(states) {
-            let phi = x[PHI];
-            let (sin_phi, cos_phi) = if exact {
-                let (sin_phi, cos_phi) = phi.sin_cos();
-                (s.base_phi, s.base_sin_phi, s.base_cos_phi) = (phi, sin_phi, cos_phi);
-                (sin_phi, cos_phi)
-            } else {
-                rotate_small(s.base_sin_phi, s.base_cos_phi, phi - s.base_phi)
-                    .unwrap_or_else(|| phi.sin_cos())
-            };
+            let (sin_phi, cos_phi) = s.heading.sin_cos(x[PHI]);
             s.cos_phi = cos_phi;
             s.sin_phi = sin_phi;
             s.frame = [0.0; 3];
@@ -217,14 +259,9 @@ impl Dynamics {
         for j in 1..n {
             let front = node(&states[j - 1], &scratch[j - 1], &inputs[j - 1]);
             let rear = node(&states[j], &scratch[j], &inputs[j]);
-            let chord = if exact {
-                let chord = self.element.chord(&front, &rear);
-                scratch[j - 1].base_chord = chord;
-                chord
-            } else {
-                self.element
-                    .chord_near(&front, &rear, &scratch[j - 1].base_chord)
-            };
+            let chord = self
+                .element
+                .chord_near(&front, &rear, &mut scratch[j - 1].chord);
             let f = self.element.forces_at(&chord, &front, &rear);
             for k in 0..3 {
                 scratch[j - 1].frame[k] += f.on_front[k];
@@ -245,8 +282,7 @@ impl Dynamics {
     ) {
         match eval {
             FrameEval::Reuse => {}
-            FrameEval::Exact => self.frame_forces(states, inputs, scratch, true),
-            FrameEval::Near => self.frame_forces(states, inputs, scratch, false),
+            FrameEval::Compute => self.frame_forces(states, inputs, scratch),
         }
         let d = self.half_track_m;
         for (((o, x), input), s) in out.iter_mut().zip(states).zip(inputs).zip(scratch.iter()) {
@@ -256,12 +292,12 @@ impl Dynamics {
             let frame_forward_n = s.frame[0] * s.cos_phi + s.frame[1] * s.sin_phi;
             let force_n = input.force_n
                 - self.viscous_force_per_mps * v
-                - self.coulomb_force_n * (v * self.inv_speed_smoothing_s_per_m).tanh()
+                - self.coulomb_force_n * tanh(v * self.inv_speed_smoothing_s_per_m)
                 + input.dist_force_n
                 + frame_forward_n;
             let moment_nm = input.moment_nm
                 - self.viscous_torque_per_radps * omega
-                - self.coulomb_torque_nm * (omega * self.inv_yaw_smoothing_s_per_rad).tanh()
+                - self.coulomb_torque_nm * tanh(omega * self.inv_yaw_smoothing_s_per_rad)
                 + input.dist_moment_nm
                 + s.frame[2];
             *o = [
@@ -327,6 +363,8 @@ pub struct Plant {
     disturbances: Disturbances,
     truth: Vec<AxleTruth>,
     sensors: Vec<AxleSensors>,
+    /// Sine and cosine bases of each axle's odometry heading.
+    odometry_headings: Vec<NearAngle>,
     counters: PlantCounters,
     step_count: u64,
     substep_s: f64,
@@ -401,6 +439,7 @@ impl Plant {
             disturbances: Disturbances::new(&params.disturbance, n, params.dt_s, seed),
             truth: vec![AxleTruth::default(); n],
             sensors: vec![AxleSensors::default(); n],
+            odometry_headings: vec![NearAngle::default(); n],
             counters: PlantCounters::default(),
             step_count: 0,
             substep_s: params.dt_s / f64::from(params.substeps),
@@ -434,13 +473,13 @@ impl Plant {
         // With slip off the lateral slip is always zero, so the frame forces computed at the end of the
         // last step are exactly those the first RK4 stage would compute; reuse them.
         let mut first = if self.params.slip.enabled {
-            FrameEval::Exact
+            FrameEval::Compute
         } else {
             FrameEval::Reuse
         };
         for _ in 0..self.params.substeps {
             self.rk4_substep(first);
-            first = FrameEval::Exact;
+            first = FrameEval::Compute;
         }
         self.step_count += 1;
         self.update_truth();
@@ -509,13 +548,31 @@ impl Plant {
         dy.derivative(x, &self.inputs, &mut self.scratch, k, first);
         sum.copy_from_slice(k);
         stage_state(stage, x, 0.5 * h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
+        dy.derivative(
+            stage,
+            &self.inputs,
+            &mut self.scratch,
+            k,
+            FrameEval::Compute,
+        );
         accumulate(sum, 2.0, k);
         stage_state(stage, x, 0.5 * h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
+        dy.derivative(
+            stage,
+            &self.inputs,
+            &mut self.scratch,
+            k,
+            FrameEval::Compute,
+        );
         accumulate(sum, 2.0, k);
         stage_state(stage, x, h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
+        dy.derivative(
+            stage,
+            &self.inputs,
+            &mut self.scratch,
+            k,
+            FrameEval::Compute,
+        );
         let h6 = h / 6.0;
         for ((x, s), k) in x.iter_mut().zip(sum.iter()).zip(k.iter()) {
             for i in 0..STATE_LEN {
@@ -530,7 +587,7 @@ impl Plant {
     /// RK4 stage may reuse.
     fn update_truth(&mut self) {
         self.dynamics
-            .frame_forces(&self.state, &self.inputs, &mut self.scratch, true);
+            .frame_forces(&self.state, &self.inputs, &mut self.scratch);
         for ((t, x), s) in self.truth.iter_mut().zip(&self.state).zip(&self.scratch) {
             t.pose = Pose::new(x[X], x[Y], x[PHI]);
             t.speed_mps = x[V];
@@ -547,7 +604,12 @@ impl Plant {
         let inv_track = 0.5 / self.dynamics.half_track_m;
         let counts_per_rad = self.counts_per_rad;
         let quantise = |angle_rad: f64| floor_to_i64(angle_rad * counts_per_rad);
-        for (s, t) in self.sensors.iter_mut().zip(&self.truth) {
+        let axles = self
+            .sensors
+            .iter_mut()
+            .zip(&self.truth)
+            .zip(self.odometry_headings.iter_mut());
+        for ((s, t), heading) in axles {
             let counts = [
                 quantise(t.wheel_angle_rad[0]),
                 quantise(t.wheel_angle_rad[1]),
@@ -558,7 +620,7 @@ impl Plant {
             let dphi_rad = (ds_right_m - ds_left_m) * inv_track;
             s.speed_mps = ds_m * inv_dt;
             s.yaw_rate_radps = dphi_rad * inv_dt;
-            let (sin_mid, cos_mid) = (s.odometry.heading_rad + 0.5 * dphi_rad).sin_cos();
+            let (sin_mid, cos_mid) = heading.sin_cos(s.odometry.heading_rad + 0.5 * dphi_rad);
             s.odometry.x_m += ds_m * cos_mid;
             s.odometry.y_m += ds_m * sin_mid;
             s.odometry.heading_rad += dphi_rad;
@@ -698,6 +760,36 @@ mod tests {
             })
             .map(f64::to_bits)
             .collect()
+    }
+
+    #[test]
+    fn inline_tanh_matches_std() {
+        for k in -3000..=3000 {
+            let x = f64::from(k) * 0.01 + 1e-3;
+            assert!(
+                (tanh(x) - x.tanh()).abs() <= 4.0 * f64::EPSILON * x.tanh().abs(),
+                "{x}"
+            );
+        }
+        for x in [0.0, -0.0, 1e-300, -1e-20, 21.9, 22.0, -1e300] {
+            assert!(
+                (tanh(x) - x.tanh()).abs() <= 4.0 * f64::EPSILON * x.tanh().abs(),
+                "{x}"
+            );
+        }
+    }
+
+    #[test]
+    fn near_angle_matches_sin_cos() {
+        let mut near = NearAngle::default();
+        let mut angle = -0.3;
+        for k in 0..20_000 {
+            // Small steps with an occasional jump, as a heading moves over RK4 stages.
+            angle += if k % 997 == 0 { 0.5 } else { 0.0037 };
+            let (s, c) = near.sin_cos(angle);
+            let (s0, c0) = angle.sin_cos();
+            assert!((s - s0).abs() < 1e-15 && (c - c0).abs() < 1e-15, "{angle}");
+        }
     }
 
     #[test]
