@@ -833,12 +833,21 @@ mod tests {
 
     #[test]
     fn equal_torques_drive_straight_to_the_steady_speed() {
-        let mut params = quiet_params();
+        for n_axles in [2, 4] {
+            drive_straight(n_axles);
+        }
+    }
+
+    fn drive_straight(n_axles: usize) {
+        let mut params = PlantParams {
+            n_axles,
+            ..quiet_params()
+        };
         // A larger viscous friction shortens the time constant m / b_v to 0.4 s.
         params.axle.viscous_force_per_mps = 5.0;
         let mut p = plant(&params, 0);
         let torque_nm = 0.05;
-        let torques = equal_torques(2, torque_nm);
+        let torques = equal_torques(n_axles, torque_nm);
         for _ in 0..5000 {
             p.step(&torques);
         }
@@ -856,8 +865,9 @@ mod tests {
             assert_eq!(t.yaw_rate_radps, 0.0);
         }
         // The frame neither stretches nor bends on a straight run with equal axles.
-        let gap = p.truth()[0].pose.x_m - p.truth()[1].pose.x_m;
-        assert!((gap - 0.35).abs() < 1e-9);
+        for pair in p.truth().windows(2) {
+            assert!((pair[0].pose.x_m - pair[1].pose.x_m - 0.35).abs() < 1e-9);
+        }
     }
 
     #[test]
@@ -974,6 +984,71 @@ mod tests {
         assert!(q.truth().iter().all(|t| t.lateral_slip_mps == 0.0));
         let (odo, truth) = (q.odometry_centre(), q.truth_centre());
         assert!((odo.x_m - truth.x_m).hypot(odo.y_m - truth.y_m) < error_m);
+    }
+
+    #[test]
+    fn reusing_the_end_of_step_frame_forces_changes_nothing() {
+        // Slip enabled with zero gains recomputes the first RK4 stage's frame forces instead of reusing
+        // those of the end of the last step; both must give the same bits.
+        let params = PlantParams::default();
+        let mut slip_params = params;
+        slip_params.slip.enabled = true;
+        slip_params.slip.longitudinal_mps_per_n = 0.0;
+        slip_params.slip.lateral_mps_per_n = 0.0;
+        let poses = [Pose::new(0.18, 0.02, 0.3), Pose::new(-0.17, 0.0, -0.2)];
+        let (Ok(mut a), Ok(mut b)) = (
+            Plant::with_axle_poses(&params, &poses, 5),
+            Plant::with_axle_poses(&slip_params, &poses, 5),
+        ) else {
+            panic!("both plants must build");
+        };
+        let torques = [
+            WheelTorques {
+                left_nm: 0.02,
+                right_nm: 0.07,
+            },
+            WheelTorques {
+                left_nm: 0.05,
+                right_nm: 0.01,
+            },
+        ];
+        for _ in 0..3000 {
+            a.step(&torques);
+            b.step(&torques);
+        }
+        assert_eq!(bits(a.truth()), bits(b.truth()));
+    }
+
+    #[test]
+    fn substeps_converge_to_the_same_motion() {
+        let mut params = PlantParams::default();
+        params.disturbance.force_max_n = 0.0;
+        params.disturbance.torque_max_nm = 0.0;
+        let poses = [Pose::new(0.18, 0.02, 0.3), Pose::new(-0.17, 0.0, -0.2)];
+        let fine = PlantParams {
+            substeps: 4,
+            ..params
+        };
+        let (Ok(mut a), Ok(mut b)) = (
+            Plant::with_axle_poses(&params, &poses, 0),
+            Plant::with_axle_poses(&fine, &poses, 0),
+        ) else {
+            panic!("both plants must build");
+        };
+        let torques = equal_torques(2, 0.04);
+        for _ in 0..500 {
+            a.step(&torques);
+            b.step(&torques);
+        }
+        // RK4's error on the stiff, damped axial transient of the perturbed start is about 1e-6 m at
+        // one substep; the axles meanwhile moved about 0.1 m.
+        for (ta, tb) in a.truth().iter().zip(b.truth()) {
+            assert!((ta.pose.x_m - tb.pose.x_m).abs() < 1e-5);
+            assert!((ta.pose.y_m - tb.pose.y_m).abs() < 1e-5);
+            assert!((ta.pose.heading_rad - tb.pose.heading_rad).abs() < 1e-5);
+        }
+        assert!((a.truth()[0].pose.x_m - 0.18).abs() > 0.05);
+        assert_eq!(a.time_s(), b.time_s());
     }
 
     #[test]
