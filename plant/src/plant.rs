@@ -330,20 +330,18 @@ fn saturate(command_nm: f64, max_nm: f64, counters: &mut PlantCounters) -> f64 {
 /// out = x + h k, element-wise over all axles.
 #[inline]
 fn stage_state(out: &mut [AxleState], x: &[AxleState], h: f64, k: &[AxleState]) {
-    for ((o, x), k) in out.iter_mut().zip(x).zip(k) {
-        for i in 0..STATE_LEN {
-            o[i] = x[i] + h * k[i];
-        }
+    // Flat slices let the compiler vectorise across axles.
+    let flat = out.as_flattened_mut().iter_mut();
+    for ((o, x), k) in flat.zip(x.as_flattened()).zip(k.as_flattened()) {
+        *o = x + h * k;
     }
 }
 
 /// sum += a k, element-wise over all axles.
 #[inline]
 fn accumulate(sum: &mut [AxleState], a: f64, k: &[AxleState]) {
-    for (s, k) in sum.iter_mut().zip(k) {
-        for i in 0..STATE_LEN {
-            s[i] += a * k[i];
-        }
+    for (s, k) in sum.as_flattened_mut().iter_mut().zip(k.as_flattened()) {
+        *s += a * k;
     }
 }
 
@@ -574,10 +572,9 @@ impl Plant {
             FrameEval::Compute,
         );
         let h6 = h / 6.0;
-        for ((x, s), k) in x.iter_mut().zip(sum.iter()).zip(k.iter()) {
-            for i in 0..STATE_LEN {
-                x[i] += h6 * (s[i] + k[i]);
-            }
+        let flat = x.as_flattened_mut().iter_mut();
+        for ((x, s), k) in flat.zip(sum.as_flattened()).zip(k.as_flattened()) {
+            *x += h6 * (s + k);
         }
     }
 
