@@ -19,6 +19,12 @@
 //! stages and substeps. Slip is lagged by one step: it uses the wheel forces and lateral frame forces of
 //! the previous step, because a slip that reacts to the torque of the same step would be an algebraic loop.
 //!
+//! Cost: between RK4 stages and plant steps the headings and frame angles move by far less than 0.02 rad,
+//! so their sines, cosines and chord directions come from short series in the increment over an exactly
+//! evaluated base angle instead of fresh `sin_cos` and `atan2` calls; they agree with the fresh values to a
+//! few ulps (tested), and a larger move re-evaluates the base. This keeps a two-axle step to a few thousand
+//! instructions.
+//!
 //! The plant is pure and deterministic: no clock, no I/O, no threads, a fixed order of operations, and all
 //! buffers allocated at construction, so [`Plant::step`] allocates nothing and cannot fail. Results are
 //! bit-identical for the same parameters and seed wherever the platform's f64 `sin`, `cos`, `atan2`, `tanh`
@@ -497,15 +503,17 @@ impl Plant {
             .zip(self.prev_wheel_force_n.iter_mut())
             .zip(self.truth.iter_mut())
             .zip(self.disturbances.values())
+            .zip(self.scratch.iter())
             .enumerate();
-        for (i, (((input, prev_force), truth), dist)) in axles {
+        for (i, ((((input, prev_force), truth), dist), trig)) in axles {
             let command = torques.get(i).copied().unwrap_or_default();
             let left_nm = saturate(command.left_nm, torque_max_nm, &mut self.counters);
             let right_nm = saturate(command.right_nm, torque_max_nm, &mut self.counters);
             let (wheel_slip_mps, lateral_slip_mps) = if slip.enabled {
                 let clamp = |s: f64| s.clamp(-slip.max_slip_mps, slip.max_slip_mps);
-                let (sin_phi, cos_phi) = truth.pose.heading_rad.sin_cos();
-                let lateral_n = -truth.frame_force[0] * sin_phi + truth.frame_force[1] * cos_phi;
+                // The scratch still holds the heading's sine and cosine at the current state.
+                let lateral_n =
+                    -truth.frame_force[0] * trig.sin_phi + truth.frame_force[1] * trig.cos_phi;
                 (
                     [
                         clamp(slip.longitudinal_mps_per_n * prev_force[0]),
