@@ -22,7 +22,9 @@ use crate::geometry::wrap_angle;
 use crate::params::FrameParams;
 
 /// Below this bending half-angle, sin(psi)/psi and its derivative use their Taylor series, which avoids
-/// the 0/0 at psi = 0 and the cancellation just above it.
+/// the 0/0 at psi = 0 and the cancellation just above it. It is 1e-3 rather than 1e-4: with terms to
+/// psi^4 (psi^5 for the derivative) the series is exact to rounding there, and the closed form's
+/// cancellation error in the derivative is then only about 1e-10 relative.
 const SERIES_HALF_ANGLE_RAD: f64 = 1.0e-3;
 
 /// Below this chord length (m), the direction of the chord is undefined; the length is floored here so
@@ -109,7 +111,7 @@ fn sinc_and_slope(x: f64, sin_x: f64, cos_x: f64) -> (f64, f64) {
     if x.abs() < SERIES_HALF_ANGLE_RAD {
         let x2 = x * x;
         let sinc = 1.0 - x2 * (1.0 / 6.0) * (1.0 - x2 * (1.0 / 20.0));
-        let slope = -x * (1.0 / 3.0) * (1.0 - x2 * (1.0 / 10.0));
+        let slope = -x * (1.0 / 3.0) * (1.0 - x2 * (1.0 / 10.0) * (1.0 - x2 * (1.0 / 28.0)));
         (sinc, slope)
     } else {
         let inv_x = 1.0 / x;
