@@ -19,6 +19,12 @@
 //! stages and substeps. Slip is lagged by one step: it uses the wheel forces and lateral frame forces of
 //! the previous step, because a slip that reacts to the torque of the same step would be an algebraic loop.
 //!
+//! Cost: between RK4 stages and plant steps the headings and frame angles move by far less than 0.02 rad,
+//! so their sines, cosines and chord directions come from short series in the increment over an exactly
+//! evaluated base angle instead of fresh `sin_cos` and `atan2` calls; they agree with the fresh values to a
+//! few ulps (tested), and a larger move re-evaluates the base. This keeps a two-axle step to a few thousand
+//! instructions.
+//!
 //! The plant is pure and deterministic: no clock, no I/O, no threads, a fixed order of operations, and all
 //! buffers allocated at construction, so [`Plant::step`] allocates nothing and cannot fail. Results are
 //! bit-identical for the same parameters and seed wherever the platform's f64 `sin`, `cos`, `atan2`, `tanh`
@@ -27,7 +33,7 @@
 use std::f64::consts::PI;
 
 use crate::disturbance::Disturbances;
-use crate::frame::{Chord, FrameElement, FrameNode, rotate_small};
+use crate::frame::{ChordBase, FrameElement, FrameNode, rotate_small};
 use crate::geometry::{Pose, centre_pose, floor_to_i64};
 use crate::params::{PlantParams, PlantParamsError};
 
@@ -113,6 +119,65 @@ struct AxleInputs {
     lateral_slip_mps: f64,
 }
 
+/// The sine and cosine of an angle near an exactly evaluated base angle.
+///
+/// The plant's angles move by far less than 0.02 rad per RK4 stage or plant step, so most evaluations
+/// rotate the exact base by a small increment (a series, see [`rotate_small`]) instead of calling
+/// `sin_cos`; an angle further away is evaluated exactly and becomes the new base. Increments are
+/// always taken from an exact base, so rounding errors do not accumulate.
+#[derive(Debug, Clone, Copy)]
+struct NearAngle {
+    base_rad: f64,
+    sin_base: f64,
+    cos_base: f64,
+}
+
+impl Default for NearAngle {
+    fn default() -> Self {
+        Self {
+            base_rad: 0.0,
+            sin_base: 0.0,
+            cos_base: 1.0,
+        }
+    }
+}
+
+impl NearAngle {
+    /// (sin, cos) of `angle_rad`, to a few ulps.
+    #[inline]
+    fn sin_cos(&mut self, angle_rad: f64) -> (f64, f64) {
+        match rotate_small(self.sin_base, self.cos_base, angle_rad - self.base_rad) {
+            Some(sin_cos) => sin_cos,
+            None => {
+                let (sin, cos) = angle_rad.sin_cos();
+                *self = Self {
+                    base_rad: angle_rad,
+                    sin_base: sin,
+                    cos_base: cos,
+                };
+                (sin, cos)
+            }
+        }
+    }
+}
+
+/// tanh(x), as `f64::tanh` to a few ulps, with the saturated range inline.
+///
+/// Coulomb friction is smoothed by tanh (a deviation from a sign function: RK4 needs a smooth
+/// right-hand side). The argument is usually far into saturation while the robot moves, where
+/// tanh is exactly +-1 in f64; checking that here skips the library call.
+#[inline]
+fn tanh(x: f64) -> f64 {
+    let a = x.abs();
+    if a >= 22.0 {
+        1.0f64.copysign(x)
+    } else {
+        // tanh(a) = -expm1(-2a) / (2 + expm1(-2a)), accurate also for tiny a.
+        let e = (-2.0 * a).exp_m1();
+        (-e / (2.0 + e)).copysign(x)
+    }
+}
+
 /// Per-axle scratch of one right-hand-side evaluation.
 #[derive(Debug, Clone, Copy, Default)]
 struct NodeScratch {
@@ -120,12 +185,10 @@ struct NodeScratch {
     sin_phi: f64,
     /// Total frame force [F_x, F_y, M] on the axle.
     frame: [f64; 3],
-    /// Heading and its sine and cosine at the last exact evaluation (the substep's start).
-    base_phi: f64,
-    base_sin_phi: f64,
-    base_cos_phi: f64,
-    /// Chord of the frame behind this axle at the last exact evaluation (unused on the rear axle).
-    base_chord: Chord,
+    /// Base for the heading's sine and cosine.
+    heading: NearAngle,
+    /// Base angles of the frame behind this axle (unused on the rear axle).
+    chord: ChordBase,
 }
 
 /// How a right-hand-side evaluation gets its frame forces.
@@ -133,10 +196,8 @@ struct NodeScratch {
 enum FrameEval {
     /// The scratch already holds the frame forces at this state.
     Reuse,
-    /// Compute every angle from scratch and keep it as the base for [`FrameEval::Near`].
-    Exact,
-    /// Compute the angles from small increments over the base (the later RK4 stages).
-    Near,
+    /// Compute them.
+    Compute,
 }
 
 /// The right-hand side with its constants precomputed.
@@ -175,28 +236,15 @@ impl Dynamics {
     }
 
     /// Fills each axle's heading cosine and sine and its total frame force at `states`.
-    ///
-    /// With `exact` every trigonometric value is computed afresh and kept as the base; otherwise they
-    /// come from small increments over the base where the increments are small, which gives the same
-    /// numbers to a few ulps at a fraction of the cost.
     #[inline]
     fn frame_forces(
         &self,
         states: &[AxleState],
         inputs: &[AxleInputs],
         scratch: &mut [NodeScratch],
-        exact: bool,
     ) {
         for (s, x) in scratch.iter_mut().zip(states) {
-            let phi = x[PHI];
-            let (sin_phi, cos_phi) = if exact {
-                let (sin_phi, cos_phi) = phi.sin_cos();
-                (s.base_phi, s.base_sin_phi, s.base_cos_phi) = (phi, sin_phi, cos_phi);
-                (sin_phi, cos_phi)
-            } else {
-                rotate_small(s.base_sin_phi, s.base_cos_phi, phi - s.base_phi)
-                    .unwrap_or_else(|| phi.sin_cos())
-            };
+            let (sin_phi, cos_phi) = s.heading.sin_cos(x[PHI]);
             s.cos_phi = cos_phi;
             s.sin_phi = sin_phi;
             s.frame = [0.0; 3];
@@ -217,14 +265,9 @@ impl Dynamics {
         for j in 1..n {
             let front = node(&states[j - 1], &scratch[j - 1], &inputs[j - 1]);
             let rear = node(&states[j], &scratch[j], &inputs[j]);
-            let chord = if exact {
-                let chord = self.element.chord(&front, &rear);
-                scratch[j - 1].base_chord = chord;
-                chord
-            } else {
-                self.element
-                    .chord_near(&front, &rear, &scratch[j - 1].base_chord)
-            };
+            let chord = self
+                .element
+                .chord_near(&front, &rear, &mut scratch[j - 1].chord);
             let f = self.element.forces_at(&chord, &front, &rear);
             for k in 0..3 {
                 scratch[j - 1].frame[k] += f.on_front[k];
@@ -245,8 +288,7 @@ impl Dynamics {
     ) {
         match eval {
             FrameEval::Reuse => {}
-            FrameEval::Exact => self.frame_forces(states, inputs, scratch, true),
-            FrameEval::Near => self.frame_forces(states, inputs, scratch, false),
+            FrameEval::Compute => self.frame_forces(states, inputs, scratch),
         }
         let d = self.half_track_m;
         for (((o, x), input), s) in out.iter_mut().zip(states).zip(inputs).zip(scratch.iter()) {
@@ -256,12 +298,12 @@ impl Dynamics {
             let frame_forward_n = s.frame[0] * s.cos_phi + s.frame[1] * s.sin_phi;
             let force_n = input.force_n
                 - self.viscous_force_per_mps * v
-                - self.coulomb_force_n * (v * self.inv_speed_smoothing_s_per_m).tanh()
+                - self.coulomb_force_n * tanh(v * self.inv_speed_smoothing_s_per_m)
                 + input.dist_force_n
                 + frame_forward_n;
             let moment_nm = input.moment_nm
                 - self.viscous_torque_per_radps * omega
-                - self.coulomb_torque_nm * (omega * self.inv_yaw_smoothing_s_per_rad).tanh()
+                - self.coulomb_torque_nm * tanh(omega * self.inv_yaw_smoothing_s_per_rad)
                 + input.dist_moment_nm
                 + s.frame[2];
             *o = [
@@ -294,20 +336,18 @@ fn saturate(command_nm: f64, max_nm: f64, counters: &mut PlantCounters) -> f64 {
 /// out = x + h k, element-wise over all axles.
 #[inline]
 fn stage_state(out: &mut [AxleState], x: &[AxleState], h: f64, k: &[AxleState]) {
-    for ((o, x), k) in out.iter_mut().zip(x).zip(k) {
-        for i in 0..STATE_LEN {
-            o[i] = x[i] + h * k[i];
-        }
+    // Flat slices let the compiler vectorise across axles.
+    let flat = out.as_flattened_mut().iter_mut();
+    for ((o, x), k) in flat.zip(x.as_flattened()).zip(k.as_flattened()) {
+        *o = x + h * k;
     }
 }
 
 /// sum += a k, element-wise over all axles.
 #[inline]
 fn accumulate(sum: &mut [AxleState], a: f64, k: &[AxleState]) {
-    for (s, k) in sum.iter_mut().zip(k) {
-        for i in 0..STATE_LEN {
-            s[i] += a * k[i];
-        }
+    for (s, k) in sum.as_flattened_mut().iter_mut().zip(k.as_flattened()) {
+        *s += a * k;
     }
 }
 
@@ -327,6 +367,8 @@ pub struct Plant {
     disturbances: Disturbances,
     truth: Vec<AxleTruth>,
     sensors: Vec<AxleSensors>,
+    /// Sine and cosine bases of each axle's odometry heading.
+    odometry_headings: Vec<NearAngle>,
     counters: PlantCounters,
     step_count: u64,
     substep_s: f64,
@@ -401,6 +443,7 @@ impl Plant {
             disturbances: Disturbances::new(&params.disturbance, n, params.dt_s, seed),
             truth: vec![AxleTruth::default(); n],
             sensors: vec![AxleSensors::default(); n],
+            odometry_headings: vec![NearAngle::default(); n],
             counters: PlantCounters::default(),
             step_count: 0,
             substep_s: params.dt_s / f64::from(params.substeps),
@@ -434,13 +477,13 @@ impl Plant {
         // With slip off the lateral slip is always zero, so the frame forces computed at the end of the
         // last step are exactly those the first RK4 stage would compute; reuse them.
         let mut first = if self.params.slip.enabled {
-            FrameEval::Exact
+            FrameEval::Compute
         } else {
             FrameEval::Reuse
         };
         for _ in 0..self.params.substeps {
             self.rk4_substep(first);
-            first = FrameEval::Exact;
+            first = FrameEval::Compute;
         }
         self.step_count += 1;
         self.update_truth();
@@ -460,15 +503,17 @@ impl Plant {
             .zip(self.prev_wheel_force_n.iter_mut())
             .zip(self.truth.iter_mut())
             .zip(self.disturbances.values())
+            .zip(self.scratch.iter())
             .enumerate();
-        for (i, (((input, prev_force), truth), dist)) in axles {
+        for (i, ((((input, prev_force), truth), dist), trig)) in axles {
             let command = torques.get(i).copied().unwrap_or_default();
             let left_nm = saturate(command.left_nm, torque_max_nm, &mut self.counters);
             let right_nm = saturate(command.right_nm, torque_max_nm, &mut self.counters);
             let (wheel_slip_mps, lateral_slip_mps) = if slip.enabled {
                 let clamp = |s: f64| s.clamp(-slip.max_slip_mps, slip.max_slip_mps);
-                let (sin_phi, cos_phi) = truth.pose.heading_rad.sin_cos();
-                let lateral_n = -truth.frame_force[0] * sin_phi + truth.frame_force[1] * cos_phi;
+                // The scratch still holds the heading's sine and cosine at the current state.
+                let lateral_n =
+                    -truth.frame_force[0] * trig.sin_phi + truth.frame_force[1] * trig.cos_phi;
                 (
                     [
                         clamp(slip.longitudinal_mps_per_n * prev_force[0]),
@@ -509,18 +554,35 @@ impl Plant {
         dy.derivative(x, &self.inputs, &mut self.scratch, k, first);
         sum.copy_from_slice(k);
         stage_state(stage, x, 0.5 * h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
+        dy.derivative(
+            stage,
+            &self.inputs,
+            &mut self.scratch,
+            k,
+            FrameEval::Compute,
+        );
         accumulate(sum, 2.0, k);
         stage_state(stage, x, 0.5 * h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
+        dy.derivative(
+            stage,
+            &self.inputs,
+            &mut self.scratch,
+            k,
+            FrameEval::Compute,
+        );
         accumulate(sum, 2.0, k);
         stage_state(stage, x, h, k);
-        dy.derivative(stage, &self.inputs, &mut self.scratch, k, FrameEval::Near);
+        dy.derivative(
+            stage,
+            &self.inputs,
+            &mut self.scratch,
+            k,
+            FrameEval::Compute,
+        );
         let h6 = h / 6.0;
-        for ((x, s), k) in x.iter_mut().zip(sum.iter()).zip(k.iter()) {
-            for i in 0..STATE_LEN {
-                x[i] += h6 * (s[i] + k[i]);
-            }
+        let flat = x.as_flattened_mut().iter_mut();
+        for ((x, s), k) in flat.zip(sum.as_flattened()).zip(k.as_flattened()) {
+            *x += h6 * (s + k);
         }
     }
 
@@ -530,7 +592,7 @@ impl Plant {
     /// RK4 stage may reuse.
     fn update_truth(&mut self) {
         self.dynamics
-            .frame_forces(&self.state, &self.inputs, &mut self.scratch, true);
+            .frame_forces(&self.state, &self.inputs, &mut self.scratch);
         for ((t, x), s) in self.truth.iter_mut().zip(&self.state).zip(&self.scratch) {
             t.pose = Pose::new(x[X], x[Y], x[PHI]);
             t.speed_mps = x[V];
@@ -547,7 +609,12 @@ impl Plant {
         let inv_track = 0.5 / self.dynamics.half_track_m;
         let counts_per_rad = self.counts_per_rad;
         let quantise = |angle_rad: f64| floor_to_i64(angle_rad * counts_per_rad);
-        for (s, t) in self.sensors.iter_mut().zip(&self.truth) {
+        let axles = self
+            .sensors
+            .iter_mut()
+            .zip(&self.truth)
+            .zip(self.odometry_headings.iter_mut());
+        for ((s, t), heading) in axles {
             let counts = [
                 quantise(t.wheel_angle_rad[0]),
                 quantise(t.wheel_angle_rad[1]),
@@ -558,7 +625,7 @@ impl Plant {
             let dphi_rad = (ds_right_m - ds_left_m) * inv_track;
             s.speed_mps = ds_m * inv_dt;
             s.yaw_rate_radps = dphi_rad * inv_dt;
-            let (sin_mid, cos_mid) = (s.odometry.heading_rad + 0.5 * dphi_rad).sin_cos();
+            let (sin_mid, cos_mid) = heading.sin_cos(s.odometry.heading_rad + 0.5 * dphi_rad);
             s.odometry.x_m += ds_m * cos_mid;
             s.odometry.y_m += ds_m * sin_mid;
             s.odometry.heading_rad += dphi_rad;
@@ -701,6 +768,36 @@ mod tests {
     }
 
     #[test]
+    fn inline_tanh_matches_std() {
+        for k in -3000..=3000 {
+            let x = f64::from(k) * 0.01 + 1e-3;
+            assert!(
+                (tanh(x) - x.tanh()).abs() <= 4.0 * f64::EPSILON * x.tanh().abs(),
+                "{x}"
+            );
+        }
+        for x in [0.0, -0.0, 1e-300, -1e-20, 21.9, 22.0, -1e300] {
+            assert!(
+                (tanh(x) - x.tanh()).abs() <= 4.0 * f64::EPSILON * x.tanh().abs(),
+                "{x}"
+            );
+        }
+    }
+
+    #[test]
+    fn near_angle_matches_sin_cos() {
+        let mut near = NearAngle::default();
+        let mut angle = -0.3;
+        for k in 0..20_000 {
+            // Small steps with an occasional jump, as a heading moves over RK4 stages.
+            angle += if k % 997 == 0 { 0.5 } else { 0.0037 };
+            let (s, c) = near.sin_cos(angle);
+            let (s0, c0) = angle.sin_cos();
+            assert!((s - s0).abs() < 1e-15 && (c - c0).abs() < 1e-15, "{angle}");
+        }
+    }
+
+    #[test]
     fn initial_placement_is_straight_about_the_centre() {
         let params = PlantParams {
             n_axles: 3,
@@ -741,12 +838,21 @@ mod tests {
 
     #[test]
     fn equal_torques_drive_straight_to_the_steady_speed() {
-        let mut params = quiet_params();
+        for n_axles in [2, 4] {
+            drive_straight(n_axles);
+        }
+    }
+
+    fn drive_straight(n_axles: usize) {
+        let mut params = PlantParams {
+            n_axles,
+            ..quiet_params()
+        };
         // A larger viscous friction shortens the time constant m / b_v to 0.4 s.
         params.axle.viscous_force_per_mps = 5.0;
         let mut p = plant(&params, 0);
         let torque_nm = 0.05;
-        let torques = equal_torques(2, torque_nm);
+        let torques = equal_torques(n_axles, torque_nm);
         for _ in 0..5000 {
             p.step(&torques);
         }
@@ -764,8 +870,9 @@ mod tests {
             assert_eq!(t.yaw_rate_radps, 0.0);
         }
         // The frame neither stretches nor bends on a straight run with equal axles.
-        let gap = p.truth()[0].pose.x_m - p.truth()[1].pose.x_m;
-        assert!((gap - 0.35).abs() < 1e-9);
+        for pair in p.truth().windows(2) {
+            assert!((pair[0].pose.x_m - pair[1].pose.x_m - 0.35).abs() < 1e-9);
+        }
     }
 
     #[test]
@@ -882,6 +989,71 @@ mod tests {
         assert!(q.truth().iter().all(|t| t.lateral_slip_mps == 0.0));
         let (odo, truth) = (q.odometry_centre(), q.truth_centre());
         assert!((odo.x_m - truth.x_m).hypot(odo.y_m - truth.y_m) < error_m);
+    }
+
+    #[test]
+    fn reusing_the_end_of_step_frame_forces_changes_nothing() {
+        // Slip enabled with zero gains recomputes the first RK4 stage's frame forces instead of reusing
+        // those of the end of the last step; both must give the same bits.
+        let params = PlantParams::default();
+        let mut slip_params = params;
+        slip_params.slip.enabled = true;
+        slip_params.slip.longitudinal_mps_per_n = 0.0;
+        slip_params.slip.lateral_mps_per_n = 0.0;
+        let poses = [Pose::new(0.18, 0.02, 0.3), Pose::new(-0.17, 0.0, -0.2)];
+        let (Ok(mut a), Ok(mut b)) = (
+            Plant::with_axle_poses(&params, &poses, 5),
+            Plant::with_axle_poses(&slip_params, &poses, 5),
+        ) else {
+            panic!("both plants must build");
+        };
+        let torques = [
+            WheelTorques {
+                left_nm: 0.02,
+                right_nm: 0.07,
+            },
+            WheelTorques {
+                left_nm: 0.05,
+                right_nm: 0.01,
+            },
+        ];
+        for _ in 0..3000 {
+            a.step(&torques);
+            b.step(&torques);
+        }
+        assert_eq!(bits(a.truth()), bits(b.truth()));
+    }
+
+    #[test]
+    fn substeps_converge_to_the_same_motion() {
+        let mut params = PlantParams::default();
+        params.disturbance.force_max_n = 0.0;
+        params.disturbance.torque_max_nm = 0.0;
+        let poses = [Pose::new(0.18, 0.02, 0.3), Pose::new(-0.17, 0.0, -0.2)];
+        let fine = PlantParams {
+            substeps: 4,
+            ..params
+        };
+        let (Ok(mut a), Ok(mut b)) = (
+            Plant::with_axle_poses(&params, &poses, 0),
+            Plant::with_axle_poses(&fine, &poses, 0),
+        ) else {
+            panic!("both plants must build");
+        };
+        let torques = equal_torques(2, 0.04);
+        for _ in 0..500 {
+            a.step(&torques);
+            b.step(&torques);
+        }
+        // RK4's error on the stiff, damped axial transient of the perturbed start is about 1e-6 m at
+        // one substep; the axles meanwhile moved about 0.1 m.
+        for (ta, tb) in a.truth().iter().zip(b.truth()) {
+            assert!((ta.pose.x_m - tb.pose.x_m).abs() < 1e-5);
+            assert!((ta.pose.y_m - tb.pose.y_m).abs() < 1e-5);
+            assert!((ta.pose.heading_rad - tb.pose.heading_rad).abs() < 1e-5);
+        }
+        assert!((a.truth()[0].pose.x_m - 0.18).abs() > 0.05);
+        assert_eq!(a.time_s(), b.time_s());
     }
 
     #[test]
