@@ -44,7 +44,7 @@ pub struct AxleGains {
 
 impl Default for AxleGains {
     fn default() -> Self {
-        Self { k_x: 5.0, k_y: 40.0, k_phi: 15.0, k1: 40.0, k2: 0.5, reference_filter_s: 0.05, use_frame_load: true }
+        Self { k_x: 5.0, k_y: 150.0, k_phi: 15.0, k1: 40.0, k2: 2.5, reference_filter_s: 0.05, use_frame_load: true }
     }
 }
 

@@ -219,4 +219,27 @@ mod tests {
             assert_eq!(r, AxleReference { v_mps: 0.2, omega_radps: 0.0 });
         }
     }
+
+    /// The foreshortening term of (36), generalised, is the leading order of the along-heading
+    /// velocity of C_i in O's frame as the bent shape changes: check it by finite differences.
+    #[test]
+    fn foreshortening_matches_the_bent_shape() {
+        let l = 0.35;
+        for n in 2..=5 {
+            let b = (n - 1) as f64;
+            let psi = 0.01;
+            let dpsi = 1e-7;
+            let mut p0 = [Pose::default(); 5];
+            let mut p1 = [Pose::default(); 5];
+            bent_shape(Pose::default(), psi, l, &mut p0[..n]);
+            bent_shape(Pose::default(), psi + dpsi, l, &mut p1[..n]);
+            for i in 0..n {
+                let a = axle_offset(i, n);
+                let (s, c) = p0[i].heading_rad.sin_cos();
+                let along = (c * (p1[i].x_m - p0[i].x_m) + s * (p1[i].y_m - p0[i].y_m)) / dpsi;
+                let model = l * psi * a * (a * a - 3.0 * b * b) / 12.0;
+                assert!((along - model).abs() <= 0.01 * model.abs() + 1e-9, "n {n} axle {i}: {along} vs {model}");
+            }
+        }
+    }
 }

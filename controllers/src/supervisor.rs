@@ -8,8 +8,9 @@
 //! 1. it detects trouble: inside the circles (z < 0) or a singular denominator of (13) when (13)
 //!    takes over, or no progress (e did not shrink by `progress_min_m` within `progress_window_s`)
 //!    while the robot is farther than `done_radius_m` from the target and either off the path
-//!    manifold (|theta + alpha| > 0.1 rad) or facing away (cos alpha < 0): the law's own final
-//!    approach along the manifold is slow but not stuck;
+//!    manifold (|theta + alpha| > 0.1 rad), facing away (cos alpha < 0) or inside the circles
+//!    (z < 0, where v = 0 for good): the law's own final approach along the manifold is slow but
+//!    not stuck;
 //! 2. it plans the shortest forward path of bounded curvature (a Dubins path, turning radius r of
 //!    (7), so |kappa| = 1/r <= kappa_max) to the staging pose `standoff_m` behind the target, facing
 //!    it, where e = standoff, theta = alpha = 0: the law then drives straight in;
@@ -254,7 +255,10 @@ impl KinematicController {
             // driving away faces away (cos alpha < 0).
             let off_manifold = (err.theta_rad + err.alpha_rad).abs() > MANIFOLD_TOLERANCE_RAD;
             let facing_away = err.alpha_rad.cos() < 0.0;
-            if e_at_t0 - err.e_m < self.sup.progress_min_m && (off_manifold || facing_away) {
+            // Tracking errors can leave the robot just inside the circles near the target, where
+            // tanh(z) < 0 holds v at 0 for good.
+            let inside = err.manifold_gap_m(self.limits.radius_m, self.limits.epsilon) < 0.0;
+            if e_at_t0 - err.e_m < self.sup.progress_min_m && (off_manifold || facing_away || inside) {
                 return Some(ManoeuvreCause::NoProgress);
             }
             self.checkpoint = (self.time_s, err.e_m);

@@ -98,7 +98,9 @@ pub struct PlantParams {
 impl Default for PlantParams {
     /// A plausible two-axle scout. The paper gives no numbers, so these are chosen, not quoted:
     /// a 2 kg axle module with 45 mm wheels on a 0.2 m track, a 0.35 m spring-steel frame
-    /// (EI = 0.1 N m^2), a stiff but damped axial mode, a motor encoder of 60000 counts per wheel
+    /// (EI = 0.1 N m^2), a soft, damped axial mode (500 N/m: the frame is a post-buckled strip, whose
+    /// chord gives way far more easily than EA / L says; with 2e4 N/m the two independent axle
+    /// controllers' millimetre disagreements load the frame with tens of newtons), a motor encoder of 60000 counts per wheel
     /// revolution behind a gearbox, and a 1 kHz plant step. The RK4 stability check passes with one
     /// substep for these values (omega * h is about 0.2).
     fn default() -> Self {
@@ -119,7 +121,7 @@ impl Default for PlantParams {
             frame: FrameParams {
                 length_m: 0.35,
                 bending_stiffness_nm2: 0.1,
-                axial_stiffness_n_per_m: 2.0e4,
+                axial_stiffness_n_per_m: 500.0,
                 axial_damping_ns_per_m: 50.0,
             },
             disturbance: DisturbanceParams {

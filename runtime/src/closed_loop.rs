@@ -267,3 +267,88 @@ pub fn simulate(config: &Config) -> Result<SimulationReport, ConfigLoadError> {
     run.run(config.steps_for(config.scenario.duration_s));
     Ok(run.report())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scout(sets: &[&str]) -> Config {
+        let text = include_str!("../../configs/scout.toml");
+        let sets: Vec<String> = sets.iter().map(|s| (*s).to_owned()).collect();
+        match Config::from_toml_str(text, "scout.toml", &sets) {
+            Ok(c) => c,
+            Err(e) => panic!("scout.toml with {sets:?}: {e}"),
+        }
+    }
+
+    fn run(sets: &[&str]) -> SimulationReport {
+        match simulate(&scout(sets)) {
+            Ok(r) => r,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    fn assert_converged_within_bounds(r: &SimulationReport, what: &str) {
+        let s = &r.summary;
+        assert!(s.converged, "{what} did not converge: {r:?}");
+        assert_eq!(s.bound_violations, 0, "{what}: {r:?}");
+        assert!(s.max_speed_mps <= 0.5 && s.max_abs_curvature_per_m <= 3.0, "{what}: {r:?}");
+        assert!(s.time_to_5cm_s.is_some(), "{what}: {r:?}");
+    }
+
+    #[test]
+    fn scout_converges_in_every_case_with_the_bounds_held() {
+        for case in ["scenario.case=1", "scenario.case=2", "scenario.case=3"] {
+            let r = run(&[case]);
+            assert_converged_within_bounds(&r, case);
+            assert_eq!(r.manoeuvres, 0, "{case}: the scout starts conforming");
+            assert_eq!(r.summary.steps, 30_000);
+        }
+    }
+
+    #[test]
+    fn the_same_config_gives_bit_identical_results() {
+        let a = serde_json::to_string(&run(&["scenario.case=3"])).unwrap_or_default();
+        let b = serde_json::to_string(&run(&["scenario.case=3"])).unwrap_or_default();
+        assert!(!a.is_empty());
+        assert_eq!(a, b);
+        let other_seed = serde_json::to_string(&run(&["scenario.case=3", "scenario.seed=2"])).unwrap_or_default();
+        assert_ne!(a, other_seed, "the seed drives the disturbances");
+    }
+
+    #[test]
+    fn four_axle_train_converges_in_case_1() {
+        // Cases 2 and 3 with four axles do not converge yet: the inner axles' references drift
+        // from the frame's shape and the frame loads up (see the issue notes).
+        let r = run(&["robot.n_axles=4", "scenario.duration_s=60.0", "scenario.target=[3.0, 1.0, 0.0]"]);
+        assert_eq!(r.n_axles, 4);
+        assert_converged_within_bounds(&r, "four axles, Case 1");
+    }
+
+    #[test]
+    fn slower_controllers_than_the_plant_still_converge() {
+        let r = run(&["rates.kinematic_hz=100", "rates.axle_hz=500"]);
+        assert_converged_within_bounds(&r, "100 Hz kinematic, 500 Hz axles");
+    }
+
+    #[test]
+    fn a_start_inside_the_circles_is_rescued_by_the_supervisor() {
+        // Beside the target, facing along it: inside the convergence circle of radius 0.4 m.
+        let start = "scenario.start=[1.0, 0.85, 0.0]";
+        let bare = run(&[start, "kinematic.supervisor=false", "scenario.duration_s=60.0"]);
+        assert!(!bare.summary.converged, "the bare law should stall here: {bare:?}");
+        assert_eq!(bare.manoeuvres, 0);
+        assert_eq!(bare.summary.bound_violations, 0);
+        let r = run(&[start, "scenario.duration_s=60.0"]);
+        assert!(r.manoeuvres >= 1 && r.counters.manoeuvres_non_conforming >= 1, "{r:?}");
+        assert_converged_within_bounds(&r, "rescued start");
+    }
+
+    #[test]
+    fn zero_error_start_stays_put() {
+        let r = run(&["scenario.start=[1.0, 0.5, 0.0]", "disturbance.force_max_n=0.0", "disturbance.torque_max_nm=0.0"]);
+        assert!(r.summary.converged);
+        assert_eq!(r.summary.max_speed_mps, 0.0);
+        assert!(r.summary.final_errors.actual_x_m.hypot(r.summary.final_errors.actual_y_m) < 1e-6, "{r:?}");
+    }
+}

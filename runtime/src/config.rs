@@ -726,7 +726,7 @@ mod tests {
             ("[kinematic]\nradius_m = 0.2\n", &[], "kinematic.radius_m = 0.2 is below 1/kappa_max_per_m = 0.333333"),
             ("[robot]\nmass_kg = -1.0\n", &[], "robot.mass_kg = -1 must be finite and > 0"),
             ("[robot]\nn_axles = 1\n", &[], "robot.n_axles = 1 must be in [2, 16]"),
-            ("[robot]\nmass = 1.0\n", &[], "robot: unknown field `mass`"),
+            ("[robot]\nmass = 1.0\n", &[], "robot.mass: unknown field `mass`, expected one of `n_axles`, `mass_kg`"),
             ("[robot]\nmass_kg = \"heavy\"\n", &[], "robot.mass_kg: invalid type: string \"heavy\""),
             ("[scenario]\ncase = 4\n", &[], "scenario.case = 4 must be 1, 2 or 3"),
             ("[rates]\naxle_hz = 300\n", &[], "rates.axle_hz = 300 must divide rates.plant_hz = 1000"),
