@@ -6,11 +6,15 @@ use cfmmr_runtime::config::{Config, ConfigLoadError};
 use cfmmr_runtime::scan::{ScanReport, scan};
 use cfmmr_runtime::{SimulationReport, simulate};
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "cfmmr", version, about = "Real-time control runtime for compliant framed wheeled modular mobile robots")]
+#[command(
+    name = "cfmmr",
+    version,
+    about = "Real-time control runtime for compliant framed wheeled modular mobile robots"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -42,7 +46,7 @@ enum Command {
     },
 }
 
-fn load(path: &PathBuf, set: &[String]) -> Result<Config, ExitCode> {
+fn load(path: &Path, set: &[String]) -> Result<Config, ExitCode> {
     Config::load(path, set).map_err(|e: ConfigLoadError| {
         eprintln!("cfmmr: {e}");
         ExitCode::from(2)
@@ -81,7 +85,10 @@ fn main() -> ExitCode {
 fn run_simulate(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
     let report = simulate(cfg).context("building the closed loop")?;
     if json {
-        println!("{}", serde_json::to_string(&report).context("encoding the report")?);
+        println!(
+            "{}",
+            serde_json::to_string(&report).context("encoding the report")?
+        );
     } else {
         print_simulation(cfg, &report);
     }
@@ -97,18 +104,32 @@ fn print_simulation(cfg: &Config, r: &SimulationReport) {
         "cfmmr simulate: {} axles, Case {}, {:.1} s, {} steps, start ({sx}, {sy}, {sh}) -> target ({tx}, {ty}, {th})",
         r.n_axles, r.case, r.duration_s, s.steps
     );
-    let verdict = if s.converged { "converged" } else { "NOT converged" };
+    let verdict = if s.converged {
+        "converged"
+    } else {
+        "NOT converged"
+    };
     match s.time_to_5cm_s {
         Some(t) => println!("  {verdict}: actual error below 5 cm from t = {t:.3} s"),
-        None => println!("  {verdict}: actual error {:.4} m at the end", f.actual_x_m.hypot(f.actual_y_m)),
+        None => println!(
+            "  {verdict}: actual error {:.4} m at the end",
+            f.actual_x_m.hypot(f.actual_y_m)
+        ),
     }
     println!(
         "  bounds: max speed {:.4} m/s (v_max {}), max |curvature| {:.4} 1/m (kappa_max {}), {} violations",
-        s.max_speed_mps, cfg.kinematic.v_max_mps, s.max_abs_curvature_per_m, cfg.kinematic.kappa_max_per_m, s.bound_violations
+        s.max_speed_mps,
+        cfg.kinematic.v_max_mps,
+        s.max_abs_curvature_per_m,
+        cfg.kinematic.kappa_max_per_m,
+        s.bound_violations
     );
     println!("  manoeuvres: {}", r.manoeuvres);
     println!("  Table 1 (final; positions in the target frame, m and rad):");
-    println!("    e {:.4}  theta {:.4}  alpha {:.4}", f.e_m, f.theta_rad, f.alpha_rad);
+    println!(
+        "    e {:.4}  theta {:.4}  alpha {:.4}",
+        f.e_m, f.theta_rad, f.alpha_rad
+    );
     println!("    Xo-d {:.4}  Yo-d {:.4}", f.xo_d_m, f.yo_d_m);
     println!(
         "    odometry Xo {:.4}  Yo {:.4}  |Xo,Yo| {:.4}",
@@ -126,14 +147,21 @@ fn print_simulation(cfg: &Config, r: &SimulationReport) {
     let c = &r.counters;
     println!(
         "  guards: singular (13) {} steps, v clamped {}, kappa clamped {}; axle torque saturations {}, xi clamps {}",
-        c.singular_denominator_steps, c.speed_clamp_steps, c.curvature_clamp_steps, c.axle_torque_saturations, c.axle_xi_clamps
+        c.singular_denominator_steps,
+        c.speed_clamp_steps,
+        c.curvature_clamp_steps,
+        c.axle_torque_saturations,
+        c.axle_xi_clamps
     );
 }
 
 fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
     let report: ScanReport = scan(cfg).context("scanning start poses")?;
     if json {
-        println!("{}", serde_json::to_string(&report).context("encoding the report")?);
+        println!(
+            "{}",
+            serde_json::to_string(&report).context("encoding the report")?
+        );
     } else {
         println!(
             "cfmmr scan: {} poses ({} distances in [{}, {}] m x {} bearings x {} headings), {:.0} s each, supervisor {}",
@@ -144,7 +172,11 @@ fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
             cfg.scan.bearings,
             cfg.scan.headings,
             cfg.scan.duration_s,
-            if cfg.kinematic.supervisor { "on" } else { "off" }
+            if cfg.kinematic.supervisor {
+                "on"
+            } else {
+                "off"
+            }
         );
         println!(
             "  converged {:.2} %  stalled {:.2} %  other {:.2} %",
@@ -153,8 +185,15 @@ fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
             100.0 * (1.0 - report.converged_share - report.stalled_share)
         );
         println!("  bound violations: {} steps", report.bound_violations);
-        println!("  manoeuvres: {} in all, {:.3} per pose", report.manoeuvres, report.manoeuvres as f64 / report.poses.max(1) as f64);
-        println!("  wall time {:.1} s on {} threads", report.wall_time_s, report.threads);
+        println!(
+            "  manoeuvres: {} in all, {:.3} per pose",
+            report.manoeuvres,
+            report.manoeuvres as f64 / report.poses.max(1) as f64
+        );
+        println!(
+            "  wall time {:.1} s on {} threads",
+            report.wall_time_s, report.threads
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -44,7 +44,15 @@ pub struct AxleGains {
 
 impl Default for AxleGains {
     fn default() -> Self {
-        Self { k_x: 5.0, k_y: 150.0, k_phi: 15.0, k1: 40.0, k2: 2.5, reference_filter_s: 0.05, use_frame_load: true }
+        Self {
+            k_x: 5.0,
+            k_y: 150.0,
+            k_phi: 15.0,
+            k1: 40.0,
+            k2: 2.5,
+            reference_filter_s: 0.05,
+            use_frame_load: true,
+        }
     }
 }
 
@@ -153,7 +161,12 @@ pub struct AxleController {
 
 impl AxleController {
     /// A controller run every `dt_s`, whose reference (18) starts at `reference`.
-    pub fn new(gains: AxleGains, model: AxleModel, dt_s: f64, reference: Pose) -> Result<Self, AxleGainsError> {
+    pub fn new(
+        gains: AxleGains,
+        model: AxleModel,
+        dt_s: f64,
+        reference: Pose,
+    ) -> Result<Self, AxleGainsError> {
         for (key, value) in [
             ("k_x", gains.k_x),
             ("k_y", gains.k_y),
@@ -166,15 +179,25 @@ impl AxleController {
             }
         }
         if !(gains.reference_filter_s.is_finite() && gains.reference_filter_s >= 0.0) {
-            return Err(AxleGainsError::NotPositive { key: "reference_filter_s", value: gains.reference_filter_s });
+            return Err(AxleGainsError::NotPositive {
+                key: "reference_filter_s",
+                value: gains.reference_filter_s,
+            });
         }
         // Half the sampled-stability bound: K ||xi||^2 dt / M <= 1.
-        for (key, value, inertia_key, inertia) in
-            [("k1", gains.k1, "mass_kg", model.mass_kg), ("k2", gains.k2, "inertia_kgm2", model.inertia_kgm2)]
-        {
+        for (key, value, inertia_key, inertia) in [
+            ("k1", gains.k1, "mass_kg", model.mass_kg),
+            ("k2", gains.k2, "inertia_kgm2", model.inertia_kgm2),
+        ] {
             let ratio = value * dt_s / inertia;
             if ratio >= 1.0 {
-                return Err(AxleGainsError::TooStiff { key, value, inertia_key, ratio, max: inertia / dt_s });
+                return Err(AxleGainsError::TooStiff {
+                    key,
+                    value,
+                    inertia_key,
+                    ratio,
+                    max: inertia / dt_s,
+                });
             }
         }
         let xi_sq_max = (model.mass_kg / gains.k1).min(model.inertia_kgm2 / gains.k2) / dt_s;
@@ -212,7 +235,11 @@ impl AxleController {
 
     /// One step: torques for the axle from its reference velocities and its measurement; then the
     /// reference pose advances by (18) over one period.
-    pub fn step(&mut self, r: &AxleReference, m: &AxleMeasurement) -> (WheelTorqueCommand, AxleDiagnostics) {
+    pub fn step(
+        &mut self,
+        r: &AxleReference,
+        m: &AxleMeasurement,
+    ) -> (WheelTorqueCommand, AxleDiagnostics) {
         let finite = r.v_mps.is_finite()
             && r.omega_radps.is_finite()
             && m.pose.is_finite()
@@ -221,7 +248,13 @@ impl AxleController {
             && m.frame_load.is_finite();
         if !finite {
             self.counters.rejected_inputs += 1;
-            return (WheelTorqueCommand::default(), AxleDiagnostics { reference: self.reference, ..Default::default() });
+            return (
+                WheelTorqueCommand::default(),
+                AxleDiagnostics {
+                    reference: self.reference,
+                    ..Default::default()
+                },
+            );
         }
         let g = &self.gains;
         let dt = self.dt_s;
@@ -229,7 +262,11 @@ impl AxleController {
         // v_r_dot for xi (28): filtered derivative of the reference velocities.
         let v_r = [r.v_mps, r.omega_radps];
         let prev = *self.v_r_prev.get_or_insert(v_r);
-        let a = if g.reference_filter_s > 0.0 { dt / (g.reference_filter_s + dt) } else { 1.0 };
+        let a = if g.reference_filter_s > 0.0 {
+            dt / (g.reference_filter_s + dt)
+        } else {
+            1.0
+        };
         for j in 0..2 {
             self.v_r_dot[j] += a * ((v_r[j] - prev[j]) / dt - self.v_r_dot[j]);
         }
@@ -239,7 +276,11 @@ impl AxleController {
         let q_r = self.reference;
         let (s, c) = m.pose.heading_rad.sin_cos();
         let (dx, dy) = (q_r.x_m - m.pose.x_m, q_r.y_m - m.pose.y_m);
-        let e = [c * dx + s * dy, -s * dx + c * dy, wrap_angle(q_r.heading_rad - m.pose.heading_rad)];
+        let e = [
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            wrap_angle(q_r.heading_rad - m.pose.heading_rad),
+        ];
 
         // (21).
         let v_c = [
@@ -251,7 +292,12 @@ impl AxleController {
         // (28): ||xi||^2 = ||v_c||^2 + ||v||^2 + ||v_r||^2 + ||v_r_dot||^2 + 1 + ||F_K||^2.
         let sq = |v: [f64; 2]| v[0] * v[0] + v[1] * v[1];
         let frame = if g.use_frame_load { m.frame_load } else { 0.0 };
-        let xi_sq_raw = sq(v_c) + sq([m.speed_mps, m.yaw_rate_radps]) + sq(v_r) + sq(self.v_r_dot) + 1.0 + frame * frame;
+        let xi_sq_raw = sq(v_c)
+            + sq([m.speed_mps, m.yaw_rate_radps])
+            + sq(v_r)
+            + sq(self.v_r_dot)
+            + 1.0
+            + frame * frame;
         let xi_sq = xi_sq_raw.min(self.xi_sq_max);
         self.counters.xi_clamps += u64::from(xi_sq < xi_sq_raw);
 
@@ -272,8 +318,19 @@ impl AxleController {
 
         // (18), integrated exactly along the arc over one period.
         self.reference = q_r.advance_arc(r.v_mps, r.omega_radps, dt);
-        let diag = AxleDiagnostics { reference: q_r, error: e, velocity_error: e_c, xi_sq };
-        (WheelTorqueCommand { left_nm: left, right_nm: right }, diag)
+        let diag = AxleDiagnostics {
+            reference: q_r,
+            error: e,
+            velocity_error: e_c,
+            xi_sq,
+        };
+        (
+            WheelTorqueCommand {
+                left_nm: left,
+                right_nm: right,
+            },
+            diag,
+        )
     }
 }
 
@@ -283,35 +340,72 @@ mod tests {
     use proptest::prelude::*;
 
     fn model() -> AxleModel {
-        AxleModel { mass_kg: 2.0, inertia_kgm2: 0.025, wheel_radius_m: 0.045, half_track_m: 0.1, torque_max_nm: 1.0 }
+        AxleModel {
+            mass_kg: 2.0,
+            inertia_kgm2: 0.025,
+            wheel_radius_m: 0.045,
+            half_track_m: 0.1,
+            torque_max_nm: 1.0,
+        }
     }
 
     #[test]
     fn zero_error_gives_zero_torque() {
         let start = Pose::new(1.0, 2.0, 0.5);
         let mut c = AxleController::new(AxleGains::default(), model(), 0.001, start).unwrap();
-        let r = AxleReference { v_mps: 0.0, omega_radps: 0.0 };
-        let m = AxleMeasurement { pose: start, ..Default::default() };
+        let r = AxleReference {
+            v_mps: 0.0,
+            omega_radps: 0.0,
+        };
+        let m = AxleMeasurement {
+            pose: start,
+            ..Default::default()
+        };
         let (tau, diag) = c.step(&r, &m);
-        assert_eq!(tau, WheelTorqueCommand { left_nm: 0.0, right_nm: 0.0 });
+        assert_eq!(
+            tau,
+            WheelTorqueCommand {
+                left_nm: 0.0,
+                right_nm: 0.0
+            }
+        );
         assert_eq!(diag.error, [0.0; 3]);
     }
 
     #[test]
     fn a_too_stiff_gain_is_refused_naming_it() {
-        let gains = AxleGains { k2: 30.0, ..Default::default() };
+        let gains = AxleGains {
+            k2: 30.0,
+            ..Default::default()
+        };
         let err = AxleController::new(gains, model(), 0.001, Pose::default()).unwrap_err();
-        assert!(err.to_string().starts_with("axle_controller.k2 = 30 is too large"), "{err}");
+        assert!(
+            err.to_string()
+                .starts_with("axle_controller.k2 = 30 is too large"),
+            "{err}"
+        );
     }
 
     #[test]
     fn lagging_axle_is_pushed_forward_and_turned_toward_the_reference() {
-        let mut c = AxleController::new(AxleGains::default(), model(), 0.001, Pose::new(0.1, 0.02, 0.0)).unwrap();
-        let r = AxleReference { v_mps: 0.2, omega_radps: 0.0 };
+        let mut c = AxleController::new(
+            AxleGains::default(),
+            model(),
+            0.001,
+            Pose::new(0.1, 0.02, 0.0),
+        )
+        .unwrap();
+        let r = AxleReference {
+            v_mps: 0.2,
+            omega_radps: 0.0,
+        };
         let (tau, diag) = c.step(&r, &AxleMeasurement::default());
         assert!(diag.error[0] > 0.0 && diag.error[1] > 0.0);
         // Forward force and a left (counter-clockwise) yaw moment: right wheel pushes harder.
-        assert!(tau.left_nm + tau.right_nm > 0.0 && tau.right_nm > tau.left_nm, "{tau:?}");
+        assert!(
+            tau.left_nm + tau.right_nm > 0.0 && tau.right_nm > tau.left_nm,
+            "{tau:?}"
+        );
     }
 
     proptest! {

@@ -85,7 +85,14 @@ impl Cascade {
     /// A cascade for `n_axles` axles joined by frames of length `frame_length_m`, with a psi_dot
     /// filter of time constant `psi_filter_s` (0 = raw finite difference).
     pub fn new(frame_length_m: f64, n_axles: usize, psi_filter_s: f64) -> Self {
-        Self { frame_length_m, n_axles, filter_s: psi_filter_s, psi_prev: None, psi_dot: 0.0, psi: 0.0 }
+        Self {
+            frame_length_m,
+            n_axles,
+            filter_s: psi_filter_s,
+            psi_prev: None,
+            psi_dot: 0.0,
+            psi: 0.0,
+        }
     }
 
     /// The relative steering angle psi of the last step (rad).
@@ -119,7 +126,8 @@ impl Cascade {
         for (i, r) in out.iter_mut().enumerate() {
             let a = axle_offset(i, n);
             // (36), generalised; for n = 2 the second term is (-1)^i L psi psi_dot / 6.
-            r.v_mps = v_centre + self.frame_length_m * psi * self.psi_dot * a * (a * a - 3.0 * b * b) / 12.0;
+            r.v_mps = v_centre
+                + self.frame_length_m * psi * self.psi_dot * a * (a * a - 3.0 * b * b) / 12.0;
             r.omega_radps = cmd.phi_dot_radps + a * self.psi_dot;
         }
     }
@@ -144,7 +152,10 @@ pub fn bent_shape(centre: Pose, psi_rad: f64, frame_length_m: f64, out: &mut [Po
             (0.5 * a * frame_length_m, 0.0)
         } else {
             let r = frame_length_m / (2.0 * psi_rad);
-            (r * (a * psi_rad).sin(), r * ((b * psi_rad).cos() - (a * psi_rad).cos()))
+            (
+                r * (a * psi_rad).sin(),
+                r * ((b * psi_rad).cos() - (a * psi_rad).cos()),
+            )
         };
         *p = Pose {
             x_m: centre.x_m + c * x - s * y,
@@ -196,11 +207,27 @@ mod tests {
         let mut c = Cascade::new(0.35, 2, 0.0);
         let mut out = [AxleReference::default(); 2];
         let dt = 0.001;
-        c.step(&KinematicCommand { v_mps: 0.3, kappa_per_m: 1.0, phi_dot_radps: 0.3 }, dt, &mut out);
+        c.step(
+            &KinematicCommand {
+                v_mps: 0.3,
+                kappa_per_m: 1.0,
+                phi_dot_radps: 0.3,
+            },
+            dt,
+            &mut out,
+        );
         // First step: psi_dot starts at 0 (no 1/dt spike).
         assert_eq!(c.psi_dot_radps(), 0.0);
         let psi0 = c.psi_rad();
-        c.step(&KinematicCommand { v_mps: 0.3, kappa_per_m: 1.1, phi_dot_radps: 0.33 }, dt, &mut out);
+        c.step(
+            &KinematicCommand {
+                v_mps: 0.3,
+                kappa_per_m: 1.1,
+                phi_dot_radps: 0.33,
+            },
+            dt,
+            &mut out,
+        );
         let psi = c.psi_rad();
         let psi_dot = (psi - psi0) / dt;
         let v = 0.3 / psi.cos();
@@ -214,9 +241,23 @@ mod tests {
     fn zero_curvature_gives_equal_straight_references() {
         let mut c = Cascade::new(0.35, 4, 0.05);
         let mut out = [AxleReference::default(); 4];
-        c.step(&KinematicCommand { v_mps: 0.2, kappa_per_m: 0.0, phi_dot_radps: 0.0 }, 0.001, &mut out);
+        c.step(
+            &KinematicCommand {
+                v_mps: 0.2,
+                kappa_per_m: 0.0,
+                phi_dot_radps: 0.0,
+            },
+            0.001,
+            &mut out,
+        );
         for r in out {
-            assert_eq!(r, AxleReference { v_mps: 0.2, omega_radps: 0.0 });
+            assert_eq!(
+                r,
+                AxleReference {
+                    v_mps: 0.2,
+                    omega_radps: 0.0
+                }
+            );
         }
     }
 
@@ -238,7 +279,10 @@ mod tests {
                 let (s, c) = p0[i].heading_rad.sin_cos();
                 let along = (c * (p1[i].x_m - p0[i].x_m) + s * (p1[i].y_m - p0[i].y_m)) / dpsi;
                 let model = l * psi * a * (a * a - 3.0 * b * b) / 12.0;
-                assert!((along - model).abs() <= 0.01 * model.abs() + 1e-9, "n {n} axle {i}: {along} vs {model}");
+                assert!(
+                    (along - model).abs() <= 0.01 * model.abs() + 1e-9,
+                    "n {n} axle {i}: {along} vs {model}"
+                );
             }
         }
     }

@@ -19,7 +19,11 @@ pub struct Pose {
 impl Pose {
     /// A pose from its three coordinates.
     pub const fn new(x_m: f64, y_m: f64, heading_rad: f64) -> Self {
-        Self { x_m, y_m, heading_rad }
+        Self {
+            x_m,
+            y_m,
+            heading_rad,
+        }
     }
 
     /// Advances the pose along a unicycle arc of constant speed and yaw rate for `dt_s`.
@@ -83,7 +87,9 @@ pub fn centre_pose(front: Pose, rear: Pose) -> Pose {
     Pose {
         x_m: 0.5 * (front.x_m + rear.x_m),
         y_m: 0.5 * (front.y_m + rear.y_m),
-        heading_rad: wrap_angle(rear.heading_rad + 0.5 * wrap_angle(front.heading_rad - rear.heading_rad)),
+        heading_rad: wrap_angle(
+            rear.heading_rad + 0.5 * wrap_angle(front.heading_rad - rear.heading_rad),
+        ),
     }
 }
 
@@ -112,7 +118,10 @@ mod tests {
         for _ in 0..steps {
             p = p.advance_arc(1.0, 1.0, dt);
         }
-        assert!((p.x_m - 1.0).abs() < 1e-12 && (p.y_m - 1.0).abs() < 1e-12, "{p:?}");
+        assert!(
+            (p.x_m - 1.0).abs() < 1e-12 && (p.y_m - 1.0).abs() < 1e-12,
+            "{p:?}"
+        );
         assert!((p.heading_rad - PI / 2.0).abs() < 1e-12);
     }
 

@@ -63,10 +63,32 @@ pub fn measured_centre_velocity(axles: &[AxleMeasurement]) -> (f64, f64) {
     match (axles.first(), axles.last()) {
         (Some(f), Some(r)) => {
             let half_psi = 0.5 * wrap_angle(f.pose.heading_rad - r.pose.heading_rad);
-            (half_psi.cos() * 0.5 * (f.speed_mps + r.speed_mps), 0.5 * (f.yaw_rate_radps + r.yaw_rate_radps))
+            (
+                half_psi.cos() * 0.5 * (f.speed_mps + r.speed_mps),
+                0.5 * (f.yaw_rate_radps + r.yaw_rate_radps),
+            )
         }
         _ => (0.0, 0.0),
     }
+}
+
+/// Parameters of a [`KinematicLayer`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LayerParams {
+    /// The interaction structure.
+    pub case: Case,
+    /// The law's limits.
+    pub limits: KinematicLimits,
+    /// The supervisor's parameters.
+    pub supervisor: SupervisorParams,
+    /// Frame length L of (35) (m).
+    pub frame_length_m: f64,
+    /// Number of axles.
+    pub n_axles: usize,
+    /// Time constant of the psi_dot filter (s).
+    pub psi_filter_s: f64,
+    /// The layer's period (s).
+    pub dt_s: f64,
 }
 
 /// The kinematic layer of one run: the fed-back pose of O, the supervised law and the cascade.
@@ -93,25 +115,16 @@ pub struct LayerOutput {
 }
 
 impl KinematicLayer {
-    /// A layer for `case`, stepping every `dt_s`. Parameters must have been validated.
-    pub fn new(
-        case: Case,
-        limits: KinematicLimits,
-        sup: SupervisorParams,
-        target: Pose,
-        frame_length_m: f64,
-        n_axles: usize,
-        psi_filter_s: f64,
-        dt_s: f64,
-    ) -> Self {
+    /// A layer regulating to `target`. Parameters must have been validated.
+    pub fn new(p: &LayerParams, target: Pose) -> Self {
         Self {
-            case,
-            dt_s,
-            frame_length_m,
+            case: p.case,
+            dt_s: p.dt_s,
+            frame_length_m: p.frame_length_m,
             pose: None,
             last_cmd: KinematicCommand::default(),
-            controller: KinematicController::new(limits, sup, target),
-            cascade: Cascade::new(frame_length_m, n_axles, psi_filter_s),
+            controller: KinematicController::new(p.limits, p.supervisor, target),
+            cascade: Cascade::new(p.frame_length_m, p.n_axles, p.psi_filter_s),
         }
     }
 
@@ -130,7 +143,9 @@ impl KinematicLayer {
         let measured = measured_centre(axles);
         let pose = match (self.pose, self.case) {
             (None, _) | (_, Case::PositionFeedback) => measured,
-            (Some(p), Case::IdealKinematics) => p.advance_arc(self.last_cmd.v_mps, self.last_cmd.phi_dot_radps, self.dt_s),
+            (Some(p), Case::IdealKinematics) => {
+                p.advance_arc(self.last_cmd.v_mps, self.last_cmd.phi_dot_radps, self.dt_s)
+            }
             (Some(p), Case::VelocityFeedback) => {
                 let (v, w) = measured_centre_velocity(axles);
                 p.advance_arc(v, w, self.dt_s)
@@ -140,7 +155,11 @@ impl KinematicLayer {
         let law = self.controller.step(pose, self.dt_s);
         self.last_cmd = law.cmd;
         self.cascade.step(&law.cmd, self.dt_s, refs);
-        LayerOutput { law, pose, psi_rad: self.cascade.psi_rad() }
+        LayerOutput {
+            law,
+            pose,
+            psi_rad: self.cascade.psi_rad(),
+        }
     }
 
     /// The axle reference poses (18) start from: the bent shape of `psi_rad` around `centre`.
@@ -164,8 +183,18 @@ mod tests {
 
     #[test]
     fn centre_velocity_uses_cos_psi() {
-        let f = AxleMeasurement { pose: Pose::new(0.2, 0.0, 0.3), speed_mps: 0.4, yaw_rate_radps: 1.0, frame_load: 0.0 };
-        let r = AxleMeasurement { pose: Pose::new(-0.2, 0.0, -0.3), speed_mps: 0.2, yaw_rate_radps: 0.5, frame_load: 0.0 };
+        let f = AxleMeasurement {
+            pose: Pose::new(0.2, 0.0, 0.3),
+            speed_mps: 0.4,
+            yaw_rate_radps: 1.0,
+            frame_load: 0.0,
+        };
+        let r = AxleMeasurement {
+            pose: Pose::new(-0.2, 0.0, -0.3),
+            speed_mps: 0.2,
+            yaw_rate_radps: 0.5,
+            frame_load: 0.0,
+        };
         let (v, w) = measured_centre_velocity(&[f, r]);
         assert!((v - 0.3f64.cos() * 0.3).abs() < 1e-15);
         assert!((w - 0.75).abs() < 1e-15);
@@ -173,23 +202,48 @@ mod tests {
 
     #[test]
     fn case_1_ignores_measured_positions_after_the_start() {
-        let limits = KinematicLimits { radius_m: 0.35, ..Default::default() };
-        let mut layer = KinematicLayer::new(
-            Case::IdealKinematics, limits, SupervisorParams::default(), Pose::new(1.0, 0.5, 0.0), 0.35, 2, 0.05, 0.001,
-        );
+        let limits = KinematicLimits {
+            radius_m: 0.35,
+            ..Default::default()
+        };
+        let params = LayerParams {
+            case: Case::IdealKinematics,
+            limits,
+            supervisor: SupervisorParams::default(),
+            frame_length_m: 0.35,
+            n_axles: 2,
+            psi_filter_s: 0.05,
+            dt_s: 0.001,
+        };
+        let mut layer = KinematicLayer::new(&params, Pose::new(1.0, 0.5, 0.0));
         let mut refs = [AxleReference::default(); 2];
         let axles = [
-            AxleMeasurement { pose: Pose::new(0.175, 0.0, 0.0), ..Default::default() },
-            AxleMeasurement { pose: Pose::new(-0.175, 0.0, 0.0), ..Default::default() },
+            AxleMeasurement {
+                pose: Pose::new(0.175, 0.0, 0.0),
+                ..Default::default()
+            },
+            AxleMeasurement {
+                pose: Pose::new(-0.175, 0.0, 0.0),
+                ..Default::default()
+            },
         ];
         let first = layer.step(&axles, &mut refs);
         assert_eq!(first.pose, Pose::new(0.0, 0.0, 0.0));
         let moved = [
-            AxleMeasurement { pose: Pose::new(5.0, 5.0, 1.0), ..axles[0] },
-            AxleMeasurement { pose: Pose::new(4.0, 5.0, 1.0), ..axles[1] },
+            AxleMeasurement {
+                pose: Pose::new(5.0, 5.0, 1.0),
+                ..axles[0]
+            },
+            AxleMeasurement {
+                pose: Pose::new(4.0, 5.0, 1.0),
+                ..axles[1]
+            },
         ];
         let second = layer.step(&moved, &mut refs);
-        let expected = first.pose.advance_arc(first.law.cmd.v_mps, first.law.cmd.phi_dot_radps, 0.001);
+        let expected =
+            first
+                .pose
+                .advance_arc(first.law.cmd.v_mps, first.law.cmd.phi_dot_radps, 0.001);
         assert_eq!(second.pose, expected);
     }
 }

@@ -64,7 +64,13 @@ pub struct KinematicLimitsError {
 impl KinematicLimits {
     /// Checks every field; the error names the key, the value and the allowed range.
     pub fn validate(&self) -> Result<(), KinematicLimitsError> {
-        let err = |key, value, allowed: String| Err(KinematicLimitsError { key, value, allowed });
+        let err = |key, value, allowed: String| {
+            Err(KinematicLimitsError {
+                key,
+                value,
+                allowed,
+            })
+        };
         let positive = |key, value: f64| {
             if value.is_finite() && value > 0.0 {
                 Ok(())
@@ -80,20 +86,30 @@ impl KinematicLimits {
             return err(
                 "radius_m",
                 self.radius_m,
-                format!("is below 1/kappa_max_per_m = {r_min:.6}: the manifold (7) needs r >= 1/kappa_max"),
+                format!(
+                    "is below 1/kappa_max_per_m = {r_min:.6}: the manifold (7) needs r >= 1/kappa_max"
+                ),
             );
         }
         if !(self.epsilon.is_finite() && self.epsilon > 0.0 && self.epsilon <= 0.1) {
             return err("epsilon", self.epsilon, "must be in (0, 0.1]".into());
         }
         if !(self.v_des_mps.is_finite() && (0.0..=self.v_max_mps).contains(&self.v_des_mps)) {
-            return err("v_des_mps", self.v_des_mps, format!("must be in [0, v_max_mps = {}]", self.v_max_mps));
+            return err(
+                "v_des_mps",
+                self.v_des_mps,
+                format!("must be in [0, v_max_mps = {}]", self.v_max_mps),
+            );
         }
-        if !(self.kappa_des_per_m.is_finite() && self.kappa_des_per_m.abs() <= self.kappa_max_per_m) {
+        if !(self.kappa_des_per_m.is_finite() && self.kappa_des_per_m.abs() <= self.kappa_max_per_m)
+        {
             return err(
                 "kappa_des_per_m",
                 self.kappa_des_per_m,
-                format!("must be in [-{k}, {k}] (kappa_max_per_m)", k = self.kappa_max_per_m),
+                format!(
+                    "must be in [-{k}, {k}] (kappa_max_per_m)",
+                    k = self.kappa_max_per_m
+                ),
             );
         }
         Ok(())
@@ -157,7 +173,10 @@ pub struct LawGuards {
 
 /// The reference frame's speed and curvature of (14): v_r = v_des tanh(0.1/e), kappa_r = kappa_des.
 pub fn reference_motion(limits: &KinematicLimits, e_m: f64) -> (f64, f64) {
-    (limits.v_des_mps * (0.1 / e_m.max(E_MIN_M)).tanh(), limits.kappa_des_per_m)
+    (
+        limits.v_des_mps * (0.1 / e_m.max(E_MIN_M)).tanh(),
+        limits.kappa_des_per_m,
+    )
 }
 
 /// The bounded control law (13) with the gains (14), for the polar error `err` and the distance
@@ -166,9 +185,17 @@ pub fn reference_motion(limits: &KinematicLimits, e_m: f64) -> (f64, f64) {
 /// Order within the step (DESIGN.md): clamp v to [0, v_max], compute phi_dot with that v,
 /// kappa = phi_dot / v, clamp kappa to +-kappa_max, apply phi_dot = kappa v; guard 0/0 as v -> 0.
 /// Bounds hold by construction for every finite input; a non-finite input gives v = 0.
-pub fn bounded_law(limits: &KinematicLimits, err: PolarError, e0_m: f64) -> (KinematicCommand, LawGuards) {
+pub fn bounded_law(
+    limits: &KinematicLimits,
+    err: PolarError,
+    e0_m: f64,
+) -> (KinematicCommand, LawGuards) {
     let mut guards = LawGuards::default();
-    if !(err.e_m.is_finite() && err.theta_rad.is_finite() && err.alpha_rad.is_finite() && e0_m.is_finite()) {
+    if !(err.e_m.is_finite()
+        && err.theta_rad.is_finite()
+        && err.alpha_rad.is_finite()
+        && e0_m.is_finite())
+    {
         guards.singular_denominator = true;
         return (KinematicCommand::default(), guards);
     }
@@ -191,7 +218,9 @@ pub fn bounded_law(limits: &KinematicLimits, err: PolarError, e0_m: f64) -> (Kin
 
     // (13), speed.
     let sin2t = (2.0 * theta).sin();
-    let num = k1 * e * s * z.tanh() + v_r * e * theta.cos() * s + v_r * r * SQRT_2 * sin2t * (theta.sin() + kappa_r * e);
+    let num = k1 * e * s * z.tanh()
+        + v_r * e * theta.cos() * s
+        + v_r * r * SQRT_2 * sin2t * (theta.sin() + kappa_r * e);
     let den = e * s + r * SQRT_2 * sin2t * alpha.sin();
     let v_raw = if den > DEN_MIN * e && num.is_finite() {
         num / den
@@ -199,11 +228,16 @@ pub fn bounded_law(limits: &KinematicLimits, err: PolarError, e0_m: f64) -> (Kin
         guards.singular_denominator = true;
         0.0
     };
-    let v = if v_raw.is_finite() { v_raw.clamp(0.0, limits.v_max_mps) } else { 0.0 };
+    let v = if v_raw.is_finite() {
+        v_raw.clamp(0.0, limits.v_max_mps)
+    } else {
+        0.0
+    };
     guards.speed_clamped = v != v_raw;
 
     // (13), curvature: phi_dot from (11) with the clamped v, then kappa = phi_dot / v, clamped.
-    let phi_dot_raw = k2 * (theta + alpha).tanh() + 2.0 / e * (v * alpha.sin() - v_r * theta.sin()) - v_r * kappa_r;
+    let phi_dot_raw = k2 * (theta + alpha).tanh() + 2.0 / e * (v * alpha.sin() - v_r * theta.sin())
+        - v_r * kappa_r;
     let kappa_max = limits.kappa_max_per_m;
     let kappa = if v > V_MIN_MPS && phi_dot_raw.is_finite() {
         let k = phi_dot_raw / v;
@@ -211,9 +245,15 @@ pub fn bounded_law(limits: &KinematicLimits, err: PolarError, e0_m: f64) -> (Kin
         k.clamp(-kappa_max, kappa_max)
     } else {
         // 0/0 as v -> 0: the robot cannot turn in place; report the curvature it asks for, bounded.
-        kappa_max * phi_dot_raw.signum() * f64::from(u8::from(phi_dot_raw.is_finite() && phi_dot_raw != 0.0))
+        kappa_max
+            * phi_dot_raw.signum()
+            * f64::from(u8::from(phi_dot_raw.is_finite() && phi_dot_raw != 0.0))
     };
-    let cmd = KinematicCommand { v_mps: v, kappa_per_m: kappa, phi_dot_radps: kappa * v };
+    let cmd = KinematicCommand {
+        v_mps: v,
+        kappa_per_m: kappa,
+        phi_dot_radps: kappa * v,
+    };
     (cmd, guards)
 }
 
@@ -228,10 +268,17 @@ mod tests {
 
     #[test]
     fn validate_refuses_radius_below_inverse_curvature() {
-        let l = KinematicLimits { radius_m: 0.2, ..limits() };
+        let l = KinematicLimits {
+            radius_m: 0.2,
+            ..limits()
+        };
         let e = l.validate().unwrap_err();
         assert_eq!(e.key, "radius_m");
-        assert!(e.to_string().contains("kinematic.radius_m = 0.2 is below 1/kappa_max_per_m = 0.333333"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("kinematic.radius_m = 0.2 is below 1/kappa_max_per_m = 0.333333"),
+            "{e}"
+        );
         assert!(limits().validate().is_ok());
     }
 
@@ -239,7 +286,15 @@ mod tests {
     fn on_the_target_the_correction_is_zero() {
         let target = Pose::new(1.0, 0.5, 0.3);
         // At the law's equilibrium e = r sqrt(2 eps) with theta = alpha = 0 ahead of the robot.
-        let (cmd, _) = bounded_law(&limits(), PolarError { e_m: 0.0, theta_rad: 0.0, alpha_rad: 0.0 }, 1.0);
+        let (cmd, _) = bounded_law(
+            &limits(),
+            PolarError {
+                e_m: 0.0,
+                theta_rad: 0.0,
+                alpha_rad: 0.0,
+            },
+            1.0,
+        );
         assert_eq!(cmd.v_mps, 0.0);
         assert_eq!(cmd.phi_dot_radps, 0.0);
         // On the target itself the bearing is undefined (atan2(0, 0) = 0), theta = alpha: no correction.
@@ -252,7 +307,11 @@ mod tests {
 
     #[test]
     fn straight_ahead_target_gives_straight_motion() {
-        let (cmd, g) = bounded_law(&limits(), PolarError::of(Pose::default(), Pose::new(2.0, 0.0, 0.0)), 2.0);
+        let (cmd, g) = bounded_law(
+            &limits(),
+            PolarError::of(Pose::default(), Pose::new(2.0, 0.0, 0.0)),
+            2.0,
+        );
         assert!(cmd.v_mps > 0.0 && cmd.kappa_per_m == 0.0, "{cmd:?} {g:?}");
     }
 
@@ -261,18 +320,40 @@ mod tests {
     fn error_dynamics_match_finite_difference() {
         let target = Pose::new(0.3, -0.2, 0.4);
         let (v, w, dt) = (0.37, -0.8, 1e-6);
-        for &p in &[Pose::new(-1.0, 0.5, 0.1), Pose::new(2.0, 1.0, 2.5), Pose::new(0.5, -1.5, -1.0)] {
+        for &p in &[
+            Pose::new(-1.0, 0.5, 0.1),
+            Pose::new(2.0, 1.0, 2.5),
+            Pose::new(0.5, -1.5, -1.0),
+        ] {
             let a = PolarError::of(p, target);
-            let next = Pose { x_m: p.x_m + v * p.heading_rad.cos() * dt, y_m: p.y_m + v * p.heading_rad.sin() * dt, heading_rad: p.heading_rad + w * dt };
+            let next = Pose {
+                x_m: p.x_m + v * p.heading_rad.cos() * dt,
+                y_m: p.y_m + v * p.heading_rad.sin() * dt,
+                heading_rad: p.heading_rad + w * dt,
+            };
             let b = PolarError::of(next, target);
-            let fd = ((b.e_m - a.e_m) / dt, (b.theta_rad - a.theta_rad) / dt, (b.alpha_rad - a.alpha_rad) / dt);
+            let fd = (
+                (b.e_m - a.e_m) / dt,
+                (b.theta_rad - a.theta_rad) / dt,
+                (b.alpha_rad - a.alpha_rad) / dt,
+            );
             // (6) with v_r = 0 and phi_r_dot = 0 (a fixed target).
             let e_dot = -v * a.alpha_rad.cos();
             let theta_dot = v * a.alpha_rad.sin() / a.e_m;
             let alpha_dot = v * a.alpha_rad.sin() / a.e_m - w;
             assert!((fd.0 - e_dot).abs() < 1e-5, "e_dot {} vs {}", fd.0, e_dot);
-            assert!((fd.1 - theta_dot).abs() < 1e-5, "theta_dot {} vs {}", fd.1, theta_dot);
-            assert!((fd.2 - alpha_dot).abs() < 1e-5, "alpha_dot {} vs {}", fd.2, alpha_dot);
+            assert!(
+                (fd.1 - theta_dot).abs() < 1e-5,
+                "theta_dot {} vs {}",
+                fd.1,
+                theta_dot
+            );
+            assert!(
+                (fd.2 - alpha_dot).abs() < 1e-5,
+                "alpha_dot {} vs {}",
+                fd.2,
+                alpha_dot
+            );
         }
     }
 

@@ -82,14 +82,28 @@ impl SupervisorParams {
             if value.is_finite() && value > lo && value <= hi {
                 Ok(())
             } else {
-                Err(SupervisorParamsError { key, value, allowed: format!("must be in ({lo}, {hi}]") })
+                Err(SupervisorParamsError {
+                    key,
+                    value,
+                    allowed: format!("must be in ({lo}, {hi}]"),
+                })
             }
         };
         check("supervisor_standoff_m", self.standoff_m, 0.0, 100.0)?;
-        check("supervisor_progress_window_s", self.progress_window_s, 0.0, 3600.0)?;
+        check(
+            "supervisor_progress_window_s",
+            self.progress_window_s,
+            0.0,
+            3600.0,
+        )?;
         check("supervisor_progress_min_m", self.progress_min_m, 0.0, 10.0)?;
         check("supervisor_done_radius_m", self.done_radius_m, 0.0, 10.0)?;
-        check("supervisor_speed_mps", self.speed_mps, 0.0, limits.v_max_mps)?;
+        check(
+            "supervisor_speed_mps",
+            self.speed_mps,
+            0.0,
+            limits.v_max_mps,
+        )?;
         Ok(())
     }
 }
@@ -229,7 +243,12 @@ impl KinematicController {
             self.target = self.target.advance_arc(v_r, v_r * kappa_r, dt_s);
         }
         self.time_s += dt_s;
-        KinematicOutput { cmd, err, mode, started }
+        KinematicOutput {
+            cmd,
+            err,
+            mode,
+            started,
+        }
     }
 
     /// Decides whether the law is in trouble at this step (law mode, supervisor on).
@@ -258,7 +277,9 @@ impl KinematicController {
             // Tracking errors can leave the robot just inside the circles near the target, where
             // tanh(z) < 0 holds v at 0 for good.
             let inside = err.manifold_gap_m(self.limits.radius_m, self.limits.epsilon) < 0.0;
-            if e_at_t0 - err.e_m < self.sup.progress_min_m && (off_manifold || facing_away || inside) {
+            if e_at_t0 - err.e_m < self.sup.progress_min_m
+                && (off_manifold || facing_away || inside)
+            {
                 return Some(ManoeuvreCause::NoProgress);
             }
             self.checkpoint = (self.time_s, err.e_m);
@@ -291,7 +312,10 @@ impl KinematicController {
             };
             *seg = (kappa, path.segment_length(i));
         }
-        self.plan = Some(Plan { segments, travelled_m: 0.0 });
+        self.plan = Some(Plan {
+            segments,
+            travelled_m: 0.0,
+        });
         self.counters.manoeuvres += 1;
         match cause {
             ManoeuvreCause::NonConformingStart => self.counters.non_conforming_starts += 1,
@@ -318,15 +342,27 @@ fn follow(plan: &Plan, speed_mps: f64) -> KinematicCommand {
             break;
         }
     }
-    KinematicCommand { v_mps: speed_mps, kappa_per_m: kappa, phi_dot_radps: kappa * speed_mps }
+    KinematicCommand {
+        v_mps: speed_mps,
+        kappa_per_m: kappa,
+        phi_dot_radps: kappa * speed_mps,
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn run(start: Pose, target: Pose, sup: SupervisorParams, seconds: f64) -> (Pose, KinematicCounters) {
-        let limits = KinematicLimits { radius_m: 0.35, ..KinematicLimits::default() };
+    fn run(
+        start: Pose,
+        target: Pose,
+        sup: SupervisorParams,
+        seconds: f64,
+    ) -> (Pose, KinematicCounters) {
+        let limits = KinematicLimits {
+            radius_m: 0.35,
+            ..KinematicLimits::default()
+        };
         let mut k = KinematicController::new(limits, sup, target);
         let dt = 0.002;
         let mut p = start;
@@ -352,8 +388,19 @@ mod tests {
         // 0.3 m to the side of the target, facing along it: inside the circle of radius 0.35.
         let target = Pose::new(0.0, 0.0, 0.0);
         let start = Pose::new(0.0, 0.3, 0.0);
-        let (bare, _) = run(start, target, SupervisorParams { enabled: false, ..Default::default() }, 40.0);
-        assert!(bare.distance_m(target) > 0.05, "the bare law should stall here: {bare:?}");
+        let (bare, _) = run(
+            start,
+            target,
+            SupervisorParams {
+                enabled: false,
+                ..Default::default()
+            },
+            40.0,
+        );
+        assert!(
+            bare.distance_m(target) > 0.05,
+            "the bare law should stall here: {bare:?}"
+        );
         let (p, c) = run(start, target, SupervisorParams::default(), 40.0);
         assert!(c.non_conforming_starts >= 1, "{c:?}");
         assert!(p.distance_m(target) < 0.05, "{p:?} {c:?}");
@@ -364,7 +411,15 @@ mod tests {
         // In front of the target, facing away from it: the bare law drives away for good.
         let target = Pose::new(0.0, 0.0, 0.0);
         let start = Pose::new(1.0, 0.0, 0.0);
-        let (bare, _) = run(start, target, SupervisorParams { enabled: false, ..Default::default() }, 40.0);
+        let (bare, _) = run(
+            start,
+            target,
+            SupervisorParams {
+                enabled: false,
+                ..Default::default()
+            },
+            40.0,
+        );
         assert!(bare.distance_m(target) > 5.0, "{bare:?}");
         let (p, c) = run(start, target, SupervisorParams::default(), 60.0);
         assert!(c.no_progress >= 1, "{c:?}");

@@ -17,14 +17,18 @@ use crate::config::{Config, ConfigLoadError};
 use cfmmr_controllers::Pose;
 use cfmmr_controllers::axle::{AxleController, AxleCounters, AxleMeasurement};
 use cfmmr_controllers::cascade::AxleReference;
-use cfmmr_controllers::interaction::{Case, KinematicLayer, LayerOutput};
+use cfmmr_controllers::interaction::{Case, KinematicLayer, LayerOutput, LayerParams};
 use cfmmr_controllers::supervisor::{KinematicCounters, Mode};
 use cfmmr_plant::{Plant, PlantCounters, WheelTorques};
 use cfmmr_telemetry::summary::{RunSummary, StepObservation, SummaryBuilder};
 use serde::Serialize;
 
 fn to_plant(p: Pose) -> cfmmr_plant::Pose {
-    cfmmr_plant::Pose { x_m: p.x_m, y_m: p.y_m, heading_rad: p.heading_rad }
+    cfmmr_plant::Pose {
+        x_m: p.x_m,
+        y_m: p.y_m,
+        heading_rad: p.heading_rad,
+    }
 }
 
 fn from_plant(p: cfmmr_plant::Pose) -> Pose {
@@ -106,32 +110,44 @@ impl ClosedLoop {
     pub fn with_start(config: &Config, start: Pose) -> Result<Self, ConfigLoadError> {
         let plant_params = config.plant_params();
         let n = plant_params.n_axles;
-        let plant = Plant::new(&plant_params, to_plant(start), config.scenario.seed).map_err(|e| {
-            ConfigLoadError::Invalid { key: "robot".into(), value: "?".into(), allowed: e.to_string() }
-        })?;
+        let plant =
+            Plant::new(&plant_params, to_plant(start), config.scenario.seed).map_err(|e| {
+                ConfigLoadError::Invalid {
+                    key: "robot".into(),
+                    value: "?".into(),
+                    allowed: e.to_string(),
+                }
+            })?;
         let case = config.case().ok_or_else(|| ConfigLoadError::Invalid {
             key: "scenario.case".into(),
             value: config.scenario.case.to_string(),
             allowed: "must be 1, 2 or 3".into(),
         })?;
         let layer = KinematicLayer::new(
-            case,
-            config.kinematic_limits(),
-            config.supervisor_params(),
+            &LayerParams {
+                case,
+                limits: config.kinematic_limits(),
+                supervisor: config.supervisor_params(),
+                frame_length_m: config.frame.length_m,
+                n_axles: n,
+                psi_filter_s: config.kinematic.psi_filter_s,
+                dt_s: config.kinematic_dt_s(),
+            },
             config.target_pose(),
-            config.frame.length_m,
-            n,
-            config.kinematic.psi_filter_s,
-            config.kinematic_dt_s(),
         );
         let mut axles = Vec::with_capacity(n);
         for _ in 0..n {
-            let axle = AxleController::new(config.axle_gains(), config.axle_model(), config.axle_dt_s(), Pose::default())
-                .map_err(|e| ConfigLoadError::Invalid {
-                    key: "axle_controller".into(),
-                    value: "?".into(),
-                    allowed: e.to_string(),
-                })?;
+            let axle = AxleController::new(
+                config.axle_gains(),
+                config.axle_model(),
+                config.axle_dt_s(),
+                Pose::default(),
+            )
+            .map_err(|e| ConfigLoadError::Invalid {
+                key: "axle_controller".into(),
+                value: "?".into(),
+                allowed: e.to_string(),
+            })?;
             axles.push(axle);
         }
         let limits = config.kinematic_limits();
@@ -164,22 +180,29 @@ impl ClosedLoop {
                 frame_load: s.frame_load,
             };
         }
-        if k % self.kinematic_every == 0 {
+        if k.is_multiple_of(self.kinematic_every) {
             let out = self.layer.step(&self.measurements, &mut self.references);
             if k == 0 {
-                self.layer.initial_references(out.pose, out.psi_rad, &mut self.scratch_poses);
+                self.layer
+                    .initial_references(out.pose, out.psi_rad, &mut self.scratch_poses);
                 for (axle, pose) in self.axles.iter_mut().zip(&self.scratch_poses) {
                     axle.set_reference(*pose);
                 }
             }
             self.last_layer = Some(out);
         }
-        if k % self.axle_every == 0 {
-            for ((axle, (r, m)), t) in
-                self.axles.iter_mut().zip(self.references.iter().zip(&self.measurements)).zip(self.torques.iter_mut())
+        if k.is_multiple_of(self.axle_every) {
+            for ((axle, (r, m)), t) in self
+                .axles
+                .iter_mut()
+                .zip(self.references.iter().zip(&self.measurements))
+                .zip(self.torques.iter_mut())
             {
                 let (cmd, _) = axle.step(r, m);
-                *t = WheelTorques { left_nm: cmd.left_nm, right_nm: cmd.right_nm };
+                *t = WheelTorques {
+                    left_nm: cmd.left_nm,
+                    right_nm: cmd.right_nm,
+                };
             }
         }
         self.observe(k);
@@ -189,13 +212,19 @@ impl ClosedLoop {
     fn observe(&mut self, k: u64) {
         let Some(out) = self.last_layer else { return };
         let n = self.axles.len();
-        let reference_centre =
-            cfmmr_controllers::centre_pose(self.axles[0].reference(), self.axles[n - 1].reference());
+        let reference_centre = cfmmr_controllers::centre_pose(
+            self.axles[0].reference(),
+            self.axles[n - 1].reference(),
+        );
         self.summary.observe(&StepObservation {
             time_s: k as f64 * self.plant_dt_s,
             v_mps: out.law.cmd.v_mps,
             kappa_per_m: out.law.cmd.kappa_per_m,
-            kinematic_error: [out.law.err.e_m, out.law.err.theta_rad, out.law.err.alpha_rad],
+            kinematic_error: [
+                out.law.err.e_m,
+                out.law.err.theta_rad,
+                out.law.err.alpha_rad,
+            ],
             truth_centre: xyh(from_plant(self.plant.truth_centre())),
             odometry_centre: xyh(from_plant(self.plant.odometry_centre())),
             reference_centre: xyh(reference_centre),
@@ -227,17 +256,21 @@ impl ClosedLoop {
 
     /// True while the supervisor is manoeuvring.
     pub fn manoeuvring(&self) -> bool {
-        self.last_layer.is_some_and(|o| o.law.mode == Mode::Manoeuvre)
+        self.last_layer
+            .is_some_and(|o| o.law.mode == Mode::Manoeuvre)
     }
 
     /// The report of the run so far.
     pub fn report(&self) -> SimulationReport {
         let k: KinematicCounters = self.layer.controller().counters();
-        let axles = self.axles.iter().map(AxleController::counters).fold(AxleCounters::default(), |a, c| AxleCounters {
-            torque_saturations: a.torque_saturations + c.torque_saturations,
-            xi_clamps: a.xi_clamps + c.xi_clamps,
-            rejected_inputs: a.rejected_inputs + c.rejected_inputs,
-        });
+        let axles = self.axles.iter().map(AxleController::counters).fold(
+            AxleCounters::default(),
+            |a, c| AxleCounters {
+                torque_saturations: a.torque_saturations + c.torque_saturations,
+                xi_clamps: a.xi_clamps + c.xi_clamps,
+                rejected_inputs: a.rejected_inputs + c.rejected_inputs,
+            },
+        );
         let p: PlantCounters = self.plant.counters();
         SimulationReport {
             summary: self.summary.summary(),
@@ -292,7 +325,10 @@ mod tests {
         let s = &r.summary;
         assert!(s.converged, "{what} did not converge: {r:?}");
         assert_eq!(s.bound_violations, 0, "{what}: {r:?}");
-        assert!(s.max_speed_mps <= 0.5 && s.max_abs_curvature_per_m <= 3.0, "{what}: {r:?}");
+        assert!(
+            s.max_speed_mps <= 0.5 && s.max_abs_curvature_per_m <= 3.0,
+            "{what}: {r:?}"
+        );
         assert!(s.time_to_5cm_s.is_some(), "{what}: {r:?}");
     }
 
@@ -312,7 +348,8 @@ mod tests {
         let b = serde_json::to_string(&run(&["scenario.case=3"])).unwrap_or_default();
         assert!(!a.is_empty());
         assert_eq!(a, b);
-        let other_seed = serde_json::to_string(&run(&["scenario.case=3", "scenario.seed=2"])).unwrap_or_default();
+        let other_seed = serde_json::to_string(&run(&["scenario.case=3", "scenario.seed=2"]))
+            .unwrap_or_default();
         assert_ne!(a, other_seed, "the seed drives the disturbances");
     }
 
@@ -320,7 +357,11 @@ mod tests {
     fn four_axle_train_converges_in_case_1() {
         // Cases 2 and 3 with four axles do not converge yet: the inner axles' references drift
         // from the frame's shape and the frame loads up (see the issue notes).
-        let r = run(&["robot.n_axles=4", "scenario.duration_s=60.0", "scenario.target=[3.0, 1.0, 0.0]"]);
+        let r = run(&[
+            "robot.n_axles=4",
+            "scenario.duration_s=60.0",
+            "scenario.target=[3.0, 1.0, 0.0]",
+        ]);
         assert_eq!(r.n_axles, 4);
         assert_converged_within_bounds(&r, "four axles, Case 1");
     }
@@ -335,20 +376,41 @@ mod tests {
     fn a_start_inside_the_circles_is_rescued_by_the_supervisor() {
         // Beside the target, facing along it: inside the convergence circle of radius 0.4 m.
         let start = "scenario.start=[1.0, 0.85, 0.0]";
-        let bare = run(&[start, "kinematic.supervisor=false", "scenario.duration_s=60.0"]);
-        assert!(!bare.summary.converged, "the bare law should stall here: {bare:?}");
+        let bare = run(&[
+            start,
+            "kinematic.supervisor=false",
+            "scenario.duration_s=60.0",
+        ]);
+        assert!(
+            !bare.summary.converged,
+            "the bare law should stall here: {bare:?}"
+        );
         assert_eq!(bare.manoeuvres, 0);
         assert_eq!(bare.summary.bound_violations, 0);
         let r = run(&[start, "scenario.duration_s=60.0"]);
-        assert!(r.manoeuvres >= 1 && r.counters.manoeuvres_non_conforming >= 1, "{r:?}");
+        assert!(
+            r.manoeuvres >= 1 && r.counters.manoeuvres_non_conforming >= 1,
+            "{r:?}"
+        );
         assert_converged_within_bounds(&r, "rescued start");
     }
 
     #[test]
     fn zero_error_start_stays_put() {
-        let r = run(&["scenario.start=[1.0, 0.5, 0.0]", "disturbance.force_max_n=0.0", "disturbance.torque_max_nm=0.0"]);
+        let r = run(&[
+            "scenario.start=[1.0, 0.5, 0.0]",
+            "disturbance.force_max_n=0.0",
+            "disturbance.torque_max_nm=0.0",
+        ]);
         assert!(r.summary.converged);
         assert_eq!(r.summary.max_speed_mps, 0.0);
-        assert!(r.summary.final_errors.actual_x_m.hypot(r.summary.final_errors.actual_y_m) < 1e-6, "{r:?}");
+        assert!(
+            r.summary
+                .final_errors
+                .actual_x_m
+                .hypot(r.summary.final_errors.actual_y_m)
+                < 1e-6,
+            "{r:?}"
+        );
     }
 }

@@ -70,8 +70,16 @@ pub enum ConfigLoadError {
     },
 }
 
-fn invalid(key: &str, value: impl std::fmt::Display, allowed: impl Into<String>) -> ConfigLoadError {
-    ConfigLoadError::Invalid { key: key.to_owned(), value: value.to_string(), allowed: allowed.into() }
+fn invalid(
+    key: &str,
+    value: impl std::fmt::Display,
+    allowed: impl Into<String>,
+) -> ConfigLoadError {
+    ConfigLoadError::Invalid {
+        key: key.to_owned(),
+        value: value.to_string(),
+        allowed: allowed.into(),
+    }
 }
 
 /// `[robot]`: the axle modules (identical for every axle).
@@ -253,7 +261,7 @@ pub struct ScanConfig {
 }
 
 /// A whole scenario config.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     /// `[robot]`.
@@ -313,7 +321,11 @@ impl Default for FrameConfig {
 impl Default for DisturbanceConfig {
     fn default() -> Self {
         let d = PlantParams::default().disturbance;
-        Self { force_max_n: d.force_max_n, torque_max_nm: d.torque_max_nm, time_constant_s: d.time_constant_s }
+        Self {
+            force_max_n: d.force_max_n,
+            torque_max_nm: d.torque_max_nm,
+            time_constant_s: d.time_constant_s,
+        }
     }
 }
 
@@ -332,13 +344,20 @@ impl Default for SlipConfig {
 impl Default for PlantConfig {
     fn default() -> Self {
         let p = PlantParams::default();
-        Self { encoder_counts_per_rev: p.encoder.counts_per_rev, substeps: p.substeps }
+        Self {
+            encoder_counts_per_rev: p.encoder.counts_per_rev,
+            substeps: p.substeps,
+        }
     }
 }
 
 impl Default for RatesConfig {
     fn default() -> Self {
-        Self { plant_hz: 1000, kinematic_hz: 1000, axle_hz: 1000 }
+        Self {
+            plant_hz: 1000,
+            kinematic_hz: 1000,
+            axle_hz: 1000,
+        }
     }
 }
 
@@ -382,29 +401,25 @@ impl Default for AxleControllerConfig {
 
 impl Default for ScenarioConfig {
     fn default() -> Self {
-        Self { start: [0.0, 0.0, 0.0], target: [1.0, 0.5, 0.0], case: 1, duration_s: 30.0, seed: 1 }
+        Self {
+            start: [0.0, 0.0, 0.0],
+            target: [1.0, 0.5, 0.0],
+            case: 1,
+            duration_s: 30.0,
+            seed: 1,
+        }
     }
 }
 
 impl Default for ScanConfig {
     fn default() -> Self {
-        Self { distance_range_m: [0.5, 3.0], distances: 6, bearings: 16, headings: 16, duration_s: 90.0, threads: 0 }
-    }
-}
-
-impl Default for Config {
-    fn default() -> Self {
         Self {
-            robot: RobotConfig::default(),
-            frame: FrameConfig::default(),
-            disturbance: DisturbanceConfig::default(),
-            slip: SlipConfig::default(),
-            plant: PlantConfig::default(),
-            rates: RatesConfig::default(),
-            kinematic: KinematicConfig::default(),
-            axle_controller: AxleControllerConfig::default(),
-            scenario: ScenarioConfig::default(),
-            scan: ScanConfig::default(),
+            distance_range_m: [0.5, 3.0],
+            distances: 6,
+            bearings: 16,
+            headings: 16,
+            duration_s: 90.0,
+            threads: 0,
         }
     }
 }
@@ -413,24 +428,41 @@ impl Config {
     /// Loads `path`, applies `overrides` (each `KEY=VALUE`, VALUE in TOML syntax) and validates.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigLoadError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigLoadError::Read { path: shown.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigLoadError::Read {
+            path: shown.clone(),
+            source,
+        })?;
         Self::from_toml_str(&text, &shown, overrides)
     }
 
     /// Parses `text` (named `origin` in messages), applies `overrides` and validates.
-    pub fn from_toml_str(text: &str, origin: &str, overrides: &[String]) -> Result<Self, ConfigLoadError> {
-        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| ConfigLoadError::Syntax {
-            path: origin.to_owned(),
-            message: one_line(&e.to_string()),
-        })?;
+    pub fn from_toml_str(
+        text: &str,
+        origin: &str,
+        overrides: &[String],
+    ) -> Result<Self, ConfigLoadError> {
+        let mut table: toml::Table =
+            text.parse()
+                .map_err(|e: toml::de::Error| ConfigLoadError::Syntax {
+                    path: origin.to_owned(),
+                    message: one_line(&e.to_string()),
+                })?;
         for arg in overrides {
             apply_override(&mut table, arg)?;
         }
-        let config: Config = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
-            let path = e.path().to_string();
-            let message = one_line(&e.inner().to_string());
-            ConfigLoadError::Schema { key: if path == "." { "config".to_owned() } else { path }, message }
-        })?;
+        let config: Config =
+            serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+                let path = e.path().to_string();
+                let message = one_line(&e.inner().to_string());
+                ConfigLoadError::Schema {
+                    key: if path == "." {
+                        "config".to_owned()
+                    } else {
+                        path
+                    },
+                    message,
+                }
+            })?;
         config.validate()?;
         Ok(config)
     }
@@ -439,69 +471,124 @@ impl Config {
     pub fn validate(&self) -> Result<(), ConfigLoadError> {
         let r = &self.robot;
         if !(2..=MAX_AXLES).contains(&r.n_axles) {
-            return Err(invalid("robot.n_axles", r.n_axles, format!("must be in [2, {MAX_AXLES}]")));
+            return Err(invalid(
+                "robot.n_axles",
+                r.n_axles,
+                format!("must be in [2, {MAX_AXLES}]"),
+            ));
         }
         let rates = &self.rates;
         if !(1..=100_000).contains(&rates.plant_hz) {
-            return Err(invalid("rates.plant_hz", rates.plant_hz, "must be in [1, 100000]"));
+            return Err(invalid(
+                "rates.plant_hz",
+                rates.plant_hz,
+                "must be in [1, 100000]",
+            ));
         }
-        for (key, hz) in [("rates.kinematic_hz", rates.kinematic_hz), ("rates.axle_hz", rates.axle_hz)] {
-            if hz == 0 || hz > rates.plant_hz || rates.plant_hz % hz != 0 {
+        for (key, hz) in [
+            ("rates.kinematic_hz", rates.kinematic_hz),
+            ("rates.axle_hz", rates.axle_hz),
+        ] {
+            if hz == 0 || hz > rates.plant_hz || !rates.plant_hz.is_multiple_of(hz) {
                 return Err(invalid(
                     key,
                     hz,
-                    format!("must divide rates.plant_hz = {} (controllers run every k-th plant step)", rates.plant_hz),
+                    format!(
+                        "must divide rates.plant_hz = {} (controllers run every k-th plant step)",
+                        rates.plant_hz
+                    ),
                 ));
             }
         }
         // The plant checks its own parameters, RK4 stability included; its keys are renamed to ours.
         self.plant_params().validate().map_err(plant_error)?;
-        self.kinematic_limits().validate().map_err(|e| invalid(&format!("kinematic.{}", e.key), e.value, e.allowed))?;
+        self.kinematic_limits()
+            .validate()
+            .map_err(|e| invalid(&format!("kinematic.{}", e.key), e.value, e.allowed))?;
         self.supervisor_params()
             .validate(&self.kinematic_limits())
             .map_err(|e| invalid(&format!("kinematic.{}", e.key), e.value, e.allowed))?;
         let k = &self.kinematic;
         if !(k.psi_filter_s.is_finite() && (0.0..=10.0).contains(&k.psi_filter_s)) {
-            return Err(invalid("kinematic.psi_filter_s", k.psi_filter_s, "must be in [0, 10]"));
+            return Err(invalid(
+                "kinematic.psi_filter_s",
+                k.psi_filter_s,
+                "must be in [0, 10]",
+            ));
         }
         // The axle gains against the sampled-stability bound are checked by constructing one.
-        cfmmr_controllers::axle::AxleController::new(self.axle_gains(), self.axle_model(), self.axle_dt_s(), Pose::default())
-            .map_err(|e| {
-                let (key, value) = match &e {
-                    cfmmr_controllers::axle::AxleGainsError::NotPositive { key, value } => (*key, *value),
-                    cfmmr_controllers::axle::AxleGainsError::TooStiff { key, value, .. } => (*key, *value),
-                };
-                let text = e.to_string();
-                let allowed = text.split_once(&format!("= {value} ")).map_or(text.clone(), |(_, rest)| rest.to_owned());
-                invalid(&format!("axle_controller.{key}"), value, allowed)
-            })?;
+        cfmmr_controllers::axle::AxleController::new(
+            self.axle_gains(),
+            self.axle_model(),
+            self.axle_dt_s(),
+            Pose::default(),
+        )
+        .map_err(|e| {
+            let (key, value) = match &e {
+                cfmmr_controllers::axle::AxleGainsError::NotPositive { key, value } => {
+                    (*key, *value)
+                }
+                cfmmr_controllers::axle::AxleGainsError::TooStiff { key, value, .. } => {
+                    (*key, *value)
+                }
+            };
+            let text = e.to_string();
+            let allowed = text
+                .split_once(&format!("= {value} "))
+                .map_or(text.clone(), |(_, rest)| rest.to_owned());
+            invalid(&format!("axle_controller.{key}"), value, allowed)
+        })?;
         let s = &self.scenario;
         for (key, pose) in [("scenario.start", s.start), ("scenario.target", s.target)] {
             if pose.iter().any(|v| !v.is_finite() || v.abs() > 1e6) {
-                return Err(invalid(key, format!("{pose:?}"), "must be [x_m, y_m, heading_rad], finite, |value| <= 1e6"));
+                return Err(invalid(
+                    key,
+                    format!("{pose:?}"),
+                    "must be [x_m, y_m, heading_rad], finite, |value| <= 1e6",
+                ));
             }
         }
         if self.case().is_none() {
             return Err(invalid("scenario.case", s.case, "must be 1, 2 or 3"));
         }
         if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.duration_s <= 86_400.0) {
-            return Err(invalid("scenario.duration_s", s.duration_s, "must be in (0, 86400]"));
+            return Err(invalid(
+                "scenario.duration_s",
+                s.duration_s,
+                "must be in (0, 86400]",
+            ));
         }
         let sc = &self.scan;
         let [lo, hi] = sc.distance_range_m;
         if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && hi >= lo && hi <= 1e3) {
-            return Err(invalid("scan.distance_range_m", format!("{:?}", sc.distance_range_m), "must be [lo, hi] with 0 < lo <= hi <= 1000"));
+            return Err(invalid(
+                "scan.distance_range_m",
+                format!("{:?}", sc.distance_range_m),
+                "must be [lo, hi] with 0 < lo <= hi <= 1000",
+            ));
         }
-        for (key, n) in [("scan.distances", sc.distances), ("scan.bearings", sc.bearings), ("scan.headings", sc.headings)] {
+        for (key, n) in [
+            ("scan.distances", sc.distances),
+            ("scan.bearings", sc.bearings),
+            ("scan.headings", sc.headings),
+        ] {
             if !(1..=10_000).contains(&n) {
                 return Err(invalid(key, n, "must be in [1, 10000]"));
             }
         }
         if !(sc.duration_s.is_finite() && sc.duration_s > 0.0 && sc.duration_s <= 86_400.0) {
-            return Err(invalid("scan.duration_s", sc.duration_s, "must be in (0, 86400]"));
+            return Err(invalid(
+                "scan.duration_s",
+                sc.duration_s,
+                "must be in (0, 86400]",
+            ));
         }
         if sc.threads > 256 {
-            return Err(invalid("scan.threads", sc.threads, "must be in [0, 256] (0: one per core)"));
+            return Err(invalid(
+                "scan.threads",
+                sc.threads,
+                "must be in [0, 256] (0: one per core)",
+            ));
         }
         Ok(())
     }
@@ -548,7 +635,9 @@ impl Config {
                 lateral_mps_per_n: s.lateral_mps_per_n,
                 max_slip_mps: s.max_slip_mps,
             },
-            encoder: cfmmr_plant::EncoderParams { counts_per_rev: self.plant.encoder_counts_per_rev },
+            encoder: cfmmr_plant::EncoderParams {
+                counts_per_rev: self.plant.encoder_counts_per_rev,
+            },
             dt_s: self.plant_dt_s(),
             substeps: self.plant.substeps,
         }
@@ -649,14 +738,23 @@ fn plant_error(e: PlantParamsError) -> ConfigLoadError {
                 "dt_s" => "rates.plant_hz".to_owned(),
                 "substeps" => "plant.substeps".to_owned(),
                 "encoder.counts_per_rev" => "plant.encoder_counts_per_rev".to_owned(),
-                k => k.strip_prefix("axle.").map_or_else(|| k.to_owned(), |rest| format!("robot.{rest}")),
+                k => k
+                    .strip_prefix("axle.")
+                    .map_or_else(|| k.to_owned(), |rest| format!("robot.{rest}")),
             };
             invalid(&key, value, format!("must be {rule}"))
         }
-        PlantParamsError::Unstable { substeps, needed, omega_h, limit } => invalid(
+        PlantParamsError::Unstable {
+            substeps,
+            needed,
+            omega_h,
+            limit,
+        } => invalid(
             "plant.substeps",
             substeps,
-            format!("is too few for RK4 on the stiffest mode (omega h = {omega_h:.3}, must be < {limit}): must be >= {needed}"),
+            format!(
+                "is too few for RK4 on the stiffest mode (omega h = {omega_h:.3}, must be < {limit}): must be >= {needed}"
+            ),
         ),
         other => invalid("robot", "?", other.to_string()),
     }
@@ -664,21 +762,37 @@ fn plant_error(e: PlantParamsError) -> ConfigLoadError {
 
 /// Applies one `KEY=VALUE` override to the table.
 fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigLoadError> {
-    let fail = |message: String| ConfigLoadError::Override { arg: arg.to_owned(), message };
-    let (key, value) = arg.split_once('=').ok_or_else(|| fail("expected KEY=VALUE".into()))?;
+    let fail = |message: String| ConfigLoadError::Override {
+        arg: arg.to_owned(),
+        message,
+    };
+    let (key, value) = arg
+        .split_once('=')
+        .ok_or_else(|| fail("expected KEY=VALUE".into()))?;
     let key = key.trim();
     let parts: Vec<&str> = key.split('.').collect();
     if key.is_empty() || parts.iter().any(|p| p.is_empty()) {
-        return Err(fail("the key must be dotted names like scenario.case".into()));
+        return Err(fail(
+            "the key must be dotted names like scenario.case".into(),
+        ));
     }
     // The value is TOML: parse it as the right-hand side of an assignment.
     let doc: toml::Table =
-        format!("v = {}", value.trim()).parse().map_err(|e: toml::de::Error| fail(format!("the value is not TOML: {}", one_line(e.message()))))?;
-    let value = doc.get("v").cloned().ok_or_else(|| fail("the value is empty".into()))?;
+        format!("v = {}", value.trim())
+            .parse()
+            .map_err(|e: toml::de::Error| {
+                fail(format!("the value is not TOML: {}", one_line(e.message())))
+            })?;
+    let value = doc
+        .get("v")
+        .cloned()
+        .ok_or_else(|| fail("the value is empty".into()))?;
     let (last, tables) = parts.split_last().ok_or_else(|| fail("empty key".into()))?;
     let mut cur = table;
     for (i, part) in tables.iter().enumerate() {
-        let entry = cur.entry((*part).to_owned()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = cur
+            .entry((*part).to_owned())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = entry
             .as_table_mut()
             .ok_or_else(|| fail(format!("{} is not a table", parts[..=i].join("."))))?;
@@ -714,7 +828,15 @@ mod tests {
 
     #[test]
     fn overrides_take_toml_values() {
-        let c = load("", &["scenario.case=2", "scenario.start=[-1.0, 1.0, 0.0]", "kinematic.supervisor=false"]).unwrap();
+        let c = load(
+            "",
+            &[
+                "scenario.case=2",
+                "scenario.start=[-1.0, 1.0, 0.0]",
+                "kinematic.supervisor=false",
+            ],
+        )
+        .unwrap();
         assert_eq!(c.scenario.case, 2);
         assert_eq!(c.scenario.start, [-1.0, 1.0, 0.0]);
         assert!(!c.kinematic.supervisor);
@@ -723,19 +845,63 @@ mod tests {
     #[test]
     fn refusals_name_the_key_value_and_range() {
         let cases: &[(&str, &[&str], &str)] = &[
-            ("[kinematic]\nradius_m = 0.2\n", &[], "kinematic.radius_m = 0.2 is below 1/kappa_max_per_m = 0.333333"),
-            ("[robot]\nmass_kg = -1.0\n", &[], "robot.mass_kg = -1 must be finite and > 0"),
-            ("[robot]\nn_axles = 1\n", &[], "robot.n_axles = 1 must be in [2, 16]"),
-            ("[robot]\nmass = 1.0\n", &[], "robot.mass: unknown field `mass`, expected one of `n_axles`, `mass_kg`"),
-            ("[robot]\nmass_kg = \"heavy\"\n", &[], "robot.mass_kg: invalid type: string \"heavy\""),
-            ("[scenario]\ncase = 4\n", &[], "scenario.case = 4 must be 1, 2 or 3"),
-            ("[rates]\naxle_hz = 300\n", &[], "rates.axle_hz = 300 must divide rates.plant_hz = 1000"),
-            ("", &["scenario.duration_s=-1.0"], "scenario.duration_s = -1 must be in (0, 86400]"),
+            (
+                "[kinematic]\nradius_m = 0.2\n",
+                &[],
+                "kinematic.radius_m = 0.2 is below 1/kappa_max_per_m = 0.333333",
+            ),
+            (
+                "[robot]\nmass_kg = -1.0\n",
+                &[],
+                "robot.mass_kg = -1 must be finite and > 0",
+            ),
+            (
+                "[robot]\nn_axles = 1\n",
+                &[],
+                "robot.n_axles = 1 must be in [2, 16]",
+            ),
+            (
+                "[robot]\nmass = 1.0\n",
+                &[],
+                "robot.mass: unknown field `mass`, expected one of `n_axles`, `mass_kg`",
+            ),
+            (
+                "[robot]\nmass_kg = \"heavy\"\n",
+                &[],
+                "robot.mass_kg: invalid type: string \"heavy\"",
+            ),
+            (
+                "[scenario]\ncase = 4\n",
+                &[],
+                "scenario.case = 4 must be 1, 2 or 3",
+            ),
+            (
+                "[rates]\naxle_hz = 300\n",
+                &[],
+                "rates.axle_hz = 300 must divide rates.plant_hz = 1000",
+            ),
+            (
+                "",
+                &["scenario.duration_s=-1.0"],
+                "scenario.duration_s = -1 must be in (0, 86400]",
+            ),
             ("", &["scenario.start=[0.0, 0.0]"], "scenario.start"),
             ("", &["nonsense=1"], "unknown field `nonsense`"),
-            ("", &["scenario.case"], "--set scenario.case: expected KEY=VALUE"),
-            ("", &["axle_controller.k2=30.0"], "axle_controller.k2 = 30 is too large for the axle rate"),
-            ("[plant]\nsubsteps = 0\n", &[], "plant.substeps = 0 must be >= 1"),
+            (
+                "",
+                &["scenario.case"],
+                "--set scenario.case: expected KEY=VALUE",
+            ),
+            (
+                "",
+                &["axle_controller.k2=30.0"],
+                "axle_controller.k2 = 30 is too large for the axle rate",
+            ),
+            (
+                "[plant]\nsubsteps = 0\n",
+                &[],
+                "plant.substeps = 0 must be >= 1",
+            ),
             ("[scenario\n", &[], "test.toml is not valid TOML"),
         ];
         for (text, sets, expected) in cases {

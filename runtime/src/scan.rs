@@ -79,12 +79,22 @@ pub fn start_poses(config: &Config) -> Vec<Pose> {
     let [lo, hi] = s.distance_range_m;
     let mut poses = Vec::with_capacity((s.distances * s.bearings * s.headings) as usize);
     for i in 0..s.distances {
-        let d = if s.distances > 1 { lo + (hi - lo) * f64::from(i) / f64::from(s.distances - 1) } else { lo };
+        let d = if s.distances > 1 {
+            lo + (hi - lo) * f64::from(i) / f64::from(s.distances - 1)
+        } else {
+            lo
+        };
         for j in 0..s.bearings {
-            let b = target.heading_rad + std::f64::consts::TAU * f64::from(j) / f64::from(s.bearings);
+            let b =
+                target.heading_rad + std::f64::consts::TAU * f64::from(j) / f64::from(s.bearings);
             for h in 0..s.headings {
-                let heading = std::f64::consts::TAU * f64::from(h) / f64::from(s.headings) - std::f64::consts::PI;
-                poses.push(Pose::new(target.x_m + d * b.cos(), target.y_m + d * b.sin(), heading));
+                let heading = std::f64::consts::TAU * f64::from(h) / f64::from(s.headings)
+                    - std::f64::consts::PI;
+                poses.push(Pose::new(
+                    target.x_m + d * b.cos(),
+                    target.y_m + d * b.sin(),
+                    heading,
+                ));
             }
         }
     }
@@ -149,7 +159,10 @@ pub fn scan(config: &Config) -> Result<ScanReport, ConfigLoadError> {
     let results = results.into_inner().unwrap_or_default();
     let n = results.len().max(1) as f64;
     let converged = results.iter().filter(|r| r.converged).count();
-    let stalled = results.iter().filter(|r| !r.converged && r.final_speed_mps < STALL_SPEED_MPS).count();
+    let stalled = results
+        .iter()
+        .filter(|r| !r.converged && r.final_speed_mps < STALL_SPEED_MPS)
+        .count();
     let failures = results
         .iter()
         .zip(&poses)
@@ -169,7 +182,10 @@ pub fn scan(config: &Config) -> Result<ScanReport, ConfigLoadError> {
         manoeuvres: results.iter().map(|r| u64::from(r.manoeuvres)).sum(),
         poses_with_manoeuvres: results.iter().filter(|r| r.manoeuvres > 0).count(),
         max_speed_mps: results.iter().map(|r| r.max_speed_mps).fold(0.0, f64::max),
-        max_abs_curvature_per_m: results.iter().map(|r| r.max_abs_curvature_per_m).fold(0.0, f64::max),
+        max_abs_curvature_per_m: results
+            .iter()
+            .map(|r| r.max_abs_curvature_per_m)
+            .fold(0.0, f64::max),
         duration_s: config.scan.duration_s,
         supervisor: config.kinematic.supervisor,
         threads,

@@ -100,7 +100,13 @@ fn in_frame(p: PoseXyh, frame: PoseXyh) -> (f64, f64) {
 impl SummaryBuilder {
     /// A builder that checks commands against the given bounds.
     pub fn new(v_max_mps: f64, kappa_max_per_m: f64) -> Self {
-        Self { v_max_mps, kappa_max_per_m, last: None, inside_since_s: None, summary: RunSummary::default() }
+        Self {
+            v_max_mps,
+            kappa_max_per_m,
+            last: None,
+            inside_since_s: None,
+            summary: RunSummary::default(),
+        }
     }
 
     /// Records one plant step.
@@ -110,7 +116,9 @@ impl SummaryBuilder {
         s.max_speed_mps = s.max_speed_mps.max(o.v_mps);
         s.max_abs_curvature_per_m = s.max_abs_curvature_per_m.max(o.kappa_per_m.abs());
         // Written so that NaN counts as a violation.
-        let within = o.v_mps >= 0.0 && o.v_mps <= self.v_max_mps && o.kappa_per_m.abs() <= self.kappa_max_per_m;
+        let within = o.v_mps >= 0.0
+            && o.v_mps <= self.v_max_mps
+            && o.kappa_per_m.abs() <= self.kappa_max_per_m;
         s.bound_violations += u64::from(!within);
         let actual = (o.truth_centre[0] - o.target[0]).hypot(o.truth_centre[1] - o.target[1]);
         if actual < CONVERGED_RADIUS_M {
@@ -138,7 +146,8 @@ impl SummaryBuilder {
                 odometry_y_m,
                 actual_x_m,
                 actual_y_m,
-                dev_m: (o.odometry_centre[0] - o.truth_centre[0]).hypot(o.odometry_centre[1] - o.truth_centre[1]),
+                dev_m: (o.odometry_centre[0] - o.truth_centre[0])
+                    .hypot(o.odometry_centre[1] - o.truth_centre[1]),
             };
             s.converged = actual_x_m.hypot(actual_y_m) < CONVERGED_RADIUS_M;
             s.time_to_5cm_s = self.inside_since_s;
@@ -178,16 +187,28 @@ mod tests {
         assert_eq!(s.steps, 5);
         assert!((s.final_errors.actual_x_m + 0.01).abs() < 1e-12);
         assert!((s.final_errors.dev_m - 0.01).abs() < 1e-12);
-        assert!((s.final_errors.xo_d_m - 0.01).abs() < 1e-12 && (s.final_errors.yo_d_m + 0.02).abs() < 1e-12);
+        assert!(
+            (s.final_errors.xo_d_m - 0.01).abs() < 1e-12
+                && (s.final_errors.yo_d_m + 0.02).abs() < 1e-12
+        );
         assert_eq!((s.max_abs_curvature_per_m, s.bound_violations), (2.0, 0));
     }
 
     #[test]
     fn a_command_out_of_bounds_is_counted() {
         let mut b = SummaryBuilder::new(0.5, 3.0);
-        b.observe(&StepObservation { v_mps: 0.6, ..obs(0.0, 0.0) });
-        b.observe(&StepObservation { kappa_per_m: f64::NAN, ..obs(0.0, 0.0) });
-        b.observe(&StepObservation { v_mps: -1e-9, ..obs(0.0, 0.0) });
+        b.observe(&StepObservation {
+            v_mps: 0.6,
+            ..obs(0.0, 0.0)
+        });
+        b.observe(&StepObservation {
+            kappa_per_m: f64::NAN,
+            ..obs(0.0, 0.0)
+        });
+        b.observe(&StepObservation {
+            v_mps: -1e-9,
+            ..obs(0.0, 0.0)
+        });
         assert_eq!(b.summary().bound_violations, 3);
         assert!(!b.summary().converged);
         assert_eq!(b.summary().time_to_5cm_s, None);
