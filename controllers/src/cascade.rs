@@ -29,16 +29,30 @@ pub const PSI_TOLERANCE_RAD: f64 = 1e-12;
 /// guess kappa L / 2, safeguarded by bisection on the bracket [0, pi / (2 b)); it converges to
 /// [`PSI_TOLERANCE_RAD`] in a handful of iterations and never allocates.
 pub fn solve_psi(kappa_per_m: f64, frame_length_m: f64, n_axles: usize) -> f64 {
+    solve_psi_near(kappa_per_m, frame_length_m, n_axles, None)
+}
+
+/// [`solve_psi`] started from `guess` (the previous step's |psi|), which saves iterations when
+/// the curvature changes little from step to step.
+pub fn solve_psi_near(
+    kappa_per_m: f64,
+    frame_length_m: f64,
+    n_axles: usize,
+    guess: Option<f64>,
+) -> f64 {
     let b = (n_axles.max(2) - 1) as f64;
     let k = kappa_per_m.abs() * frame_length_m;
     if !(k.is_finite()) || k == 0.0 {
         return 0.0;
     }
-    let g = |psi: f64| 2.0 * psi - k * (b * psi).cos();
     let (mut lo, mut hi) = (0.0, std::f64::consts::FRAC_PI_2 / b);
-    let mut psi = (0.5 * k).min(0.5 * hi);
+    let mut psi = match guess {
+        Some(g) if g.is_finite() && g > lo && g < hi => g,
+        _ => (0.5 * k).min(0.5 * hi),
+    };
     for _ in 0..100 {
-        let gp = g(psi);
+        let (s, c) = (b * psi).sin_cos();
+        let gp = 2.0 * psi - k * c;
         if gp.abs() <= 0.25 * PSI_TOLERANCE_RAD {
             break;
         }
@@ -47,7 +61,7 @@ pub fn solve_psi(kappa_per_m: f64, frame_length_m: f64, n_axles: usize) -> f64 {
         } else {
             lo = psi;
         }
-        let dg = 2.0 + k * b * (b * psi).sin();
+        let dg = 2.0 + k * b * s;
         let mut next = psi - gp / dg;
         if !(next >= lo && next <= hi) {
             next = 0.5 * (lo + hi);
@@ -79,6 +93,7 @@ pub struct Cascade {
     psi_prev: Option<f64>,
     psi_dot: f64,
     psi: f64,
+    kappa_prev: f64,
 }
 
 impl Cascade {
@@ -92,6 +107,7 @@ impl Cascade {
             psi_prev: None,
             psi_dot: 0.0,
             psi: 0.0,
+            kappa_prev: 0.0,
         }
     }
 
@@ -108,7 +124,18 @@ impl Cascade {
     /// One step: solves (35) for the command and writes each axle's reference (36) into `out`
     /// (front first; `out.len()` is the number of axles). `dt_s` is the kinematic period.
     pub fn step(&mut self, cmd: &KinematicCommand, dt_s: f64, out: &mut [AxleReference]) {
-        let psi = solve_psi(cmd.kappa_per_m, self.frame_length_m, self.n_axles);
+        // The same curvature gives the same psi: skip the solve (bit-identical either way).
+        let psi = if cmd.kappa_per_m.to_bits() == self.kappa_prev.to_bits() {
+            self.psi
+        } else {
+            solve_psi_near(
+                cmd.kappa_per_m,
+                self.frame_length_m,
+                self.n_axles,
+                Some(self.psi.abs()),
+            )
+        };
+        self.kappa_prev = cmd.kappa_per_m;
         let prev = *self.psi_prev.get_or_insert(psi);
         let raw = (psi - prev) / dt_s;
         self.psi_dot = if self.filter_s > 0.0 {
@@ -182,6 +209,13 @@ mod tests {
                 // The paper's form (35): kappa = 2 psi / (L cos psi).
                 prop_assert!((2.0 * psi / (l * psi.cos()) - kappa).abs() <= 1e-9 * kappa.abs().max(1.0));
             }
+        }
+
+        #[test]
+        fn a_warm_start_solves_35_too(kappa in -3.0f64..3.0, guess in -1.0f64..2.0, n in 2usize..9) {
+            let psi = solve_psi_near(kappa, 0.35, n, Some(guess));
+            let b = (n - 1) as f64;
+            prop_assert!((2.0 * psi - kappa * 0.35 * (b * psi).cos()).abs() <= 1e-12);
         }
 
         #[test]

@@ -24,7 +24,7 @@ pub struct AxleParams {
     pub coulomb_force_n: f64,
     /// Coulomb friction moment Mc on the yaw motion (N m).
     pub coulomb_torque_nm: f64,
-    /// Speed over which the Coulomb force is smoothed by tanh (m/s); the yaw rate uses this divided by d.
+    /// Speed over which the Coulomb force is smoothed (m/s): Coulomb force Fc v / sqrt(v^2 + v_s^2); the yaw rate uses this divided by d.
     pub coulomb_smoothing_mps: f64,
     /// Wheel torque saturation; commands are clamped to +-this (N m).
     pub torque_max_nm: f64,

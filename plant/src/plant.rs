@@ -5,14 +5,14 @@
 //! S^T M S = diag(m, J), S^T M S_dot = 0, the reduced dynamics (16) of each axle are
 //!
 //! ```text
-//! m v_dot     = F - b_v v     - Fc tanh(v / v_s)         + dist_F + f_frame . (cos phi, sin phi)
-//! J omega_dot = M - b_w omega - Mc tanh(omega d / v_s)   + dist_M + m_frame
+//! m v_dot     = F - b_v v     - Fc sg(v / v_s)         + dist_F + f_frame . (cos phi, sin phi)
+//! J omega_dot = M - b_w omega - Mc sg(omega d / v_s)   + dist_M + m_frame
 //! X_dot = v cos phi - v_lat sin phi,  Y_dot = v sin phi + v_lat cos phi,  phi_dot = omega
 //! thL_dot = (v - d omega + s_L) / r_w,  thR_dot = (v + d omega + s_R) / r_w
 //! ```
 //!
 //! with F = (tau_L + tau_R) / r_w and M = d (tau_R - tau_L) / r_w from E (4). Deviation: Coulomb friction is
-//! smoothed with tanh, because RK4 needs a smooth right-hand side. The lateral component of the frame force
+//! smoothed with the sigmoid sg(x) = x / sqrt(1 + x^2), because RK4 needs a smooth right-hand side. The lateral component of the frame force
 //! is carried by the nonholonomic constraint (the lambda of (1)) unless lateral slip is enabled.
 //!
 //! Inputs (saturated torques, disturbances, slip) are computed once per plant step and held over all RK4
@@ -27,7 +27,7 @@
 //!
 //! The plant is pure and deterministic: no clock, no I/O, no threads, a fixed order of operations, and all
 //! buffers allocated at construction, so [`Plant::step`] allocates nothing and cannot fail. Results are
-//! bit-identical for the same parameters and seed wherever the platform's f64 `sin`, `cos`, `atan2`, `tanh`
+//! bit-identical for the same parameters and seed wherever the platform's f64 `sin`, `cos`, `atan2`
 //! and `exp` agree (Rust's std calls the platform math library for those).
 
 use std::f64::consts::PI;
@@ -161,21 +161,15 @@ impl NearAngle {
     }
 }
 
-/// tanh(x), as `f64::tanh` to a few ulps, with the saturated range inline.
+/// The smooth sign x / sqrt(1 + x^2) that replaces sign() in Coulomb friction.
 ///
-/// Coulomb friction is smoothed by tanh (a deviation from a sign function: RK4 needs a smooth
-/// right-hand side). The argument is usually far into saturation while the robot moves, where
-/// tanh is exactly +-1 in f64; checking that here skips the library call.
+/// RK4 needs a smooth right-hand side, so Coulomb friction is smoothed. This algebraic sigmoid
+/// is odd, bounded by 1, has slope 1 at 0 like tanh, and costs one square root instead of an
+/// exponential (tanh was a tenth of the closed loop's time). It approaches +-1 more slowly than
+/// tanh (1 - 1/(2 x^2) against 1 - 2 e^(-2x)): at 10 smoothing speeds it gives 99.5 % of the force.
 #[inline]
-fn tanh(x: f64) -> f64 {
-    let a = x.abs();
-    if a >= 22.0 {
-        1.0f64.copysign(x)
-    } else {
-        // tanh(a) = -expm1(-2a) / (2 + expm1(-2a)), accurate also for tiny a.
-        let e = (-2.0 * a).exp_m1();
-        (-e / (2.0 + e)).copysign(x)
-    }
+fn smooth_sign(x: f64) -> f64 {
+    x / (1.0 + x * x).sqrt()
 }
 
 /// Per-axle scratch of one right-hand-side evaluation.
@@ -298,12 +292,12 @@ impl Dynamics {
             let frame_forward_n = s.frame[0] * s.cos_phi + s.frame[1] * s.sin_phi;
             let force_n = input.force_n
                 - self.viscous_force_per_mps * v
-                - self.coulomb_force_n * tanh(v * self.inv_speed_smoothing_s_per_m)
+                - self.coulomb_force_n * smooth_sign(v * self.inv_speed_smoothing_s_per_m)
                 + input.dist_force_n
                 + frame_forward_n;
             let moment_nm = input.moment_nm
                 - self.viscous_torque_per_radps * omega
-                - self.coulomb_torque_nm * tanh(omega * self.inv_yaw_smoothing_s_per_rad)
+                - self.coulomb_torque_nm * smooth_sign(omega * self.inv_yaw_smoothing_s_per_rad)
                 + input.dist_moment_nm
                 + s.frame[2];
             *o = [
@@ -768,20 +762,16 @@ mod tests {
     }
 
     #[test]
-    fn inline_tanh_matches_std() {
-        for k in -3000..=3000 {
-            let x = f64::from(k) * 0.01 + 1e-3;
-            assert!(
-                (tanh(x) - x.tanh()).abs() <= 4.0 * f64::EPSILON * x.tanh().abs(),
-                "{x}"
-            );
+    fn smooth_sign_is_an_odd_bounded_sigmoid() {
+        assert_eq!(smooth_sign(0.0), 0.0);
+        for k in 1..=3000 {
+            let x = f64::from(k) * 0.01;
+            let y = smooth_sign(x);
+            assert!(y > 0.0 && y < 1.0 && smooth_sign(-x) == -y, "{x}");
+            assert!(y > smooth_sign(x - 0.01), "monotonic at {x}");
         }
-        for x in [0.0, -0.0, 1e-300, -1e-20, 21.9, 22.0, -1e300] {
-            assert!(
-                (tanh(x) - x.tanh()).abs() <= 4.0 * f64::EPSILON * x.tanh().abs(),
-                "{x}"
-            );
-        }
+        assert!((smooth_sign(1e-6) - 1e-6).abs() < 1e-17, "slope 1 at 0");
+        assert!(smooth_sign(10.0) > 0.995 && smooth_sign(1e300) <= 1.0);
     }
 
     #[test]
