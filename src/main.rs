@@ -125,6 +125,21 @@ fn print_simulation(cfg: &Config, r: &SimulationReport) {
         s.bound_violations
     );
     println!("  manoeuvres: {}", r.manoeuvres);
+    for m in &r.manoeuvre_log {
+        println!(
+            "    t = {:.3} s ({}): {} path of {:.3} m from ({:.3}, {:.3}, {:.3}) to the staging pose ({:.3}, {:.3}, {:.3})",
+            m.time_s,
+            m.cause,
+            m.path,
+            m.length_m,
+            m.start[0],
+            m.start[1],
+            m.start[2],
+            m.staging[0],
+            m.staging[1],
+            m.staging[2]
+        );
+    }
     println!("  Table 1 (final; positions in the target frame, m and rad):");
     println!(
         "    e {:.4}  theta {:.4}  alpha {:.4}",

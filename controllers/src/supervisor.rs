@@ -23,8 +23,8 @@ use crate::geometry::Pose;
 use crate::kinematic::{
     KinematicCommand, KinematicLimits, LawGuards, PolarError, bounded_law, reference_motion,
 };
-use dubins_paths::SegmentType;
 use dubins_paths::f64::{DubinsPath, PosRot};
+use dubins_paths::{PathType, SegmentType};
 use thiserror::Error;
 
 /// |theta + alpha| within which the robot counts as on the path manifold (7) (rad).
@@ -138,6 +138,8 @@ pub struct KinematicCounters {
     pub no_progress: u32,
     /// Steps at which (13)'s denominator was singular (v set to 0).
     pub singular_denominator_steps: u64,
+    /// Steps at which z < 0 (inside the convergence circles: tanh(z) < 0 pulls v to 0).
+    pub inside_circle_steps: u64,
     /// Steps at which (13)'s v was clamped into [0, v_max].
     pub speed_clamp_steps: u64,
     /// Steps at which kappa was clamped into [-kappa_max, kappa_max].
@@ -155,6 +157,23 @@ pub struct KinematicOutput {
     pub mode: Mode,
     /// Set on the step a manoeuvre started.
     pub started: Option<ManoeuvreCause>,
+}
+
+/// What one manoeuvre did, for the run's report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ManoeuvreRecord {
+    /// Time since the controller started when the manoeuvre began (s).
+    pub time_s: f64,
+    /// Why it began.
+    pub cause: ManoeuvreCause,
+    /// The Dubins word of the path, e.g. "LSR".
+    pub path: &'static str,
+    /// Length of the path (m).
+    pub length_m: f64,
+    /// The pose it started from.
+    pub from: Pose,
+    /// The staging pose it drove to.
+    pub staging: Pose,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -175,6 +194,7 @@ pub struct KinematicController {
     time_s: f64,
     checkpoint: (f64, f64),
     counters: KinematicCounters,
+    log: Vec<ManoeuvreRecord>,
 }
 
 impl KinematicController {
@@ -189,7 +209,14 @@ impl KinematicController {
             time_s: 0.0,
             checkpoint: (0.0, f64::INFINITY),
             counters: KinematicCounters::default(),
+            // Sized once: recording a manoeuvre never allocates in the loop.
+            log: Vec::with_capacity(sup.max_manoeuvres as usize),
         }
+    }
+
+    /// Every manoeuvre so far, in order.
+    pub fn manoeuvre_log(&self) -> &[ManoeuvreRecord] {
+        &self.log
     }
 
     /// The target (the reference frame R; it moves when v_des > 0).
@@ -317,6 +344,26 @@ impl KinematicController {
             travelled_m: 0.0,
         });
         self.counters.manoeuvres += 1;
+        let path = match path.path_type {
+            PathType::LSL => "LSL",
+            PathType::LSR => "LSR",
+            PathType::RSL => "RSL",
+            PathType::RSR => "RSR",
+            PathType::RLR => "RLR",
+            PathType::LRL => "LRL",
+        };
+        let record = ManoeuvreRecord {
+            time_s: self.time_s,
+            cause,
+            path,
+            length_m: segments.iter().map(|s| s.1).sum(),
+            from: pose,
+            staging: Pose::new(staging.x(), staging.y(), staging.rot()),
+        };
+        // Capacity is max_manoeuvres, and no more are started: this push never reallocates.
+        if self.log.len() < self.log.capacity() {
+            self.log.push(record);
+        }
         match cause {
             ManoeuvreCause::NonConformingStart => self.counters.non_conforming_starts += 1,
             ManoeuvreCause::NoProgress => self.counters.no_progress += 1,
@@ -326,6 +373,7 @@ impl KinematicController {
     fn count(&mut self, guards: LawGuards) {
         let c = &mut self.counters;
         c.singular_denominator_steps += u64::from(guards.singular_denominator);
+        c.inside_circle_steps += u64::from(guards.inside_manifold);
         c.speed_clamp_steps += u64::from(guards.speed_clamped);
         c.curvature_clamp_steps += u64::from(guards.curvature_clamped);
     }
@@ -403,6 +451,10 @@ mod tests {
         );
         let (p, c) = run(start, target, SupervisorParams::default(), 40.0);
         assert!(c.non_conforming_starts >= 1, "{c:?}");
+        assert!(
+            c.inside_circle_steps == 0,
+            "the manoeuvre starts before (13) runs inside: {c:?}"
+        );
         assert!(p.distance_m(target) < 0.05, "{p:?} {c:?}");
     }
 

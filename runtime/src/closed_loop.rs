@@ -18,7 +18,7 @@ use cfmmr_controllers::Pose;
 use cfmmr_controllers::axle::{AxleController, AxleCounters, AxleMeasurement};
 use cfmmr_controllers::cascade::AxleReference;
 use cfmmr_controllers::interaction::{Case, KinematicLayer, LayerOutput, LayerParams};
-use cfmmr_controllers::supervisor::{KinematicCounters, Mode};
+use cfmmr_controllers::supervisor::{KinematicCounters, ManoeuvreCause, Mode};
 use cfmmr_plant::{Plant, PlantCounters, WheelTorques};
 use cfmmr_telemetry::summary::{RunSummary, StepObservation, SummaryBuilder};
 use serde::Serialize;
@@ -44,6 +44,8 @@ fn xyh(p: Pose) -> [f64; 3] {
 pub struct RunCounters {
     /// Steps (13)'s denominator was singular (v = 0).
     pub singular_denominator_steps: u64,
+    /// Steps (13) ran inside the convergence circles (z < 0).
+    pub inside_circle_steps: u64,
     /// Steps (13)'s v was clamped into [0, v_max].
     pub speed_clamp_steps: u64,
     /// Steps kappa was clamped into [-kappa_max, kappa_max].
@@ -64,6 +66,24 @@ pub struct RunCounters {
     pub plant_non_finite_commands: u64,
 }
 
+/// One manoeuvre of the supervisor, as reported.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ManoeuvreEntry {
+    /// When it began (s).
+    pub time_s: f64,
+    /// `non_conforming_start` (inside the circles when (13) took over) or `no_progress` (a stall,
+    /// or driving away).
+    pub cause: &'static str,
+    /// The Dubins word of the path driven.
+    pub path: &'static str,
+    /// Its length (m).
+    pub length_m: f64,
+    /// The pose of O it started from [x_m, y_m, heading_rad].
+    pub start: [f64; 3],
+    /// The staging pose behind the target it drove to.
+    pub staging: [f64; 3],
+}
+
 /// The summary of a run plus what it did: the object `simulate --json` prints.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SimulationReport {
@@ -72,6 +92,8 @@ pub struct SimulationReport {
     pub summary: RunSummary,
     /// Manoeuvres the supervisor ran.
     pub manoeuvres: u32,
+    /// What each manoeuvre did.
+    pub manoeuvre_log: Vec<ManoeuvreEntry>,
     /// Interaction case, 1 to 3.
     pub case: u8,
     /// Number of axles.
@@ -275,11 +297,29 @@ impl ClosedLoop {
         SimulationReport {
             summary: self.summary.summary(),
             manoeuvres: k.manoeuvres,
+            manoeuvre_log: self
+                .layer
+                .controller()
+                .manoeuvre_log()
+                .iter()
+                .map(|m| ManoeuvreEntry {
+                    time_s: m.time_s,
+                    cause: match m.cause {
+                        ManoeuvreCause::NonConformingStart => "non_conforming_start",
+                        ManoeuvreCause::NoProgress => "no_progress",
+                    },
+                    path: m.path,
+                    length_m: m.length_m,
+                    start: xyh(m.from),
+                    staging: xyh(m.staging),
+                })
+                .collect(),
             case: self.case.number(),
             n_axles: self.axles.len(),
             duration_s: self.plant.time_s(),
             counters: RunCounters {
                 singular_denominator_steps: k.singular_denominator_steps,
+                inside_circle_steps: k.inside_circle_steps,
                 speed_clamp_steps: k.speed_clamp_steps,
                 curvature_clamp_steps: k.curvature_clamp_steps,
                 manoeuvres_non_conforming: k.non_conforming_starts,

@@ -65,9 +65,8 @@ fn closed_loop_steps_allocate_nothing() {
         run.run(10);
         let before = allocations();
         run.run(20_000);
-        let report = run.report();
         let after = allocations();
-        // `report` builds the summary by value; it allocates nothing either.
+        let report = run.report();
         assert_eq!(
             after - before,
             0,
