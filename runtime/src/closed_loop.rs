@@ -1,43 +1,25 @@
 //! The in-process closed loop: plant, kinematic layer and one robust controller per axle stepped in
 //! one fixed order, deterministic (the same config and seed give bit-identical results on any
 //! machine and load). This is `cfmmr simulate`, the reference the multi-process lockstep run must
-//! equal, and the engine of `cfmmr scan`.
+//! equal, and the engine of `cfmmr scan`. It calls the same step functions (`steps`) over the same
+//! wire messages as the node processes.
 //!
 //! Order within plant step k (t_k = k / plant_hz):
-//! 1. the plant's sensors at t_k become the axles' measurements;
+//! 1. the plant's sensor samples at t_k;
 //! 2. if k is a multiple of plant_hz / kinematic_hz: the kinematic layer steps (pose per case,
-//!    supervised law (13), cascade (35)-(36)) and updates every axle's reference velocities;
-//!    at k = 0 the axles' reference poses (18) are set to the bent shape of psi(0);
+//!    supervised law (13), cascade (35)-(36)) and sends every axle its reference; the first
+//!    reference of a run starts each axle's (18) in the bent shape of psi(0);
 //! 3. if k is a multiple of plant_hz / axle_hz: each axle controller steps, front to rear;
-//! 4. the plant integrates t_k -> t_k+1 under the held torques.
+//! 4. the plant observes step k for the summary and integrates t_k -> t_k+1 under the held torques.
 //!
 //! Nothing here allocates after construction.
 
 use crate::config::{Config, ConfigLoadError};
+use crate::steps::{AxleStep, KinematicStep, PATH_WORDS, PlantStep, WatchdogCounters};
+use crate::wire::{AxleReferenceMsg, SensorSample};
 use cfmmr_controllers::Pose;
-use cfmmr_controllers::axle::{AxleController, AxleCounters, AxleMeasurement};
-use cfmmr_controllers::cascade::AxleReference;
-use cfmmr_controllers::interaction::{Case, KinematicLayer, LayerOutput, LayerParams};
-use cfmmr_controllers::supervisor::{KinematicCounters, ManoeuvreCause, Mode};
-use cfmmr_plant::{Plant, PlantCounters, WheelTorques};
-use cfmmr_telemetry::summary::{RunSummary, StepObservation, SummaryBuilder};
+use cfmmr_telemetry::summary::RunSummary;
 use serde::Serialize;
-
-fn to_plant(p: Pose) -> cfmmr_plant::Pose {
-    cfmmr_plant::Pose {
-        x_m: p.x_m,
-        y_m: p.y_m,
-        heading_rad: p.heading_rad,
-    }
-}
-
-fn from_plant(p: cfmmr_plant::Pose) -> Pose {
-    Pose::new(p.x_m, p.y_m, p.heading_rad)
-}
-
-fn xyh(p: Pose) -> [f64; 3] {
-    [p.x_m, p.y_m, p.heading_rad]
-}
 
 /// Counters of a run, reported beside the summary.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
@@ -51,9 +33,9 @@ pub struct RunCounters {
     /// Steps kappa was clamped into [-kappa_max, kappa_max].
     pub curvature_clamp_steps: u64,
     /// Manoeuvres started from a non-conforming pose (inside the circles).
-    pub manoeuvres_non_conforming: u32,
+    pub manoeuvres_non_conforming: u64,
     /// Manoeuvres started for lack of progress (a stall, or driving away).
-    pub manoeuvres_no_progress: u32,
+    pub manoeuvres_no_progress: u64,
     /// Axle controller steps whose torques hit the motor limit (all axles).
     pub axle_torque_saturations: u64,
     /// Axle controller steps whose ||xi||^2 was clamped for sampled stability (all axles).
@@ -91,7 +73,7 @@ pub struct SimulationReport {
     #[serde(flatten)]
     pub summary: RunSummary,
     /// Manoeuvres the supervisor ran.
-    pub manoeuvres: u32,
+    pub manoeuvres: u64,
     /// What each manoeuvre did.
     pub manoeuvre_log: Vec<ManoeuvreEntry>,
     /// Interaction case, 1 to 3.
@@ -102,24 +84,74 @@ pub struct SimulationReport {
     pub duration_s: f64,
     /// Guard and saturation counters.
     pub counters: RunCounters,
+    /// The plant's watchdog.
+    pub watchdog: WatchdogCounters,
+}
+
+impl SimulationReport {
+    /// The report of a plant step function's run.
+    pub fn from_plant(plant: &PlantStep, case: u8) -> Self {
+        let k = plant.kinematic().map_or([0; 7], |s| s.counters);
+        let axles = plant
+            .axle_counters()
+            .iter()
+            .fold([0u64; 3], |a, c| [a[0] + c[0], a[1] + c[1], a[2] + c[2]]);
+        let p = plant.plant().counters();
+        Self {
+            summary: plant.summary(),
+            manoeuvres: k[0],
+            manoeuvre_log: plant
+                .manoeuvres()
+                .iter()
+                .map(|m| ManoeuvreEntry {
+                    time_s: m.manoeuvre_time_s,
+                    cause: if m.manoeuvre_cause == 0 {
+                        "non_conforming_start"
+                    } else {
+                        "no_progress"
+                    },
+                    path: PATH_WORDS
+                        .get(m.manoeuvre_path as usize)
+                        .copied()
+                        .unwrap_or("?"),
+                    length_m: m.manoeuvre_length_m,
+                    start: m.manoeuvre_from,
+                    staging: m.manoeuvre_staging,
+                })
+                .collect(),
+            case,
+            n_axles: plant.plant().n_axles(),
+            duration_s: plant.plant().time_s(),
+            counters: RunCounters {
+                manoeuvres_non_conforming: k[1],
+                manoeuvres_no_progress: k[2],
+                singular_denominator_steps: k[3],
+                inside_circle_steps: k[4],
+                speed_clamp_steps: k[5],
+                curvature_clamp_steps: k[6],
+                axle_torque_saturations: axles[0],
+                axle_xi_clamps: axles[1],
+                axle_rejected_inputs: axles[2],
+                plant_torque_saturations: p.torque_saturations,
+                plant_non_finite_commands: p.non_finite_commands,
+            },
+            watchdog: plant.watchdog(),
+        }
+    }
 }
 
 /// A closed loop ready to step.
 #[derive(Debug)]
 pub struct ClosedLoop {
-    plant: Plant,
-    layer: KinematicLayer,
-    axles: Vec<AxleController>,
-    measurements: Vec<AxleMeasurement>,
-    references: Vec<AxleReference>,
-    torques: Vec<WheelTorques>,
-    scratch_poses: Vec<Pose>,
+    plant: PlantStep,
+    kinematic: KinematicStep,
+    axles: Vec<AxleStep>,
+    sensors: Vec<SensorSample>,
+    references: Vec<AxleReferenceMsg>,
     kinematic_every: u64,
     axle_every: u64,
-    last_layer: Option<LayerOutput>,
-    summary: SummaryBuilder,
-    case: Case,
-    plant_dt_s: f64,
+    last_speed_mps: f64,
+    case: u8,
 }
 
 impl ClosedLoop {
@@ -130,128 +162,43 @@ impl ClosedLoop {
 
     /// Builds the loop for a validated config from another start pose (the scan uses it).
     pub fn with_start(config: &Config, start: Pose) -> Result<Self, ConfigLoadError> {
-        let plant_params = config.plant_params();
-        let n = plant_params.n_axles;
-        let plant =
-            Plant::new(&plant_params, to_plant(start), config.scenario.seed).map_err(|e| {
-                ConfigLoadError::Invalid {
-                    key: "robot".into(),
-                    value: "?".into(),
-                    allowed: e.to_string(),
-                }
-            })?;
-        let case = config.case().ok_or_else(|| ConfigLoadError::Invalid {
-            key: "scenario.case".into(),
-            value: config.scenario.case.to_string(),
-            allowed: "must be 1, 2 or 3".into(),
-        })?;
-        let layer = KinematicLayer::new(
-            &LayerParams {
-                case,
-                limits: config.kinematic_limits(),
-                supervisor: config.supervisor_params(),
-                frame_length_m: config.frame.length_m,
-                n_axles: n,
-                psi_filter_s: config.kinematic.psi_filter_s,
-                dt_s: config.kinematic_dt_s(),
-            },
-            config.target_pose(),
-        );
-        let mut axles = Vec::with_capacity(n);
-        for _ in 0..n {
-            let axle = AxleController::new(
-                config.axle_gains(),
-                config.axle_model(),
-                config.axle_dt_s(),
-                Pose::default(),
-            )
-            .map_err(|e| ConfigLoadError::Invalid {
-                key: "axle_controller".into(),
-                value: "?".into(),
-                allowed: e.to_string(),
-            })?;
-            axles.push(axle);
-        }
-        let limits = config.kinematic_limits();
+        let n = config.robot.n_axles;
+        let axles = (0..n)
+            .map(|i| AxleStep::new(config, i))
+            .collect::<Result<Vec<_>, _>>()?;
         let plant_hz = u64::from(config.rates.plant_hz);
         Ok(Self {
-            plant,
-            layer,
+            plant: PlantStep::new(config, start)?,
+            kinematic: KinematicStep::new(config)?,
             axles,
-            measurements: vec![AxleMeasurement::default(); n],
-            references: vec![AxleReference::default(); n],
-            torques: vec![WheelTorques::default(); n],
-            scratch_poses: vec![Pose::default(); n],
+            sensors: vec![SensorSample::default(); n],
+            references: vec![AxleReferenceMsg::default(); n],
             kinematic_every: plant_hz / u64::from(config.rates.kinematic_hz),
             axle_every: plant_hz / u64::from(config.rates.axle_hz),
-            last_layer: None,
-            summary: SummaryBuilder::new(limits.v_max_mps, limits.kappa_max_per_m),
-            case,
-            plant_dt_s: config.plant_dt_s(),
+            last_speed_mps: 0.0,
+            case: config.scenario.case,
         })
     }
 
     /// One plant step in the fixed order of the module doc.
     pub fn step(&mut self) {
         let k = self.plant.step_count();
-        for (m, s) in self.measurements.iter_mut().zip(self.plant.sensors()) {
-            *m = AxleMeasurement {
-                pose: from_plant(s.odometry),
-                speed_mps: s.speed_mps,
-                yaw_rate_radps: s.yaw_rate_radps,
-                frame_load: s.frame_load,
-            };
-        }
+        self.plant.sensors(0, &mut self.sensors);
         if k.is_multiple_of(self.kinematic_every) {
-            let out = self.layer.step(&self.measurements, &mut self.references);
-            if k == 0 {
-                self.layer
-                    .initial_references(out.pose, out.psi_rad, &mut self.scratch_poses);
-                for (axle, pose) in self.axles.iter_mut().zip(&self.scratch_poses) {
-                    axle.set_reference(*pose);
-                }
+            let status = self.kinematic.step(&self.sensors, &mut self.references);
+            self.last_speed_mps = status.v_mps;
+            self.plant.on_kinematic(&status);
+            for (axle, r) in self.axles.iter_mut().zip(&self.references) {
+                axle.on_reference(r);
             }
-            self.last_layer = Some(out);
         }
         if k.is_multiple_of(self.axle_every) {
-            for ((axle, (r, m)), t) in self
-                .axles
-                .iter_mut()
-                .zip(self.references.iter().zip(&self.measurements))
-                .zip(self.torques.iter_mut())
-            {
-                let (cmd, _) = axle.step(r, m);
-                *t = WheelTorques {
-                    left_nm: cmd.left_nm,
-                    right_nm: cmd.right_nm,
-                };
+            for (axle, s) in self.axles.iter_mut().zip(&self.sensors) {
+                let t = axle.step(s);
+                self.plant.on_torque(&t);
             }
         }
-        self.observe(k);
-        self.plant.step(&self.torques);
-    }
-
-    fn observe(&mut self, k: u64) {
-        let Some(out) = self.last_layer else { return };
-        let n = self.axles.len();
-        let reference_centre = cfmmr_controllers::centre_pose(
-            self.axles[0].reference(),
-            self.axles[n - 1].reference(),
-        );
-        self.summary.observe(&StepObservation {
-            time_s: k as f64 * self.plant_dt_s,
-            v_mps: out.law.cmd.v_mps,
-            kappa_per_m: out.law.cmd.kappa_per_m,
-            kinematic_error: [
-                out.law.err.e_m,
-                out.law.err.theta_rad,
-                out.law.err.alpha_rad,
-            ],
-            truth_centre: xyh(from_plant(self.plant.truth_centre())),
-            odometry_centre: xyh(from_plant(self.plant.odometry_centre())),
-            reference_centre: xyh(reference_centre),
-            target: xyh(self.layer.controller().target()),
-        });
+        self.plant.advance();
     }
 
     /// Runs `steps` plant steps.
@@ -261,76 +208,24 @@ impl ClosedLoop {
         }
     }
 
-    /// The plant (ground truth and sensors).
-    pub fn plant(&self) -> &Plant {
-        &self.plant
+    /// The plant step function (ground truth and sensors through `plant()`).
+    pub fn plant(&self) -> &cfmmr_plant::Plant {
+        self.plant.plant()
     }
 
     /// The kinematic layer.
-    pub fn layer(&self) -> &KinematicLayer {
-        &self.layer
+    pub fn kinematic(&self) -> &KinematicStep {
+        &self.kinematic
     }
 
-    /// The last kinematic output.
-    pub fn last_layer_output(&self) -> Option<LayerOutput> {
-        self.last_layer
-    }
-
-    /// True while the supervisor is manoeuvring.
-    pub fn manoeuvring(&self) -> bool {
-        self.last_layer
-            .is_some_and(|o| o.law.mode == Mode::Manoeuvre)
+    /// The newest commanded speed of O (m/s).
+    pub fn last_speed_mps(&self) -> f64 {
+        self.last_speed_mps
     }
 
     /// The report of the run so far.
     pub fn report(&self) -> SimulationReport {
-        let k: KinematicCounters = self.layer.controller().counters();
-        let axles = self.axles.iter().map(AxleController::counters).fold(
-            AxleCounters::default(),
-            |a, c| AxleCounters {
-                torque_saturations: a.torque_saturations + c.torque_saturations,
-                xi_clamps: a.xi_clamps + c.xi_clamps,
-                rejected_inputs: a.rejected_inputs + c.rejected_inputs,
-            },
-        );
-        let p: PlantCounters = self.plant.counters();
-        SimulationReport {
-            summary: self.summary.summary(),
-            manoeuvres: k.manoeuvres,
-            manoeuvre_log: self
-                .layer
-                .controller()
-                .manoeuvre_log()
-                .iter()
-                .map(|m| ManoeuvreEntry {
-                    time_s: m.time_s,
-                    cause: match m.cause {
-                        ManoeuvreCause::NonConformingStart => "non_conforming_start",
-                        ManoeuvreCause::NoProgress => "no_progress",
-                    },
-                    path: m.path,
-                    length_m: m.length_m,
-                    start: xyh(m.from),
-                    staging: xyh(m.staging),
-                })
-                .collect(),
-            case: self.case.number(),
-            n_axles: self.axles.len(),
-            duration_s: self.plant.time_s(),
-            counters: RunCounters {
-                singular_denominator_steps: k.singular_denominator_steps,
-                inside_circle_steps: k.inside_circle_steps,
-                speed_clamp_steps: k.speed_clamp_steps,
-                curvature_clamp_steps: k.curvature_clamp_steps,
-                manoeuvres_non_conforming: k.non_conforming_starts,
-                manoeuvres_no_progress: k.no_progress,
-                axle_torque_saturations: axles.torque_saturations,
-                axle_xi_clamps: axles.xi_clamps,
-                axle_rejected_inputs: axles.rejected_inputs,
-                plant_torque_saturations: p.torque_saturations,
-                plant_non_finite_commands: p.non_finite_commands,
-            },
-        }
+        SimulationReport::from_plant(&self.plant, self.case)
     }
 }
 

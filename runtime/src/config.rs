@@ -158,6 +158,9 @@ pub struct PlantConfig {
     pub encoder_counts_per_rev: u64,
     /// RK4 substeps per plant step.
     pub substeps: u32,
+    /// The watchdog puts an axle into safe stop when its torque command is older than this many
+    /// axle periods.
+    pub watchdog_periods: u32,
 }
 
 /// `[rates]`: loop rates. The controllers' rates must divide the plant's.
@@ -347,6 +350,7 @@ impl Default for PlantConfig {
         Self {
             encoder_counts_per_rev: p.encoder.counts_per_rev,
             substeps: p.substeps,
+            watchdog_periods: 5,
         }
     }
 }
@@ -508,6 +512,13 @@ impl Config {
         self.supervisor_params()
             .validate(&self.kinematic_limits())
             .map_err(|e| invalid(&format!("kinematic.{}", e.key), e.value, e.allowed))?;
+        if !(1..=100_000).contains(&self.plant.watchdog_periods) {
+            return Err(invalid(
+                "plant.watchdog_periods",
+                self.plant.watchdog_periods,
+                "must be in [1, 100000]",
+            ));
+        }
         let k = &self.kinematic;
         if !(k.psi_filter_s.is_finite() && (0.0..=10.0).contains(&k.psi_filter_s)) {
             return Err(invalid(

@@ -5,6 +5,8 @@
 pub mod closed_loop;
 pub mod config;
 pub mod scan;
+pub mod steps;
+pub mod wire;
 
 pub use closed_loop::{ClosedLoop, SimulationReport, simulate};
 pub use config::{Config, ConfigLoadError};

@@ -26,7 +26,7 @@ pub struct ScanFailure {
     /// Commanded speed at the end (m/s).
     pub final_speed_mps: f64,
     /// Manoeuvres the supervisor ran.
-    pub manoeuvres: u32,
+    pub manoeuvres: u64,
 }
 
 /// The result of a scan.
@@ -66,7 +66,7 @@ struct PoseResult {
     final_error_m: f64,
     final_speed_mps: f64,
     violations: u64,
-    manoeuvres: u32,
+    manoeuvres: u64,
     max_speed_mps: f64,
     max_abs_curvature_per_m: f64,
 }
@@ -109,7 +109,7 @@ fn run_one(config: &Config, start: Pose, steps: u64) -> Result<PoseResult, Confi
     Ok(PoseResult {
         converged: r.summary.converged,
         final_error_m: f.actual_x_m.hypot(f.actual_y_m),
-        final_speed_mps: run.last_layer_output().map_or(0.0, |o| o.law.cmd.v_mps),
+        final_speed_mps: run.last_speed_mps(),
         violations: r.summary.bound_violations,
         manoeuvres: r.manoeuvres,
         max_speed_mps: r.summary.max_speed_mps,
@@ -179,7 +179,7 @@ pub fn scan(config: &Config) -> Result<ScanReport, ConfigLoadError> {
         converged_share: converged as f64 / n,
         stalled_share: stalled as f64 / n,
         bound_violations: results.iter().map(|r| r.violations).sum(),
-        manoeuvres: results.iter().map(|r| u64::from(r.manoeuvres)).sum(),
+        manoeuvres: results.iter().map(|r| r.manoeuvres).sum(),
         poses_with_manoeuvres: results.iter().filter(|r| r.manoeuvres > 0).count(),
         max_speed_mps: results.iter().map(|r| r.max_speed_mps).fold(0.0, f64::max),
         max_abs_curvature_per_m: results

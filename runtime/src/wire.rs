@@ -1,0 +1,221 @@
+//! Wire messages: every sample that crosses a process boundary, defined in one place.
+//!
+//! Each is a fixed-size `#[repr(C)]` struct whose fields are all 8 bytes wide (`f64`, `u64`,
+//! `i64`, or arrays and structs of them), so the layout has no padding and the bytes are the
+//! same in every process; field order is part of the protocol. Each carries the plant step it
+//! belongs to, the simulated time, and the monotonic timestamp (`stamp_ns`, CLOCK_MONOTONIC) of
+//! the plant sample it descends from, so latency can be traced end to end. Layouts are asserted
+//! at compile time below.
+//!
+//! The in-process closed loop passes the same structs between the same step functions, which is
+//! what makes the multi-process lockstep run equal `simulate` bit for bit.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// The largest train the messages carry (`TruthSample` has one slot per axle).
+pub const MAX_AXLES: usize = 16;
+
+/// What one axle's encoders and frame-load sensor report at a plant step (topic `sensors/<i>`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::SensorSample")]
+pub struct SensorSample {
+    /// Plant step k.
+    pub step: u64,
+    /// Simulated time k / plant_hz (s).
+    pub sim_time_s: f64,
+    /// Monotonic time the plant published this sample (ns).
+    pub stamp_ns: u64,
+    /// Axle index (0 = front).
+    pub axle: u64,
+    /// Encoder counts [left, right].
+    pub counts: [i64; 2],
+    /// Forward speed from the encoders (m/s).
+    pub speed_mps: f64,
+    /// Yaw rate from the encoders (rad/s).
+    pub yaw_rate_radps: f64,
+    /// Odometric pose [x_m, y_m, heading_rad].
+    pub odometry: [f64; 3],
+    /// Frame load ||F_K,i||.
+    pub frame_load: f64,
+}
+
+/// Ground truth of one axle, inside [`TruthSample`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::AxleTruth")]
+pub struct AxleTruthWire {
+    /// Pose [x_m, y_m, heading_rad].
+    pub pose: [f64; 3],
+    /// Forward speed (m/s).
+    pub speed_mps: f64,
+    /// Yaw rate (rad/s).
+    pub yaw_rate_radps: f64,
+    /// Frame force on the axle [Fx N, Fy N, M N m].
+    pub frame_force: [f64; 3],
+    /// Lateral slip speed (m/s).
+    pub lateral_slip_mps: f64,
+    /// Torques the plant applied [left, right] (N m).
+    pub applied_torque_nm: [f64; 2],
+}
+
+/// Ground truth of the whole robot at a plant step (topic `truth`, for telemetry only).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::TruthSample")]
+pub struct TruthSample {
+    /// Plant step k.
+    pub step: u64,
+    /// Simulated time (s).
+    pub sim_time_s: f64,
+    /// Monotonic publish time (ns).
+    pub stamp_ns: u64,
+    /// Number of axles in use.
+    pub n_axles: u64,
+    /// O by ground truth.
+    pub centre: [f64; 3],
+    /// O by odometry.
+    pub odometry_centre: [f64; 3],
+    /// Per axle; slots past `n_axles` are zero.
+    pub axles: [AxleTruthWire; MAX_AXLES],
+}
+
+/// One axle's reference from the kinematic layer (topic `reference/<i>`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::AxleReference")]
+pub struct AxleReferenceMsg {
+    /// Plant step of the sensor sample the kinematic layer used.
+    pub step: u64,
+    /// Simulated time of that sample (s).
+    pub sim_time_s: f64,
+    /// Stamp of that sample (ns).
+    pub stamp_ns: u64,
+    /// Axle index (0 = front).
+    pub axle: u64,
+    /// Reference speed v_r,i of (36) (m/s).
+    pub v_mps: f64,
+    /// Reference yaw rate omega_r,i of (36) (rad/s).
+    pub omega_radps: f64,
+    /// 1 on the first reference of a run: the axle's reference (18) starts at `init_pose`.
+    pub init: u64,
+    /// The bent shape of psi(0) for this axle [x_m, y_m, heading_rad].
+    pub init_pose: [f64; 3],
+}
+
+/// The kinematic layer's state after a step (topic `kinematic`): what the plant needs for the
+/// run summary, and the supervisor's counters and newest manoeuvre.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::KinematicStatus")]
+pub struct KinematicStatus {
+    /// Plant step of the sensor sample used.
+    pub step: u64,
+    /// Simulated time of that sample (s).
+    pub sim_time_s: f64,
+    /// Stamp of that sample (ns).
+    pub stamp_ns: u64,
+    /// Commanded v (m/s).
+    pub v_mps: f64,
+    /// Commanded kappa (1/m).
+    pub kappa_per_m: f64,
+    /// Commanded phi_dot (rad/s).
+    pub phi_dot_radps: f64,
+    /// Polar error (6) [e_m, theta_rad, alpha_rad].
+    pub err: [f64; 3],
+    /// Pose of O the law regulated.
+    pub pose: [f64; 3],
+    /// Target (frame R).
+    pub target: [f64; 3],
+    /// psi of (35) (rad).
+    pub psi_rad: f64,
+    /// 0 law, 1 manoeuvre.
+    pub mode: u64,
+    /// Counters: manoeuvres, non-conforming starts, no-progress, singular steps, inside-circle
+    /// steps, speed clamps, curvature clamps.
+    pub counters: [u64; 7],
+    /// 1 when a manoeuvre started at this step; the fields below describe it.
+    pub manoeuvre_started: u64,
+    /// Time of the manoeuvre (s).
+    pub manoeuvre_time_s: f64,
+    /// Cause: 0 non-conforming start, 1 no progress.
+    pub manoeuvre_cause: u64,
+    /// Dubins word: 0 LSL, 1 LSR, 2 RSL, 3 RSR, 4 RLR, 5 LRL.
+    pub manoeuvre_path: u64,
+    /// Path length (m).
+    pub manoeuvre_length_m: f64,
+    /// Start pose of the manoeuvre.
+    pub manoeuvre_from: [f64; 3],
+    /// Staging pose.
+    pub manoeuvre_staging: [f64; 3],
+}
+
+/// One axle's wheel torques (topic `torque/<i>`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::TorqueCommand")]
+pub struct TorqueCommand {
+    /// Plant step of the sensor sample the torque descends from.
+    pub step: u64,
+    /// Simulated time of that sample (s).
+    pub sim_time_s: f64,
+    /// Stamp of the oldest plant sample it descends from (ns): data age = apply time - stamp.
+    pub stamp_ns: u64,
+    /// Axle index (0 = front).
+    pub axle: u64,
+    /// Left wheel torque (N m).
+    pub left_nm: f64,
+    /// Right wheel torque (N m).
+    pub right_nm: f64,
+    /// The axle's reference pose (18) after this step.
+    pub reference_after: [f64; 3],
+    /// Tracking error (20) [e_X, e_Y, e_phi].
+    pub error: [f64; 3],
+    /// Velocity error (23) [e_v, e_omega].
+    pub velocity_error: [f64; 2],
+    /// ||xi||^2 after the stability clamp.
+    pub xi_sq: f64,
+    /// Counters: torque saturations, xi clamps, rejected inputs.
+    pub counters: [u64; 3],
+}
+
+/// One loop cycle's timing (topic `timing/<node>`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::LoopTiming")]
+pub struct LoopTiming {
+    /// Loop count of the node.
+    pub cycle: u64,
+    /// Plant step of the newest input used.
+    pub step: u64,
+    /// Monotonic time the cycle woke (ns).
+    pub stamp_ns: u64,
+    /// Actual minus intended wake time (ns); 0 in lockstep.
+    pub wake_latency_ns: i64,
+    /// Execution time of the cycle (ns).
+    pub exec_ns: u64,
+    /// Cycles that ended past their deadline, so far.
+    pub overruns: u64,
+    /// Cycles skipped by the `skip` policy, so far.
+    pub skipped: u64,
+}
+
+// Layout: no padding, sizes fixed (field order and size are part of the protocol).
+const _: () = assert!(size_of::<SensorSample>() == 12 * 8);
+const _: () = assert!(size_of::<AxleTruthWire>() == 11 * 8);
+const _: () = assert!(size_of::<TruthSample>() == 10 * 8 + MAX_AXLES * 11 * 8);
+const _: () = assert!(size_of::<AxleReferenceMsg>() == 10 * 8);
+const _: () = assert!(size_of::<KinematicStatus>() == 35 * 8);
+const _: () = assert!(size_of::<TorqueCommand>() == 18 * 8);
+const _: () = assert!(size_of::<LoopTiming>() == 7 * 8);
+const _: () = assert!(align_of::<TruthSample>() == 8 && align_of::<KinematicStatus>() == 8);
+
+/// Encodes a pose.
+pub fn xyh(p: cfmmr_controllers::Pose) -> [f64; 3] {
+    [p.x_m, p.y_m, p.heading_rad]
+}
+
+/// Decodes a pose.
+pub fn pose(a: [f64; 3]) -> cfmmr_controllers::Pose {
+    cfmmr_controllers::Pose::new(a[0], a[1], a[2])
+}
