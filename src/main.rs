@@ -3,6 +3,8 @@
 
 use anyhow::Context;
 use cfmmr_runtime::config::{Config, ConfigLoadError};
+use cfmmr_runtime::launch::{LaunchReport, Outcome, current_exe, launch};
+use cfmmr_runtime::node::{self, DriveMode, NodeArgs, NodeKind};
 use cfmmr_runtime::scan::{ScanReport, scan};
 use cfmmr_runtime::{SimulationReport, simulate};
 use clap::{Parser, Subcommand};
@@ -33,6 +35,49 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run plant, kinematic controller and one controller per axle as separate processes over
+    /// iceoryx2 shared memory, and print the summary.
+    Launch {
+        /// Scenario config (TOML).
+        config: PathBuf,
+        /// Override a config key with a TOML value (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Fixed-rate real-time loops, or lockstep (deterministic, equals `simulate`).
+        #[arg(long, value_enum, default_value = "realtime")]
+        mode: Mode,
+        /// Run length (s); overrides scenario.duration_s.
+        #[arg(long = "duration-s", value_name = "S")]
+        duration_s: Option<f64>,
+        /// Print one JSON object instead of the human summary.
+        #[arg(long)]
+        json: bool,
+    },
+    /// One node process of a run (started by `launch`).
+    #[command(hide = true)]
+    Node {
+        /// plant, kinematic or axle.
+        #[arg(value_enum)]
+        kind: Kind,
+        /// Axle index (0 = front), for `axle`.
+        #[arg(long, default_value_t = 0)]
+        index: usize,
+        /// The run's resolved config.
+        #[arg(long)]
+        config: PathBuf,
+        /// The run id.
+        #[arg(long = "run-id")]
+        run_id: String,
+        /// The driver.
+        #[arg(long, value_enum)]
+        mode: Mode,
+        /// The common epoch of the real-time loops (CLOCK_MONOTONIC ns).
+        #[arg(long = "epoch-ns")]
+        epoch_ns: u64,
+        /// Plant steps of the run.
+        #[arg(long)]
+        steps: u64,
+    },
     /// Sweep start poses (distances x bearings x headings) and report how many converge.
     Scan {
         /// Scenario config (TOML); its [scan] table sets the grid.
@@ -44,6 +89,28 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Mode {
+    Realtime,
+    Lockstep,
+}
+
+impl From<Mode> for DriveMode {
+    fn from(m: Mode) -> Self {
+        match m {
+            Mode::Realtime => DriveMode::Realtime,
+            Mode::Lockstep => DriveMode::Lockstep,
+        }
+    }
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Kind {
+    Plant,
+    Kinematic,
+    Axle,
 }
 
 fn load(path: &Path, set: &[String]) -> Result<Config, ExitCode> {
@@ -68,6 +135,32 @@ fn main() -> ExitCode {
             Ok(cfg) => run_simulate(&cfg, json),
             Err(code) => return code,
         },
+        Command::Launch { config, mut set, mode, duration_s, json } => {
+            if let Some(d) = duration_s {
+                set.push(format!("scenario.duration_s={d:?}"));
+            }
+            match load(&config, &set) {
+                Ok(cfg) => run_launch(&cfg, mode.into(), json),
+                Err(code) => return code,
+            }
+        }
+        Command::Node { kind, index, config, run_id, mode, epoch_ns, steps } => {
+            let cfg = match load(&config, &[]) {
+                Ok(cfg) => cfg,
+                Err(code) => return code,
+            };
+            let kind = match kind {
+                Kind::Plant => NodeKind::Plant,
+                Kind::Kinematic => NodeKind::Kinematic,
+                Kind::Axle if index < cfg.robot.n_axles => NodeKind::Axle(index),
+                Kind::Axle => {
+                    eprintln!("cfmmr node: --index {index} is out of range for robot.n_axles = {}", cfg.robot.n_axles);
+                    return ExitCode::from(2);
+                }
+            };
+            let args = NodeArgs { kind, config: cfg, run_id, mode: mode.into(), epoch_ns, steps };
+            run_node(&args)
+        }
         Command::Scan { config, set, json } => match load(&config, &set) {
             Ok(cfg) => run_scan(&cfg, json),
             Err(code) => return code,
@@ -168,6 +261,57 @@ fn print_simulation(cfg: &Config, r: &SimulationReport) {
         c.axle_torque_saturations,
         c.axle_xi_clamps
     );
+}
+
+fn run_node(args: &NodeArgs) -> anyhow::Result<ExitCode> {
+    let name = args.kind.name();
+    let report = node::run(args).with_context(|| format!("node {name}"))?;
+    println!("{}", serde_json::to_string(&report).context("encoding the node report")?);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_launch(cfg: &Config, mode: DriveMode, json: bool) -> anyhow::Result<ExitCode> {
+    let (report, signal): (LaunchReport, Option<i32>) = launch(cfg, mode, &current_exe()).context("launching the run")?;
+    if json {
+        println!("{}", serde_json::to_string(&report).context("encoding the report")?);
+    } else {
+        if let Some(s) = &report.summary {
+            print_simulation(cfg, s);
+        }
+        println!(
+            "  run {} ({}), {:.2} s wall time, {} stale iceoryx2 nodes cleaned",
+            report.run_id,
+            match report.mode {
+                DriveMode::Realtime => "realtime",
+                DriveMode::Lockstep => "lockstep",
+            },
+            report.wall_time_s,
+            report.stale_nodes_cleaned
+        );
+        for n in &report.nodes {
+            let age = n.report.as_ref().and_then(|r| r["max_data_age_ns"].as_u64());
+            println!(
+                "    {:<10} pid {:<7} {:<28} loops {:>8}  overruns {:>5}  skipped {:>5}{}",
+                n.node,
+                n.pid,
+                n.exit,
+                n.loops,
+                n.overruns,
+                n.skipped,
+                age.map_or(String::new(), |a| format!("  max data age {:.1} us", a as f64 / 1e3))
+            );
+            let warnings = n.report.as_ref().and_then(|r| r["rt"]["warnings"].as_array().cloned()).unwrap_or_default();
+            for w in warnings {
+                println!("      warning: {}", w.as_str().unwrap_or_default());
+            }
+        }
+    }
+    match report.outcome {
+        Outcome::Completed => {}
+        Outcome::Interrupted => eprintln!("cfmmr launch: interrupted by {}", signal.map_or("a signal", cfmmr_runtime::rt::signal_name)),
+        Outcome::NodeFailed => eprintln!("cfmmr launch: node {}", report.failure.as_deref().unwrap_or("failed")),
+    }
+    Ok(ExitCode::from(report.exit_code(signal)))
 }
 
 fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {

@@ -19,10 +19,10 @@ use crate::steps::{AxleStep, KinematicStep, PATH_WORDS, PlantStep, WatchdogCount
 use crate::wire::{AxleReferenceMsg, SensorSample};
 use cfmmr_controllers::Pose;
 use cfmmr_telemetry::summary::RunSummary;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Counters of a run, reported beside the summary.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct RunCounters {
     /// Steps (13)'s denominator was singular (v = 0).
     pub singular_denominator_steps: u64,
@@ -49,15 +49,15 @@ pub struct RunCounters {
 }
 
 /// One manoeuvre of the supervisor, as reported.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ManoeuvreEntry {
     /// When it began (s).
     pub time_s: f64,
     /// `non_conforming_start` (inside the circles when (13) took over) or `no_progress` (a stall,
     /// or driving away).
-    pub cause: &'static str,
+    pub cause: String,
     /// The Dubins word of the path driven.
-    pub path: &'static str,
+    pub path: String,
     /// Its length (m).
     pub length_m: f64,
     /// The pose of O it started from [x_m, y_m, heading_rad].
@@ -67,7 +67,7 @@ pub struct ManoeuvreEntry {
 }
 
 /// The summary of a run plus what it did: the object `simulate --json` prints.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimulationReport {
     /// Table 1 and the run-wide figures.
     #[serde(flatten)]
@@ -105,15 +105,8 @@ impl SimulationReport {
                 .iter()
                 .map(|m| ManoeuvreEntry {
                     time_s: m.manoeuvre_time_s,
-                    cause: if m.manoeuvre_cause == 0 {
-                        "non_conforming_start"
-                    } else {
-                        "no_progress"
-                    },
-                    path: PATH_WORDS
-                        .get(m.manoeuvre_path as usize)
-                        .copied()
-                        .unwrap_or("?"),
+                    cause: if m.manoeuvre_cause == 0 { "non_conforming_start" } else { "no_progress" }.to_owned(),
+                    path: PATH_WORDS.get(m.manoeuvre_path as usize).copied().unwrap_or("?").to_owned(),
                     length_m: m.manoeuvre_length_m,
                     start: m.manoeuvre_from,
                     staging: m.manoeuvre_staging,

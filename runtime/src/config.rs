@@ -245,6 +245,53 @@ pub struct ScenarioConfig {
     pub seed: u64,
 }
 
+/// What a real-time loop does after a cycle that ended past its deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OverrunPolicy {
+    /// Skip the missed periods and wake at the next future one (the skipped cycles are counted).
+    Skip,
+    /// Run the missed cycles back to back until the schedule is caught up.
+    CatchUp,
+}
+
+/// `[realtime]`: how `cfmmr launch` runs its processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority 1-99 in real-time mode; 0 keeps SCHED_OTHER. Refusal is a warning.
+    pub priority: u8,
+    /// CPUs to pin the nodes to, handed out round-robin (plant, kinematic, axle 1, ...); empty: none.
+    pub cpus: Vec<u32>,
+    /// Lock every node's pages in memory (mlockall). Refusal is a warning.
+    pub mlockall: bool,
+    /// `skip` or `catch_up`.
+    pub overrun: OverrunPolicy,
+    /// Phase of the kinematic node's loop after the plant's, as a fraction of the plant period.
+    pub kinematic_phase: f64,
+    /// Phase of the axle nodes' loops after the plant's, as a fraction of the plant period.
+    pub axle_phase: f64,
+    /// Time from launch to the common epoch at which every loop starts (ms).
+    pub startup_ms: u32,
+    /// A lockstep node that hears nothing from its peers for this long gives up (s).
+    pub lockstep_timeout_s: f64,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            priority: 0,
+            cpus: Vec::new(),
+            mlockall: false,
+            overrun: OverrunPolicy::Skip,
+            kinematic_phase: 0.3,
+            axle_phase: 0.6,
+            startup_ms: 500,
+            lockstep_timeout_s: 10.0,
+        }
+    }
+}
+
 /// `[scan]`: the start-pose sweep of `cfmmr scan`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -287,6 +334,8 @@ pub struct Config {
     pub scenario: ScenarioConfig,
     /// `[scan]`.
     pub scan: ScanConfig,
+    /// `[realtime]`.
+    pub realtime: RealtimeConfig,
 }
 
 impl Default for RobotConfig {
@@ -568,6 +617,31 @@ impl Config {
                 s.duration_s,
                 "must be in (0, 86400]",
             ));
+        }
+        let rt = &self.realtime;
+        if rt.priority > 99 {
+            return Err(invalid("realtime.priority", rt.priority, "must be in [0, 99] (0: SCHED_OTHER)"));
+        }
+        if let Some(cpu) = rt.cpus.iter().find(|c| **c >= 1024) {
+            return Err(invalid("realtime.cpus", cpu, "must hold CPU indices in [0, 1023]"));
+        }
+        for (key, phase) in [("realtime.kinematic_phase", rt.kinematic_phase), ("realtime.axle_phase", rt.axle_phase)] {
+            if !(phase.is_finite() && (0.0..1.0).contains(&phase)) {
+                return Err(invalid(key, phase, "must be in [0, 1) (a fraction of the plant period)"));
+            }
+        }
+        if rt.axle_phase < rt.kinematic_phase {
+            return Err(invalid(
+                "realtime.axle_phase",
+                rt.axle_phase,
+                format!("must be >= realtime.kinematic_phase = {} (the axles act on the kinematic reference)", rt.kinematic_phase),
+            ));
+        }
+        if rt.startup_ms > 60_000 {
+            return Err(invalid("realtime.startup_ms", rt.startup_ms, "must be in [0, 60000]"));
+        }
+        if !(rt.lockstep_timeout_s.is_finite() && rt.lockstep_timeout_s > 0.0 && rt.lockstep_timeout_s <= 3600.0) {
+            return Err(invalid("realtime.lockstep_timeout_s", rt.lockstep_timeout_s, "must be in (0, 3600]"));
         }
         let sc = &self.scan;
         let [lo, hi] = sc.distance_range_m;

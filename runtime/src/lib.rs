@@ -4,6 +4,10 @@
 
 pub mod closed_loop;
 pub mod config;
+pub mod launch;
+pub mod node;
+pub mod ports;
+pub mod rt;
 pub mod scan;
 pub mod steps;
 pub mod wire;

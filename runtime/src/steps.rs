@@ -17,7 +17,7 @@ use cfmmr_controllers::interaction::{KinematicLayer, LayerParams};
 use cfmmr_controllers::supervisor::{ManoeuvreCause, Mode};
 use cfmmr_plant::{Plant, WheelTorques};
 use cfmmr_telemetry::summary::{StepObservation, SummaryBuilder};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 fn to_plant(p: Pose) -> cfmmr_plant::Pose {
     cfmmr_plant::Pose {
@@ -236,7 +236,7 @@ impl AxleStep {
 }
 
 /// What the plant's watchdog did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct WatchdogCounters {
     /// Times an axle went into safe stop (its torque command was too old).
     pub safe_stops: u64,

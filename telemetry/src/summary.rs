@@ -4,7 +4,7 @@
 //! It takes plain numbers, not the controllers' or the plant's types: telemetry observes a run and
 //! knows nothing of how it was computed.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// A planar pose as telemetry sees it: [x_m, y_m, heading_rad].
 pub type PoseXyh = [f64; 3];
@@ -37,7 +37,7 @@ pub struct StepObservation {
 /// (x along the target heading): `odometry_*` and `actual_*` are O minus the target, `xo_d_*` is O
 /// by odometry minus O of the references (the dynamic controllers' error relative to the
 /// kinematic layer's reference).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct FinalErrors {
     /// e of (6) (m).
     pub e_m: f64,
@@ -62,7 +62,7 @@ pub struct FinalErrors {
 }
 
 /// The summary of a run: the object `simulate --json` prints (the runtime adds its counters).
-#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct RunSummary {
     /// Table 1 at the end.
     #[serde(rename = "final")]

@@ -1,0 +1,339 @@
+//! The supervisor of `cfmmr launch`: cleans stale iceoryx2 resources, spawns one process per node
+//! (the same binary, `cfmmr node ...`), hands them the resolved config, the common epoch and the
+//! run id, watches them, and stops them all at the end of the run, on SIGINT or SIGTERM, and when
+//! any one of them dies (naming it and how it died).
+
+use crate::closed_loop::SimulationReport;
+use crate::config::Config;
+use crate::node::{DriveMode, NodeKind};
+use crate::ports::clean_stale_resources;
+use crate::rt;
+use serde::Serialize;
+use serde_json::Value;
+use std::io::Read;
+use std::os::unix::process::ExitStatusExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use thiserror::Error;
+
+/// How long the supervisor waits between polls of its children.
+const POLL: Duration = Duration::from_millis(2);
+/// How long stopped children get to exit before they are killed.
+const STOP_GRACE: Duration = Duration::from_millis(1500);
+
+/// Launching the run failed before it started.
+#[derive(Debug, Error)]
+pub enum LaunchError {
+    /// The run directory or the config file could not be written.
+    #[error("cannot prepare the run directory {path}: {source}")]
+    RunDir {
+        /// The path.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The resolved config could not be encoded.
+    #[error("cannot encode the resolved config: {0}")]
+    Encode(String),
+    /// A node could not be spawned.
+    #[error("cannot start node {node}: {source}")]
+    Spawn {
+        /// The node.
+        node: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The signal handlers could not be installed.
+    #[error("cannot install signal handlers: {0}")]
+    Signals(std::io::Error),
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// The plant ran all its steps.
+    Completed,
+    /// SIGINT or SIGTERM stopped the run.
+    Interrupted,
+    /// A node died or failed.
+    NodeFailed,
+}
+
+/// One node's end.
+#[derive(Debug, Clone, Serialize)]
+pub struct NodeOutcome {
+    /// `plant`, `kinematic`, `axle1`, ...
+    pub node: String,
+    /// Its process id.
+    pub pid: u32,
+    /// Its exit code, if it exited.
+    pub exit_code: Option<i32>,
+    /// The signal that killed it, if one did.
+    pub signal: Option<i32>,
+    /// In words: `exited 0`, `killed by SIGKILL (signal 9)`.
+    pub exit: String,
+    /// Loop cycles run.
+    pub loops: u64,
+    /// Overruns.
+    pub overruns: u64,
+    /// Skipped cycles.
+    pub skipped: u64,
+    /// The node's own report (its JSON line), if it printed one.
+    pub report: Option<Value>,
+}
+
+/// The result of `cfmmr launch`: the summary `simulate` prints, plus the run's processes.
+#[derive(Debug, Clone, Serialize)]
+pub struct LaunchReport {
+    /// The plant's summary (absent if the plant died before reporting).
+    #[serde(flatten)]
+    pub summary: Option<SimulationReport>,
+    /// How the run ended.
+    pub outcome: Outcome,
+    /// The node that failed first, and how.
+    pub failure: Option<String>,
+    /// The driver.
+    pub mode: DriveMode,
+    /// The run id (service-name prefix `cfmmr/<run_id>/`).
+    pub run_id: String,
+    /// Dead iceoryx2 nodes of earlier runs whose resources were removed before the start.
+    pub stale_nodes_cleaned: u64,
+    /// Every node's end.
+    pub nodes: Vec<NodeOutcome>,
+    /// Wall-clock time of the run (s).
+    pub wall_time_s: f64,
+}
+
+impl LaunchReport {
+    /// The process exit status for this outcome: 0, 1, or 128 + the signal.
+    pub fn exit_code(&self, signal: Option<i32>) -> u8 {
+        match self.outcome {
+            Outcome::Completed => 0,
+            Outcome::NodeFailed => 1,
+            Outcome::Interrupted => (128 + signal.unwrap_or(libc::SIGTERM)).clamp(0, 255) as u8,
+        }
+    }
+}
+
+struct Running {
+    kind: NodeKind,
+    child: Child,
+    stdout: Option<JoinHandle<String>>,
+    status: Option<ExitStatus>,
+}
+
+fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exited {c}"),
+        (None, Some(s)) => format!("killed by {} (signal {s})", rt::signal_name(s)),
+        _ => "ended".into(),
+    }
+}
+
+/// A run id unique on this machine: process id and start time.
+pub fn new_run_id() -> String {
+    format!("r{}-{:x}", std::process::id(), rt::now_ns() & 0xffff_ffff)
+}
+
+/// Launches a run of `config` with the node binary `exe` and waits for its end.
+/// Returns the report and the signal that interrupted it, if any.
+pub fn launch(config: &Config, mode: DriveMode, exe: &Path) -> Result<(LaunchReport, Option<i32>), LaunchError> {
+    let began = Instant::now();
+    let signal = Arc::new(AtomicUsize::new(0));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register_usize(sig, Arc::clone(&signal), sig as usize).map_err(LaunchError::Signals)?;
+    }
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let (stale_nodes_cleaned, _) = clean_stale_resources();
+    let run_id = new_run_id();
+    let dir = std::env::temp_dir().join(format!("cfmmr-{run_id}"));
+    let dir_err = |source| LaunchError::RunDir { path: dir.display().to_string(), source };
+    std::fs::create_dir_all(&dir).map_err(dir_err)?;
+    let config_path = dir.join("config.toml");
+    let text = toml::to_string(config).map_err(|e| LaunchError::Encode(e.to_string()))?;
+    std::fs::write(&config_path, text).map_err(dir_err)?;
+
+    let steps = config.steps_for(config.scenario.duration_s);
+    let epoch_ns = rt::now_ns() + u64::from(config.realtime.startup_ms) * 1_000_000;
+    let mut kinds = vec![NodeKind::Plant, NodeKind::Kinematic];
+    kinds.extend((0..config.robot.n_axles).map(NodeKind::Axle));
+    let mut running: Vec<Running> = Vec::with_capacity(kinds.len());
+    for kind in kinds {
+        match spawn(exe, kind, &config_path, &run_id, mode, epoch_ns, steps) {
+            Ok(r) => running.push(r),
+            Err(e) => {
+                stop_all(&mut running);
+                let _ = std::fs::remove_dir_all(&dir);
+                return Err(e);
+            }
+        }
+    }
+
+    let mut outcome = None;
+    let mut failure = None;
+    while running.iter().any(|r| r.status.is_none()) {
+        let sig = signal.load(Ordering::Relaxed);
+        if sig != 0 && outcome.is_none() {
+            outcome = Some(Outcome::Interrupted);
+            stop_all(&mut running);
+            break;
+        }
+        for r in running.iter_mut().filter(|r| r.status.is_none()) {
+            if let Ok(Some(status)) = r.child.try_wait() {
+                r.status = Some(status);
+                let plant_done = r.kind == NodeKind::Plant && status.success();
+                if outcome.is_none() && !plant_done && !status.success() {
+                    outcome = Some(Outcome::NodeFailed);
+                    failure = Some(format!("{} (pid {}) {}", r.kind.name(), r.child.id(), describe(status)));
+                } else if outcome.is_none() && plant_done {
+                    outcome = Some(Outcome::Completed);
+                }
+            }
+        }
+        match outcome {
+            Some(Outcome::NodeFailed) => {
+                stop_all(&mut running);
+                break;
+            }
+            Some(Outcome::Completed) => {
+                // Lockstep controllers end on their own with the plant; real-time ones are stopped.
+                let grace = Instant::now();
+                while running.iter().any(|r| r.status.is_none()) && grace.elapsed() < Duration::from_millis(300) {
+                    reap(&mut running);
+                    std::thread::sleep(POLL);
+                }
+                stop_all(&mut running);
+                break;
+            }
+            _ => std::thread::sleep(POLL),
+        }
+    }
+    let sig = signal.load(Ordering::Relaxed);
+    if sig != 0 && outcome.is_none() {
+        outcome = Some(Outcome::Interrupted);
+    }
+    // A controller that failed while the others were being stopped after completion still fails the run.
+    if outcome == Some(Outcome::Completed)
+        && let Some(r) = running.iter().find(|r| r.status.is_some_and(|s| !s.success() && s.signal() != Some(libc::SIGKILL)))
+        && let Some(status) = r.status
+    {
+        outcome = Some(Outcome::NodeFailed);
+        failure = Some(format!("{} (pid {}) {}", r.kind.name(), r.child.id(), describe(status)));
+    }
+
+    let mut nodes = Vec::with_capacity(running.len());
+    let mut summary = None;
+    for r in &mut running {
+        let text = r.stdout.take().and_then(|h| h.join().ok()).unwrap_or_default();
+        let report: Option<Value> = text.lines().rev().find_map(|l| serde_json::from_str(l).ok());
+        let stat = |k: &str| report.as_ref().and_then(|v| v["stats"][k].as_u64()).unwrap_or(0);
+        if r.kind == NodeKind::Plant {
+            summary = report
+                .as_ref()
+                .and_then(|v| v.get("summary"))
+                .and_then(|s| serde_json::from_value::<SimulationReport>(s.clone()).ok());
+        }
+        let status = r.status;
+        nodes.push(NodeOutcome {
+            node: r.kind.name(),
+            pid: r.child.id(),
+            exit_code: status.and_then(|s| s.code()),
+            signal: status.and_then(|s| s.signal()),
+            exit: status.map_or_else(|| "still running".into(), describe),
+            loops: stat("loops"),
+            overruns: stat("overruns"),
+            skipped: stat("skipped"),
+            report,
+        });
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let sig = (sig != 0).then_some(sig as i32);
+    let report = LaunchReport {
+        summary,
+        outcome: outcome.unwrap_or(Outcome::NodeFailed),
+        failure,
+        mode,
+        run_id,
+        stale_nodes_cleaned,
+        nodes,
+        wall_time_s: began.elapsed().as_secs_f64(),
+    };
+    Ok((report, sig))
+}
+
+fn spawn(
+    exe: &Path,
+    kind: NodeKind,
+    config_path: &Path,
+    run_id: &str,
+    mode: DriveMode,
+    epoch_ns: u64,
+    steps: u64,
+) -> Result<Running, LaunchError> {
+    let mut cmd = Command::new(exe);
+    cmd.arg("node");
+    match kind {
+        NodeKind::Plant => cmd.arg("plant"),
+        NodeKind::Kinematic => cmd.arg("kinematic"),
+        NodeKind::Axle(i) => cmd.arg("axle").arg("--index").arg(i.to_string()),
+    };
+    cmd.arg("--config")
+        .arg(config_path)
+        .arg("--run-id")
+        .arg(run_id)
+        .arg("--mode")
+        .arg(match mode {
+            DriveMode::Realtime => "realtime",
+            DriveMode::Lockstep => "lockstep",
+        })
+        .arg("--epoch-ns")
+        .arg(epoch_ns.to_string())
+        .arg("--steps")
+        .arg(steps.to_string())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit());
+    let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn { node: kind.name(), source })?;
+    let stdout = child.stdout.take().map(|mut out| {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = out.read_to_string(&mut s);
+            s
+        })
+    });
+    Ok(Running { kind, child, stdout, status: None })
+}
+
+fn reap(running: &mut [Running]) {
+    for r in running.iter_mut().filter(|r| r.status.is_none()) {
+        if let Ok(Some(status)) = r.child.try_wait() {
+            r.status = Some(status);
+        }
+    }
+}
+
+/// SIGTERM to every live child, then SIGKILL to those still alive after the grace period.
+fn stop_all(running: &mut [Running]) {
+    for r in running.iter().filter(|r| r.status.is_none()) {
+        rt::send_signal(r.child.id(), libc::SIGTERM);
+    }
+    let began = Instant::now();
+    while running.iter().any(|r| r.status.is_none()) && began.elapsed() < STOP_GRACE {
+        reap(running);
+        std::thread::sleep(POLL);
+    }
+    for r in running.iter_mut().filter(|r| r.status.is_none()) {
+        let _ = r.child.kill();
+        r.status = r.child.wait().ok();
+    }
+}
+
+/// Where the node binary is: this executable.
+pub fn current_exe() -> PathBuf {
+    std::env::current_exe().unwrap_or_else(|_| PathBuf::from("cfmmr"))
+}

@@ -1,0 +1,513 @@
+//! The node processes of `cfmmr launch`: the plant, the kinematic controller and one process per
+//! axle controller, each binding its step function (`steps`) to iceoryx2 ports and a driver.
+//!
+//! Drivers:
+//! - **lockstep**: the plant publishes step k and waits until the kinematic node (when it runs at
+//!   k) and every axle node (when they run at k) have answered step k, then integrates. The order
+//!   of operations is the one of the in-process loop, so the result is bit-identical to `simulate`.
+//! - **realtime**: every node wakes on absolute deadlines from a common epoch
+//!   (`clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`), the plant at phase 0, the kinematic node
+//!   at `kinematic_phase` and the axles at `axle_phase` of the plant period, so a chain completes
+//!   within one period; each reads the newest sample of its inputs (latest-value). A cycle that
+//!   ends past its deadline is an overrun, handled by the `skip` or `catch_up` policy.
+//!
+//! A node stops cleanly on SIGINT or SIGTERM and prints one JSON line (its [`NodeReport`]) on
+//! standard output; the plant's carries the run summary.
+
+use crate::closed_loop::SimulationReport;
+use crate::config::{Config, ConfigLoadError, OverrunPolicy};
+use crate::ports::{PortCreateError, Ports, Pub, Sub, WaitError};
+use crate::rt::{self, RtGranted, RtRequest};
+use crate::steps::{AxleStep, KinematicStep, PlantStep};
+use crate::wire::{AxleReferenceMsg, KinematicStatus, LoopTiming, SensorSample, TorqueCommand, TruthSample};
+use serde::Serialize;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use thiserror::Error;
+
+/// Which node a process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NodeKind {
+    /// The plant.
+    Plant,
+    /// The kinematic controller.
+    Kinematic,
+    /// Axle controller `i` (0 = front).
+    Axle(usize),
+}
+
+impl NodeKind {
+    /// The node's name in reports and messages: `plant`, `kinematic`, `axle1` (1-based, as in the paper).
+    pub fn name(self) -> String {
+        match self {
+            Self::Plant => "plant".into(),
+            Self::Kinematic => "kinematic".into(),
+            Self::Axle(i) => format!("axle{}", i + 1),
+        }
+    }
+}
+
+/// How the nodes of a run are driven.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DriveMode {
+    /// Fixed-rate loops on absolute deadlines.
+    Realtime,
+    /// The plant advances step k once every controller has answered step k.
+    Lockstep,
+}
+
+/// What a node process is given by the supervisor.
+#[derive(Debug, Clone)]
+pub struct NodeArgs {
+    /// The node.
+    pub kind: NodeKind,
+    /// The resolved config of the run.
+    pub config: Config,
+    /// The run's id (the service-name prefix).
+    pub run_id: String,
+    /// The driver.
+    pub mode: DriveMode,
+    /// The common epoch of the real-time loops (CLOCK_MONOTONIC ns).
+    pub epoch_ns: u64,
+    /// Plant steps of the run.
+    pub steps: u64,
+}
+
+/// Why a node could not run.
+#[derive(Debug, Error)]
+pub enum NodeError {
+    /// The config could not be turned into the node's step.
+    #[error(transparent)]
+    Config(#[from] ConfigLoadError),
+    /// A port could not be created.
+    #[error(transparent)]
+    Port(#[from] PortCreateError),
+    /// A lockstep peer fell silent.
+    #[error("{node}: no {what} for step {step} within {timeout_s} s (a peer is gone)")]
+    PeerSilent {
+        /// This node.
+        node: String,
+        /// The input it waited for.
+        what: String,
+        /// The step.
+        step: u64,
+        /// The timeout.
+        timeout_s: f64,
+    },
+    /// Installing the signal handlers failed.
+    #[error("cannot install signal handlers: {0}")]
+    Signals(std::io::Error),
+}
+
+/// Loop statistics of a node.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct LoopStats {
+    /// Cycles run.
+    pub loops: u64,
+    /// Cycles that ended past their deadline (real-time only).
+    pub overruns: u64,
+    /// Cycles skipped by the `skip` policy.
+    pub skipped: u64,
+    /// Largest wake-up latency (ns).
+    pub max_wake_latency_ns: i64,
+    /// Mean wake-up latency (ns).
+    pub mean_wake_latency_ns: f64,
+    /// Largest execution time of a cycle (ns).
+    pub max_exec_ns: u64,
+    /// Mean execution time (ns).
+    pub mean_exec_ns: f64,
+    /// Sends that failed.
+    pub send_failures: u64,
+}
+
+/// The JSON line a node prints when it stops.
+#[derive(Debug, Clone, Serialize)]
+pub struct NodeReport {
+    /// `plant`, `kinematic`, `axle1`, ...
+    pub node: String,
+    /// Its loop statistics.
+    pub stats: LoopStats,
+    /// What the OS granted of the real-time request.
+    pub rt: RtGranted,
+    /// It ran all its steps (false: stopped by a signal).
+    pub completed: bool,
+    /// The run summary (the plant only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub summary: Option<SimulationReport>,
+    /// Largest data age at actuation seen by the plant (ns; real-time plant only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_data_age_ns: Option<u64>,
+}
+
+/// Counts a loop's timing and publishes it each cycle.
+struct Timer {
+    stats: LoopStats,
+    sum_latency: f64,
+    sum_exec: f64,
+    timing: Pub<LoopTiming>,
+}
+
+impl Timer {
+    fn record(&mut self, step: u64, woke_ns: u64, latency_ns: i64, exec_ns: u64) {
+        let s = &mut self.stats;
+        s.loops += 1;
+        s.max_wake_latency_ns = s.max_wake_latency_ns.max(latency_ns);
+        s.max_exec_ns = s.max_exec_ns.max(exec_ns);
+        self.sum_latency += latency_ns as f64;
+        self.sum_exec += exec_ns as f64;
+        self.timing.send(&LoopTiming {
+            cycle: s.loops,
+            step,
+            stamp_ns: woke_ns,
+            wake_latency_ns: latency_ns,
+            exec_ns,
+            overruns: s.overruns,
+            skipped: s.skipped,
+        });
+    }
+
+    fn finish(mut self, extra_send_failures: u64) -> LoopStats {
+        let n = self.stats.loops.max(1) as f64;
+        self.stats.mean_wake_latency_ns = self.sum_latency / n;
+        self.stats.mean_exec_ns = self.sum_exec / n;
+        self.stats.send_failures = self.timing.send_failures() + extra_send_failures;
+        self.stats
+    }
+}
+
+/// A fixed-rate schedule on absolute deadlines.
+struct Schedule {
+    next_ns: u64,
+    period_ns: u64,
+    policy: OverrunPolicy,
+}
+
+impl Schedule {
+    /// Sleeps to the next deadline; returns (woke_ns, latency_ns).
+    fn wait(&self) -> (u64, i64) {
+        rt::sleep_until_ns(self.next_ns);
+        let woke = rt::now_ns();
+        (woke, woke as i64 - self.next_ns as i64)
+    }
+
+    /// Advances to the next deadline after a cycle that ended at `end_ns`; counts overruns.
+    fn advance(&mut self, end_ns: u64, stats: &mut LoopStats) {
+        self.next_ns += self.period_ns;
+        if end_ns > self.next_ns {
+            stats.overruns += 1;
+            if self.policy == OverrunPolicy::Skip {
+                let missed = (end_ns - self.next_ns) / self.period_ns + 1;
+                stats.skipped += missed;
+                self.next_ns += missed * self.period_ns;
+            }
+        }
+    }
+}
+
+fn stop_flag() -> Result<Arc<AtomicBool>, NodeError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(NodeError::Signals)?;
+    }
+    Ok(stop)
+}
+
+fn rt_request(config: &Config, kind: NodeKind, mode: DriveMode) -> RtRequest {
+    if mode == DriveMode::Lockstep {
+        // Lockstep waits poll; at FIFO priority they would starve the node that works.
+        return RtRequest::default();
+    }
+    let rt = &config.realtime;
+    let slot = match kind {
+        NodeKind::Plant => 0,
+        NodeKind::Kinematic => 1,
+        NodeKind::Axle(i) => 2 + i,
+    };
+    RtRequest {
+        priority: rt.priority,
+        cpu: (!rt.cpus.is_empty()).then(|| rt.cpus[slot % rt.cpus.len()] as usize),
+        mlockall: rt.mlockall,
+    }
+}
+
+/// Runs a node process to its end; the report is printed by the caller.
+pub fn run(args: &NodeArgs) -> Result<NodeReport, NodeError> {
+    let stop = stop_flag()?;
+    let granted = rt::apply(&rt_request(&args.config, args.kind, args.mode));
+    let name = args.kind.name();
+    let ports = Ports::new(&args.run_id, &format!("cfmmr-{}-{name}", args.run_id))?;
+    let timer = Timer {
+        stats: LoopStats::default(),
+        sum_latency: 0.0,
+        sum_exec: 0.0,
+        timing: ports.publisher(&format!("timing/{name}"))?,
+    };
+    let mut report = NodeReport { node: name, stats: LoopStats::default(), rt: granted, completed: false, summary: None, max_data_age_ns: None };
+    match args.kind {
+        NodeKind::Plant => run_plant(args, &ports, timer, &stop, &mut report)?,
+        NodeKind::Kinematic => run_kinematic(args, &ports, timer, &stop, &mut report)?,
+        NodeKind::Axle(i) => run_axle(args, i, &ports, timer, &stop, &mut report)?,
+    }
+    Ok(report)
+}
+
+fn every(config: &Config, hz: u32) -> u64 {
+    u64::from(config.rates.plant_hz / hz)
+}
+
+fn timeout(config: &Config) -> Duration {
+    Duration::from_secs_f64(config.realtime.lockstep_timeout_s)
+}
+
+fn silent(node: &str, what: &str, step: u64, config: &Config) -> NodeError {
+    NodeError::PeerSilent { node: node.into(), what: what.into(), step, timeout_s: config.realtime.lockstep_timeout_s }
+}
+
+fn run_plant(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &AtomicBool, report: &mut NodeReport) -> Result<(), NodeError> {
+    let c = &args.config;
+    let n = c.robot.n_axles;
+    let mut plant = PlantStep::new(c, c.start_pose())?;
+    let mut sensor_pubs = (0..n).map(|i| ports.publisher::<SensorSample>(&format!("sensors/{i}"))).collect::<Result<Vec<_>, _>>()?;
+    let mut truth_pub = ports.publisher::<TruthSample>("truth")?;
+    let mut kinematic_sub = ports.subscriber::<KinematicStatus>("kinematic")?;
+    let mut torque_subs = (0..n).map(|i| ports.subscriber::<TorqueCommand>(&format!("torque/{i}"))).collect::<Result<Vec<_>, _>>()?;
+    let mut sensors = vec![SensorSample::default(); n];
+    let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
+    let mut schedule = Schedule { next_ns: args.epoch_ns, period_ns: 1_000_000_000 / u64::from(c.rates.plant_hz), policy: c.realtime.overrun };
+    let mut max_age = 0u64;
+    let mut completed = true;
+    for k in 0..args.steps {
+        if stop.load(Ordering::Relaxed) {
+            completed = false;
+            break;
+        }
+        let (woke, latency) = match args.mode {
+            DriveMode::Realtime => schedule.wait(),
+            DriveMode::Lockstep => (rt::now_ns(), 0),
+        };
+        if args.mode == DriveMode::Realtime {
+            // Inputs computed from earlier samples (latest-value); the watchdog judges their age.
+            if let Some(s) = kinematic_sub.latest() {
+                plant.on_kinematic(&s);
+            }
+            for sub in &mut torque_subs {
+                if let Some(t) = sub.latest() {
+                    max_age = max_age.max(woke.saturating_sub(t.stamp_ns));
+                    plant.on_torque(&t);
+                }
+            }
+        }
+        plant.sensors(woke, &mut sensors);
+        for (p, s) in sensor_pubs.iter_mut().zip(&sensors) {
+            p.send(s);
+        }
+        truth_pub.send(&plant.truth(woke));
+        if args.mode == DriveMode::Lockstep {
+            if k.is_multiple_of(kin_every) {
+                let refresh = || {
+                    sensor_pubs.iter().for_each(Pub::refresh);
+                    truth_pub.refresh();
+                };
+                match kinematic_sub.wait_for_step(|s| s.step == k, stop, timeout(c), refresh) {
+                    Ok(s) => plant.on_kinematic(&s),
+                    Err(WaitError::Stopped) => {
+                        completed = false;
+                        break;
+                    }
+                    Err(WaitError::TimedOut) => return Err(silent("plant", "kinematic status", k, c)),
+                }
+            }
+            if k.is_multiple_of(axle_every) {
+                for (i, sub) in torque_subs.iter_mut().enumerate() {
+                    let refresh = || sensor_pubs.iter().for_each(Pub::refresh);
+                    match sub.wait_for_step(|t| t.step == k, stop, timeout(c), refresh) {
+                        Ok(t) => plant.on_torque(&t),
+                        Err(WaitError::Stopped) => {
+                            completed = false;
+                            break;
+                        }
+                        Err(WaitError::TimedOut) => return Err(silent("plant", &format!("torque of axle{}", i + 1), k, c)),
+                    }
+                }
+                if !completed {
+                    break;
+                }
+            }
+        }
+        plant.advance();
+        let end = rt::now_ns();
+        timer.record(k, woke, latency, end.saturating_sub(woke));
+        if args.mode == DriveMode::Realtime {
+            schedule.advance(end, &mut timer.stats);
+        }
+    }
+    let send_failures = sensor_pubs.iter().map(Pub::send_failures).sum::<u64>() + truth_pub.send_failures();
+    report.stats = timer.finish(send_failures);
+    report.completed = completed;
+    report.summary = Some(SimulationReport::from_plant(&plant, c.scenario.case));
+    if args.mode == DriveMode::Realtime {
+        report.max_data_age_ns = Some(max_age);
+    }
+    Ok(())
+}
+
+fn run_kinematic(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &AtomicBool, report: &mut NodeReport) -> Result<(), NodeError> {
+    let c = &args.config;
+    let n = c.robot.n_axles;
+    let mut kinematic = KinematicStep::new(c)?;
+    let mut sensor_subs = (0..n).map(|i| ports.subscriber::<SensorSample>(&format!("sensors/{i}"))).collect::<Result<Vec<_>, _>>()?;
+    let mut reference_pubs = (0..n).map(|i| ports.publisher::<AxleReferenceMsg>(&format!("reference/{i}"))).collect::<Result<Vec<_>, _>>()?;
+    let mut status_pub = ports.publisher::<KinematicStatus>("kinematic")?;
+    let mut sensors = vec![SensorSample::default(); n];
+    let mut references = vec![AxleReferenceMsg::default(); n];
+    let kin_every = every(c, c.rates.kinematic_hz);
+    let plant_period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
+    let mut schedule = Schedule {
+        next_ns: args.epoch_ns + (c.realtime.kinematic_phase * plant_period_ns as f64) as u64,
+        period_ns: plant_period_ns * kin_every,
+        policy: c.realtime.overrun,
+    };
+    let mut completed = true;
+    let mut have_all = false;
+    let mut k = 0;
+    while k < args.steps {
+        if stop.load(Ordering::Relaxed) {
+            completed = false;
+            break;
+        }
+        let (woke, latency) = match args.mode {
+            DriveMode::Realtime => schedule.wait(),
+            DriveMode::Lockstep => (rt::now_ns(), 0),
+        };
+        let mut fresh = true;
+        match args.mode {
+            DriveMode::Lockstep => {
+                for (i, sub) in sensor_subs.iter_mut().enumerate() {
+                    let refresh = || {
+                        reference_pubs.iter().for_each(Pub::refresh);
+                        status_pub.refresh();
+                    };
+                    match sub.wait_for_step(|s| s.step == k, stop, timeout(c), refresh) {
+                        Ok(s) => sensors[i] = s,
+                        Err(WaitError::Stopped) => {
+                            completed = false;
+                            break;
+                        }
+                        Err(WaitError::TimedOut) => return Err(silent("kinematic", &format!("sensors of axle{}", i + 1), k, c)),
+                    }
+                }
+                if !completed {
+                    break;
+                }
+            }
+            DriveMode::Realtime => {
+                for (slot, sub) in sensors.iter_mut().zip(&mut sensor_subs) {
+                    if let Some(s) = sub.latest() {
+                        *slot = s;
+                    }
+                }
+                // Until every axle has reported once there is nothing to control; all samples
+                // must also be of one plant step.
+                have_all = have_all || sensors.iter().all(|s| s.stamp_ns != 0);
+                fresh = have_all && sensors.iter().all(|s| s.step == sensors[0].step);
+            }
+        }
+        if fresh {
+            let status = kinematic.step(&sensors, &mut references);
+            for (p, r) in reference_pubs.iter_mut().zip(&references) {
+                p.send(r);
+            }
+            status_pub.send(&status);
+        }
+        let end = rt::now_ns();
+        timer.record(sensors[0].step, woke, latency, end.saturating_sub(woke));
+        match args.mode {
+            DriveMode::Realtime => schedule.advance(end, &mut timer.stats),
+            DriveMode::Lockstep => k += kin_every,
+        }
+    }
+    let send_failures = reference_pubs.iter().map(Pub::send_failures).sum::<u64>() + status_pub.send_failures();
+    report.stats = timer.finish(send_failures);
+    // A real-time controller runs until the supervisor stops it: that is its normal end.
+    report.completed = completed || args.mode == DriveMode::Realtime;
+    Ok(())
+}
+
+fn run_axle(args: &NodeArgs, index: usize, ports: &Ports, mut timer: Timer, stop: &AtomicBool, report: &mut NodeReport) -> Result<(), NodeError> {
+    let c = &args.config;
+    let name = NodeKind::Axle(index).name();
+    let mut axle = AxleStep::new(c, index)?;
+    let mut sensor_sub: Sub<SensorSample> = ports.subscriber(&format!("sensors/{index}"))?;
+    let mut reference_sub: Sub<AxleReferenceMsg> = ports.subscriber(&format!("reference/{index}"))?;
+    let mut torque_pub: Pub<TorqueCommand> = ports.publisher(&format!("torque/{index}"))?;
+    let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
+    let plant_period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
+    let mut schedule = Schedule {
+        next_ns: args.epoch_ns + (c.realtime.axle_phase * plant_period_ns as f64) as u64,
+        period_ns: plant_period_ns * axle_every,
+        policy: c.realtime.overrun,
+    };
+    let mut completed = true;
+    let mut sensor = SensorSample::default();
+    let mut have_reference = false;
+    let mut k = 0;
+    while k < args.steps {
+        if stop.load(Ordering::Relaxed) {
+            completed = false;
+            break;
+        }
+        let (woke, latency) = match args.mode {
+            DriveMode::Realtime => schedule.wait(),
+            DriveMode::Lockstep => (rt::now_ns(), 0),
+        };
+        let mut act = true;
+        match args.mode {
+            DriveMode::Lockstep => {
+                match sensor_sub.wait_for_step(|s| s.step == k, stop, timeout(c), || torque_pub.refresh()) {
+                    Ok(s) => sensor = s,
+                    Err(WaitError::Stopped) => {
+                        completed = false;
+                        break;
+                    }
+                    Err(WaitError::TimedOut) => return Err(silent(&name, "sensors", k, c)),
+                }
+                if k.is_multiple_of(kin_every) {
+                    match reference_sub.wait_for_step(|r| r.step == k, stop, timeout(c), || torque_pub.refresh()) {
+                        Ok(r) => axle.on_reference(&r),
+                        Err(WaitError::Stopped) => {
+                            completed = false;
+                            break;
+                        }
+                        Err(WaitError::TimedOut) => return Err(silent(&name, "reference", k, c)),
+                    }
+                }
+            }
+            DriveMode::Realtime => {
+                if let Some(s) = sensor_sub.latest() {
+                    sensor = s;
+                }
+                if let Some(r) = reference_sub.latest() {
+                    axle.on_reference(&r);
+                    have_reference = true;
+                }
+                // No torque before the first reference (the plant's watchdog holds the axle).
+                act = have_reference && sensor.stamp_ns != 0;
+            }
+        }
+        if act {
+            torque_pub.send(&axle.step(&sensor));
+        }
+        let end = rt::now_ns();
+        timer.record(sensor.step, woke, latency, end.saturating_sub(woke));
+        match args.mode {
+            DriveMode::Realtime => schedule.advance(end, &mut timer.stats),
+            DriveMode::Lockstep => k += axle_every,
+        }
+    }
+    report.stats = timer.finish(torque_pub.send_failures());
+    // A real-time controller runs until the supervisor stops it: that is its normal end.
+    report.completed = completed || args.mode == DriveMode::Realtime;
+    Ok(())
+}
