@@ -49,6 +49,9 @@ enum Command {
         /// Run length (s); overrides scenario.duration_s.
         #[arg(long = "duration-s", value_name = "S")]
         duration_s: Option<f64>,
+        /// The run's id, the service-name prefix `cfmmr/<RUN_ID>/` (default: from pid and time).
+        #[arg(long = "run-id", value_name = "RUN_ID", value_parser = parse_run_id)]
+        run_id: Option<String>,
         /// Print one JSON object instead of the human summary.
         #[arg(long)]
         json: bool,
@@ -135,16 +138,31 @@ fn main() -> ExitCode {
             Ok(cfg) => run_simulate(&cfg, json),
             Err(code) => return code,
         },
-        Command::Launch { config, mut set, mode, duration_s, json } => {
+        Command::Launch {
+            config,
+            mut set,
+            mode,
+            duration_s,
+            run_id,
+            json,
+        } => {
             if let Some(d) = duration_s {
                 set.push(format!("scenario.duration_s={d:?}"));
             }
             match load(&config, &set) {
-                Ok(cfg) => run_launch(&cfg, mode.into(), json),
+                Ok(cfg) => run_launch(&cfg, mode.into(), run_id, json),
                 Err(code) => return code,
             }
         }
-        Command::Node { kind, index, config, run_id, mode, epoch_ns, steps } => {
+        Command::Node {
+            kind,
+            index,
+            config,
+            run_id,
+            mode,
+            epoch_ns,
+            steps,
+        } => {
             let cfg = match load(&config, &[]) {
                 Ok(cfg) => cfg,
                 Err(code) => return code,
@@ -154,11 +172,21 @@ fn main() -> ExitCode {
                 Kind::Kinematic => NodeKind::Kinematic,
                 Kind::Axle if index < cfg.robot.n_axles => NodeKind::Axle(index),
                 Kind::Axle => {
-                    eprintln!("cfmmr node: --index {index} is out of range for robot.n_axles = {}", cfg.robot.n_axles);
+                    eprintln!(
+                        "cfmmr node: --index {index} is out of range for robot.n_axles = {}",
+                        cfg.robot.n_axles
+                    );
                     return ExitCode::from(2);
                 }
             };
-            let args = NodeArgs { kind, config: cfg, run_id, mode: mode.into(), epoch_ns, steps };
+            let args = NodeArgs {
+                kind,
+                config: cfg,
+                run_id,
+                mode: mode.into(),
+                epoch_ns,
+                steps,
+            };
             run_node(&args)
         }
         Command::Scan { config, set, json } => match load(&config, &set) {
@@ -266,14 +294,38 @@ fn print_simulation(cfg: &Config, r: &SimulationReport) {
 fn run_node(args: &NodeArgs) -> anyhow::Result<ExitCode> {
     let name = args.kind.name();
     let report = node::run(args).with_context(|| format!("node {name}"))?;
-    println!("{}", serde_json::to_string(&report).context("encoding the node report")?);
+    println!(
+        "{}",
+        serde_json::to_string(&report).context("encoding the node report")?
+    );
     Ok(ExitCode::SUCCESS)
 }
 
-fn run_launch(cfg: &Config, mode: DriveMode, json: bool) -> anyhow::Result<ExitCode> {
-    let (report, signal): (LaunchReport, Option<i32>) = launch(cfg, mode, &current_exe()).context("launching the run")?;
+fn parse_run_id(s: &str) -> Result<String, String> {
+    let ok = !s.is_empty()
+        && s.len() <= 64
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(s.to_owned())
+    } else {
+        Err("must be 1-64 characters of [A-Za-z0-9_-]".into())
+    }
+}
+
+fn run_launch(
+    cfg: &Config,
+    mode: DriveMode,
+    run_id: Option<String>,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    let (report, signal): (LaunchReport, Option<i32>) =
+        launch(cfg, mode, &current_exe(), run_id).context("launching the run")?;
     if json {
-        println!("{}", serde_json::to_string(&report).context("encoding the report")?);
+        println!(
+            "{}",
+            serde_json::to_string(&report).context("encoding the report")?
+        );
     } else {
         if let Some(s) = &report.summary {
             print_simulation(cfg, s);
@@ -289,7 +341,10 @@ fn run_launch(cfg: &Config, mode: DriveMode, json: bool) -> anyhow::Result<ExitC
             report.stale_nodes_cleaned
         );
         for n in &report.nodes {
-            let age = n.report.as_ref().and_then(|r| r["max_data_age_ns"].as_u64());
+            let age = n
+                .report
+                .as_ref()
+                .and_then(|r| r["max_data_age_ns"].as_u64());
             println!(
                 "    {:<10} pid {:<7} {:<28} loops {:>8}  overruns {:>5}  skipped {:>5}{}",
                 n.node,
@@ -298,9 +353,16 @@ fn run_launch(cfg: &Config, mode: DriveMode, json: bool) -> anyhow::Result<ExitC
                 n.loops,
                 n.overruns,
                 n.skipped,
-                age.map_or(String::new(), |a| format!("  max data age {:.1} us", a as f64 / 1e3))
+                age.map_or(String::new(), |a| format!(
+                    "  max data age {:.1} us",
+                    a as f64 / 1e3
+                ))
             );
-            let warnings = n.report.as_ref().and_then(|r| r["rt"]["warnings"].as_array().cloned()).unwrap_or_default();
+            let warnings = n
+                .report
+                .as_ref()
+                .and_then(|r| r["rt"]["warnings"].as_array().cloned())
+                .unwrap_or_default();
             for w in warnings {
                 println!("      warning: {}", w.as_str().unwrap_or_default());
             }
@@ -308,8 +370,14 @@ fn run_launch(cfg: &Config, mode: DriveMode, json: bool) -> anyhow::Result<ExitC
     }
     match report.outcome {
         Outcome::Completed => {}
-        Outcome::Interrupted => eprintln!("cfmmr launch: interrupted by {}", signal.map_or("a signal", cfmmr_runtime::rt::signal_name)),
-        Outcome::NodeFailed => eprintln!("cfmmr launch: node {}", report.failure.as_deref().unwrap_or("failed")),
+        Outcome::Interrupted => eprintln!(
+            "cfmmr launch: interrupted by {}",
+            signal.map_or("a signal", cfmmr_runtime::rt::signal_name)
+        ),
+        Outcome::NodeFailed => eprintln!(
+            "cfmmr launch: node {}",
+            report.failure.as_deref().unwrap_or("failed")
+        ),
     }
     Ok(ExitCode::from(report.exit_code(signal)))
 }

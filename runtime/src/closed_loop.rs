@@ -105,8 +105,17 @@ impl SimulationReport {
                 .iter()
                 .map(|m| ManoeuvreEntry {
                     time_s: m.manoeuvre_time_s,
-                    cause: if m.manoeuvre_cause == 0 { "non_conforming_start" } else { "no_progress" }.to_owned(),
-                    path: PATH_WORDS.get(m.manoeuvre_path as usize).copied().unwrap_or("?").to_owned(),
+                    cause: if m.manoeuvre_cause == 0 {
+                        "non_conforming_start"
+                    } else {
+                        "no_progress"
+                    }
+                    .to_owned(),
+                    path: PATH_WORDS
+                        .get(m.manoeuvre_path as usize)
+                        .copied()
+                        .unwrap_or("?")
+                        .to_owned(),
                     length_m: m.manoeuvre_length_m,
                     start: m.manoeuvre_from,
                     staging: m.manoeuvre_staging,

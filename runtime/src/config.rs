@@ -620,28 +620,57 @@ impl Config {
         }
         let rt = &self.realtime;
         if rt.priority > 99 {
-            return Err(invalid("realtime.priority", rt.priority, "must be in [0, 99] (0: SCHED_OTHER)"));
+            return Err(invalid(
+                "realtime.priority",
+                rt.priority,
+                "must be in [0, 99] (0: SCHED_OTHER)",
+            ));
         }
         if let Some(cpu) = rt.cpus.iter().find(|c| **c >= 1024) {
-            return Err(invalid("realtime.cpus", cpu, "must hold CPU indices in [0, 1023]"));
+            return Err(invalid(
+                "realtime.cpus",
+                cpu,
+                "must hold CPU indices in [0, 1023]",
+            ));
         }
-        for (key, phase) in [("realtime.kinematic_phase", rt.kinematic_phase), ("realtime.axle_phase", rt.axle_phase)] {
+        for (key, phase) in [
+            ("realtime.kinematic_phase", rt.kinematic_phase),
+            ("realtime.axle_phase", rt.axle_phase),
+        ] {
             if !(phase.is_finite() && (0.0..1.0).contains(&phase)) {
-                return Err(invalid(key, phase, "must be in [0, 1) (a fraction of the plant period)"));
+                return Err(invalid(
+                    key,
+                    phase,
+                    "must be in [0, 1) (a fraction of the plant period)",
+                ));
             }
         }
         if rt.axle_phase < rt.kinematic_phase {
             return Err(invalid(
                 "realtime.axle_phase",
                 rt.axle_phase,
-                format!("must be >= realtime.kinematic_phase = {} (the axles act on the kinematic reference)", rt.kinematic_phase),
+                format!(
+                    "must be >= realtime.kinematic_phase = {} (the axles act on the kinematic reference)",
+                    rt.kinematic_phase
+                ),
             ));
         }
         if rt.startup_ms > 60_000 {
-            return Err(invalid("realtime.startup_ms", rt.startup_ms, "must be in [0, 60000]"));
+            return Err(invalid(
+                "realtime.startup_ms",
+                rt.startup_ms,
+                "must be in [0, 60000]",
+            ));
         }
-        if !(rt.lockstep_timeout_s.is_finite() && rt.lockstep_timeout_s > 0.0 && rt.lockstep_timeout_s <= 3600.0) {
-            return Err(invalid("realtime.lockstep_timeout_s", rt.lockstep_timeout_s, "must be in (0, 3600]"));
+        if !(rt.lockstep_timeout_s.is_finite()
+            && rt.lockstep_timeout_s > 0.0
+            && rt.lockstep_timeout_s <= 3600.0)
+        {
+            return Err(invalid(
+                "realtime.lockstep_timeout_s",
+                rt.lockstep_timeout_s,
+                "must be in (0, 3600]",
+            ));
         }
         let sc = &self.scan;
         let [lo, hi] = sc.distance_range_m;

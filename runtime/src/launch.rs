@@ -142,17 +142,26 @@ pub fn new_run_id() -> String {
 
 /// Launches a run of `config` with the node binary `exe` and waits for its end.
 /// Returns the report and the signal that interrupted it, if any.
-pub fn launch(config: &Config, mode: DriveMode, exe: &Path) -> Result<(LaunchReport, Option<i32>), LaunchError> {
+pub fn launch(
+    config: &Config,
+    mode: DriveMode,
+    exe: &Path,
+    run_id: Option<String>,
+) -> Result<(LaunchReport, Option<i32>), LaunchError> {
     let began = Instant::now();
     let signal = Arc::new(AtomicUsize::new(0));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register_usize(sig, Arc::clone(&signal), sig as usize).map_err(LaunchError::Signals)?;
+        signal_hook::flag::register_usize(sig, Arc::clone(&signal), sig as usize)
+            .map_err(LaunchError::Signals)?;
     }
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let (stale_nodes_cleaned, _) = clean_stale_resources();
-    let run_id = new_run_id();
+    let run_id = run_id.unwrap_or_else(new_run_id);
     let dir = std::env::temp_dir().join(format!("cfmmr-{run_id}"));
-    let dir_err = |source| LaunchError::RunDir { path: dir.display().to_string(), source };
+    let dir_err = |source| LaunchError::RunDir {
+        path: dir.display().to_string(),
+        source,
+    };
     std::fs::create_dir_all(&dir).map_err(dir_err)?;
     let config_path = dir.join("config.toml");
     let text = toml::to_string(config).map_err(|e| LaunchError::Encode(e.to_string()))?;
@@ -189,7 +198,12 @@ pub fn launch(config: &Config, mode: DriveMode, exe: &Path) -> Result<(LaunchRep
                 let plant_done = r.kind == NodeKind::Plant && status.success();
                 if outcome.is_none() && !plant_done && !status.success() {
                     outcome = Some(Outcome::NodeFailed);
-                    failure = Some(format!("{} (pid {}) {}", r.kind.name(), r.child.id(), describe(status)));
+                    failure = Some(format!(
+                        "{} (pid {}) {}",
+                        r.kind.name(),
+                        r.child.id(),
+                        describe(status)
+                    ));
                 } else if outcome.is_none() && plant_done {
                     outcome = Some(Outcome::Completed);
                 }
@@ -203,7 +217,9 @@ pub fn launch(config: &Config, mode: DriveMode, exe: &Path) -> Result<(LaunchRep
             Some(Outcome::Completed) => {
                 // Lockstep controllers end on their own with the plant; real-time ones are stopped.
                 let grace = Instant::now();
-                while running.iter().any(|r| r.status.is_none()) && grace.elapsed() < Duration::from_millis(300) {
+                while running.iter().any(|r| r.status.is_none())
+                    && grace.elapsed() < Duration::from_millis(300)
+                {
                     reap(&mut running);
                     std::thread::sleep(POLL);
                 }
@@ -219,19 +235,39 @@ pub fn launch(config: &Config, mode: DriveMode, exe: &Path) -> Result<(LaunchRep
     }
     // A controller that failed while the others were being stopped after completion still fails the run.
     if outcome == Some(Outcome::Completed)
-        && let Some(r) = running.iter().find(|r| r.status.is_some_and(|s| !s.success() && s.signal() != Some(libc::SIGKILL)))
+        && let Some(r) = running.iter().find(|r| {
+            r.status
+                .is_some_and(|s| !s.success() && s.signal() != Some(libc::SIGKILL))
+        })
         && let Some(status) = r.status
     {
         outcome = Some(Outcome::NodeFailed);
-        failure = Some(format!("{} (pid {}) {}", r.kind.name(), r.child.id(), describe(status)));
+        failure = Some(format!(
+            "{} (pid {}) {}",
+            r.kind.name(),
+            r.child.id(),
+            describe(status)
+        ));
     }
 
     let mut nodes = Vec::with_capacity(running.len());
     let mut summary = None;
     for r in &mut running {
-        let text = r.stdout.take().and_then(|h| h.join().ok()).unwrap_or_default();
-        let report: Option<Value> = text.lines().rev().find_map(|l| serde_json::from_str(l).ok());
-        let stat = |k: &str| report.as_ref().and_then(|v| v["stats"][k].as_u64()).unwrap_or(0);
+        let text = r
+            .stdout
+            .take()
+            .and_then(|h| h.join().ok())
+            .unwrap_or_default();
+        let report: Option<Value> = text
+            .lines()
+            .rev()
+            .find_map(|l| serde_json::from_str(l).ok());
+        let stat = |k: &str| {
+            report
+                .as_ref()
+                .and_then(|v| v["stats"][k].as_u64())
+                .unwrap_or(0)
+        };
         if r.kind == NodeKind::Plant {
             summary = report
                 .as_ref()
@@ -298,7 +334,10 @@ fn spawn(
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());
-    let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn { node: kind.name(), source })?;
+    let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn {
+        node: kind.name(),
+        source,
+    })?;
     let stdout = child.stdout.take().map(|mut out| {
         std::thread::spawn(move || {
             let mut s = String::new();
@@ -306,7 +345,12 @@ fn spawn(
             s
         })
     });
-    Ok(Running { kind, child, stdout, status: None })
+    Ok(Running {
+        kind,
+        child,
+        stdout,
+        status: None,
+    })
 }
 
 fn reap(running: &mut [Running]) {

@@ -19,7 +19,9 @@ use crate::config::{Config, ConfigLoadError, OverrunPolicy};
 use crate::ports::{PortCreateError, Ports, Pub, Sub, WaitError};
 use crate::rt::{self, RtGranted, RtRequest};
 use crate::steps::{AxleStep, KinematicStep, PlantStep};
-use crate::wire::{AxleReferenceMsg, KinematicStatus, LoopTiming, SensorSample, TorqueCommand, TruthSample};
+use crate::wire::{
+    AxleReferenceMsg, KinematicStatus, LoopTiming, SensorSample, TorqueCommand, TruthSample,
+};
 use serde::Serialize;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -244,7 +246,14 @@ pub fn run(args: &NodeArgs) -> Result<NodeReport, NodeError> {
         sum_exec: 0.0,
         timing: ports.publisher(&format!("timing/{name}"))?,
     };
-    let mut report = NodeReport { node: name, stats: LoopStats::default(), rt: granted, completed: false, summary: None, max_data_age_ns: None };
+    let mut report = NodeReport {
+        node: name,
+        stats: LoopStats::default(),
+        rt: granted,
+        completed: false,
+        summary: None,
+        max_data_age_ns: None,
+    };
     match args.kind {
         NodeKind::Plant => run_plant(args, &ports, timer, &stop, &mut report)?,
         NodeKind::Kinematic => run_kinematic(args, &ports, timer, &stop, &mut report)?,
@@ -262,20 +271,39 @@ fn timeout(config: &Config) -> Duration {
 }
 
 fn silent(node: &str, what: &str, step: u64, config: &Config) -> NodeError {
-    NodeError::PeerSilent { node: node.into(), what: what.into(), step, timeout_s: config.realtime.lockstep_timeout_s }
+    NodeError::PeerSilent {
+        node: node.into(),
+        what: what.into(),
+        step,
+        timeout_s: config.realtime.lockstep_timeout_s,
+    }
 }
 
-fn run_plant(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &AtomicBool, report: &mut NodeReport) -> Result<(), NodeError> {
+fn run_plant(
+    args: &NodeArgs,
+    ports: &Ports,
+    mut timer: Timer,
+    stop: &AtomicBool,
+    report: &mut NodeReport,
+) -> Result<(), NodeError> {
     let c = &args.config;
     let n = c.robot.n_axles;
     let mut plant = PlantStep::new(c, c.start_pose())?;
-    let mut sensor_pubs = (0..n).map(|i| ports.publisher::<SensorSample>(&format!("sensors/{i}"))).collect::<Result<Vec<_>, _>>()?;
+    let mut sensor_pubs = (0..n)
+        .map(|i| ports.publisher::<SensorSample>(&format!("sensors/{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut truth_pub = ports.publisher::<TruthSample>("truth")?;
     let mut kinematic_sub = ports.subscriber::<KinematicStatus>("kinematic")?;
-    let mut torque_subs = (0..n).map(|i| ports.subscriber::<TorqueCommand>(&format!("torque/{i}"))).collect::<Result<Vec<_>, _>>()?;
+    let mut torque_subs = (0..n)
+        .map(|i| ports.subscriber::<TorqueCommand>(&format!("torque/{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut sensors = vec![SensorSample::default(); n];
     let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
-    let mut schedule = Schedule { next_ns: args.epoch_ns, period_ns: 1_000_000_000 / u64::from(c.rates.plant_hz), policy: c.realtime.overrun };
+    let mut schedule = Schedule {
+        next_ns: args.epoch_ns,
+        period_ns: 1_000_000_000 / u64::from(c.rates.plant_hz),
+        policy: c.realtime.overrun,
+    };
     let mut max_age = 0u64;
     let mut completed = true;
     for k in 0..args.steps {
@@ -316,7 +344,9 @@ fn run_plant(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &AtomicBool
                         completed = false;
                         break;
                     }
-                    Err(WaitError::TimedOut) => return Err(silent("plant", "kinematic status", k, c)),
+                    Err(WaitError::TimedOut) => {
+                        return Err(silent("plant", "kinematic status", k, c));
+                    }
                 }
             }
             if k.is_multiple_of(axle_every) {
@@ -328,7 +358,9 @@ fn run_plant(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &AtomicBool
                             completed = false;
                             break;
                         }
-                        Err(WaitError::TimedOut) => return Err(silent("plant", &format!("torque of axle{}", i + 1), k, c)),
+                        Err(WaitError::TimedOut) => {
+                            return Err(silent("plant", &format!("torque of axle{}", i + 1), k, c));
+                        }
                     }
                 }
                 if !completed {
@@ -343,7 +375,8 @@ fn run_plant(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &AtomicBool
             schedule.advance(end, &mut timer.stats);
         }
     }
-    let send_failures = sensor_pubs.iter().map(Pub::send_failures).sum::<u64>() + truth_pub.send_failures();
+    let send_failures =
+        sensor_pubs.iter().map(Pub::send_failures).sum::<u64>() + truth_pub.send_failures();
     report.stats = timer.finish(send_failures);
     report.completed = completed;
     report.summary = Some(SimulationReport::from_plant(&plant, c.scenario.case));
@@ -353,12 +386,22 @@ fn run_plant(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &AtomicBool
     Ok(())
 }
 
-fn run_kinematic(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &AtomicBool, report: &mut NodeReport) -> Result<(), NodeError> {
+fn run_kinematic(
+    args: &NodeArgs,
+    ports: &Ports,
+    mut timer: Timer,
+    stop: &AtomicBool,
+    report: &mut NodeReport,
+) -> Result<(), NodeError> {
     let c = &args.config;
     let n = c.robot.n_axles;
     let mut kinematic = KinematicStep::new(c)?;
-    let mut sensor_subs = (0..n).map(|i| ports.subscriber::<SensorSample>(&format!("sensors/{i}"))).collect::<Result<Vec<_>, _>>()?;
-    let mut reference_pubs = (0..n).map(|i| ports.publisher::<AxleReferenceMsg>(&format!("reference/{i}"))).collect::<Result<Vec<_>, _>>()?;
+    let mut sensor_subs = (0..n)
+        .map(|i| ports.subscriber::<SensorSample>(&format!("sensors/{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut reference_pubs = (0..n)
+        .map(|i| ports.publisher::<AxleReferenceMsg>(&format!("reference/{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut status_pub = ports.publisher::<KinematicStatus>("kinematic")?;
     let mut sensors = vec![SensorSample::default(); n];
     let mut references = vec![AxleReferenceMsg::default(); n];
@@ -395,7 +438,14 @@ fn run_kinematic(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &Atomic
                             completed = false;
                             break;
                         }
-                        Err(WaitError::TimedOut) => return Err(silent("kinematic", &format!("sensors of axle{}", i + 1), k, c)),
+                        Err(WaitError::TimedOut) => {
+                            return Err(silent(
+                                "kinematic",
+                                &format!("sensors of axle{}", i + 1),
+                                k,
+                                c,
+                            ));
+                        }
                     }
                 }
                 if !completed {
@@ -428,19 +478,28 @@ fn run_kinematic(args: &NodeArgs, ports: &Ports, mut timer: Timer, stop: &Atomic
             DriveMode::Lockstep => k += kin_every,
         }
     }
-    let send_failures = reference_pubs.iter().map(Pub::send_failures).sum::<u64>() + status_pub.send_failures();
+    let send_failures =
+        reference_pubs.iter().map(Pub::send_failures).sum::<u64>() + status_pub.send_failures();
     report.stats = timer.finish(send_failures);
     // A real-time controller runs until the supervisor stops it: that is its normal end.
     report.completed = completed || args.mode == DriveMode::Realtime;
     Ok(())
 }
 
-fn run_axle(args: &NodeArgs, index: usize, ports: &Ports, mut timer: Timer, stop: &AtomicBool, report: &mut NodeReport) -> Result<(), NodeError> {
+fn run_axle(
+    args: &NodeArgs,
+    index: usize,
+    ports: &Ports,
+    mut timer: Timer,
+    stop: &AtomicBool,
+    report: &mut NodeReport,
+) -> Result<(), NodeError> {
     let c = &args.config;
     let name = NodeKind::Axle(index).name();
     let mut axle = AxleStep::new(c, index)?;
     let mut sensor_sub: Sub<SensorSample> = ports.subscriber(&format!("sensors/{index}"))?;
-    let mut reference_sub: Sub<AxleReferenceMsg> = ports.subscriber(&format!("reference/{index}"))?;
+    let mut reference_sub: Sub<AxleReferenceMsg> =
+        ports.subscriber(&format!("reference/{index}"))?;
     let mut torque_pub: Pub<TorqueCommand> = ports.publisher(&format!("torque/{index}"))?;
     let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
     let plant_period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
@@ -465,7 +524,12 @@ fn run_axle(args: &NodeArgs, index: usize, ports: &Ports, mut timer: Timer, stop
         let mut act = true;
         match args.mode {
             DriveMode::Lockstep => {
-                match sensor_sub.wait_for_step(|s| s.step == k, stop, timeout(c), || torque_pub.refresh()) {
+                match sensor_sub.wait_for_step(
+                    |s| s.step == k,
+                    stop,
+                    timeout(c),
+                    || torque_pub.refresh(),
+                ) {
                     Ok(s) => sensor = s,
                     Err(WaitError::Stopped) => {
                         completed = false;
@@ -474,7 +538,12 @@ fn run_axle(args: &NodeArgs, index: usize, ports: &Ports, mut timer: Timer, stop
                     Err(WaitError::TimedOut) => return Err(silent(&name, "sensors", k, c)),
                 }
                 if k.is_multiple_of(kin_every) {
-                    match reference_sub.wait_for_step(|r| r.step == k, stop, timeout(c), || torque_pub.refresh()) {
+                    match reference_sub.wait_for_step(
+                        |r| r.step == k,
+                        stop,
+                        timeout(c),
+                        || torque_pub.refresh(),
+                    ) {
                         Ok(r) => axle.on_reference(&r),
                         Err(WaitError::Stopped) => {
                             completed = false;

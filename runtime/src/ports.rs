@@ -27,7 +27,10 @@ pub struct PortCreateError {
 }
 
 fn failed(what: impl Into<String>, e: impl Debug) -> PortCreateError {
-    PortCreateError { what: what.into(), message: format!("{e:?}") }
+    PortCreateError {
+        what: what.into(),
+        message: format!("{e:?}"),
+    }
 }
 
 /// Most nodes a service of a run is opened by: the plant, the kinematic node, every axle node,
@@ -42,7 +45,9 @@ pub struct Ports {
 
 impl Debug for Ports {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Ports").field("prefix", &self.prefix).finish()
+        f.debug_struct("Ports")
+            .field("prefix", &self.prefix)
+            .finish()
     }
 }
 
@@ -57,13 +62,17 @@ impl Ports {
     pub fn new(run_id: &str, node_name: &str) -> Result<Self, PortCreateError> {
         // iceoryx2 warns on every start that no config file was loaded; errors still show.
         set_log_level(LogLevel::Error);
-        let name = NodeName::new(node_name).map_err(|e| failed(format!("node name {node_name}"), e))?;
+        let name =
+            NodeName::new(node_name).map_err(|e| failed(format!("node name {node_name}"), e))?;
         let node = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| failed(format!("node {node_name}"), e))?;
-        Ok(Self { node, prefix: run_prefix(run_id) })
+        Ok(Self {
+            node,
+            prefix: run_prefix(run_id),
+        })
     }
 
     /// The full service name of `topic` in this run.
@@ -74,10 +83,13 @@ impl Ports {
     fn service<T: Debug + ZeroCopySend + 'static>(
         &self,
         topic: &str,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, PortCreateError>
-    {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        PortCreateError,
+    > {
         let full = self.service_name(topic);
-        let name = ServiceName::new(&full).map_err(|e| failed(format!("service name {full}"), e))?;
+        let name =
+            ServiceName::new(&full).map_err(|e| failed(format!("service name {full}"), e))?;
         self.node
             .service_builder(&name)
             .publish_subscribe::<T>()
@@ -92,22 +104,36 @@ impl Ports {
     }
 
     /// A publisher on `topic`.
-    pub fn publisher<T: Debug + ZeroCopySend + Copy + 'static>(&self, topic: &str) -> Result<Pub<T>, PortCreateError> {
+    pub fn publisher<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<Pub<T>, PortCreateError> {
         let service = self.service::<T>(topic)?;
-        let publisher =
-            service.publisher_builder().create().map_err(|e| failed(format!("publisher {topic}"), e))?;
-        Ok(Pub { publisher, send_failures: 0 })
+        let publisher = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| failed(format!("publisher {topic}"), e))?;
+        Ok(Pub {
+            publisher,
+            send_failures: 0,
+        })
     }
 
     /// A latest-value subscriber on `topic`.
-    pub fn subscriber<T: Debug + ZeroCopySend + Copy + 'static>(&self, topic: &str) -> Result<Sub<T>, PortCreateError> {
+    pub fn subscriber<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<Sub<T>, PortCreateError> {
         let service = self.service::<T>(topic)?;
         let subscriber = service
             .subscriber_builder()
             .buffer_size(1)
             .create()
             .map_err(|e| failed(format!("subscriber {topic}"), e))?;
-        Ok(Sub { subscriber, receive_failures: 0 })
+        Ok(Sub {
+            subscriber,
+            receive_failures: 0,
+        })
     }
 }
 

@@ -9,10 +9,15 @@ use serde::Serialize;
 
 /// Monotonic time (CLOCK_MONOTONIC) in nanoseconds.
 pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64)
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
 }
 
 /// Sleeps until the monotonic time `deadline_ns` with `clock_nanosleep(TIMER_ABSTIME)`.
@@ -23,7 +28,14 @@ pub fn sleep_until_ns(deadline_ns: u64) {
         tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
     };
     // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with TIMER_ABSTIME.
-    unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+    unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        )
+    };
 }
 
 /// What a node asked of the OS.
@@ -62,7 +74,10 @@ pub fn apply(req: &RtRequest) -> RtGranted {
         if rc == 0 {
             granted.mlockall = true;
         } else {
-            granted.warnings.push(format!("mlockall refused: {}", std::io::Error::last_os_error()));
+            granted.warnings.push(format!(
+                "mlockall refused: {}",
+                std::io::Error::last_os_error()
+            ));
         }
     }
     if let Some(cpu) = req.cpu {
@@ -80,13 +95,16 @@ pub fn apply(req: &RtRequest) -> RtGranted {
         if rc == 0 {
             granted.cpu = Some(cpu);
         } else {
-            granted.warnings.push(format!("pinning to CPU {cpu} refused: {}", std::io::Error::last_os_error()));
+            granted.warnings.push(format!(
+                "pinning to CPU {cpu} refused: {}",
+                std::io::Error::last_os_error()
+            ));
         }
     }
     if req.priority > 0 {
         use thread_priority::{
-            RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
-            set_thread_priority_and_policy, thread_native_id,
+            RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue,
+            ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
         };
         let result = ThreadPriorityValue::try_from(req.priority)
             .map_err(|e| format!("{e:?}"))
@@ -100,7 +118,9 @@ pub fn apply(req: &RtRequest) -> RtGranted {
             });
         match result {
             Ok(()) => granted.priority = req.priority,
-            Err(e) => granted.warnings.push(format!("SCHED_FIFO priority {} refused: {e}", req.priority)),
+            Err(e) => granted
+                .warnings
+                .push(format!("SCHED_FIFO priority {} refused: {e}", req.priority)),
         }
     }
     granted
@@ -108,7 +128,9 @@ pub fn apply(req: &RtRequest) -> RtGranted {
 
 /// Sends signal `sig` to process `pid`; false if it could not be sent (e.g. the process is gone).
 pub fn send_signal(pid: u32, sig: i32) -> bool {
-    let Ok(pid) = libc::pid_t::try_from(pid) else { return false };
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
     // SAFETY: kill takes a pid and a signal number; no memory is passed.
     unsafe { libc::kill(pid, sig) == 0 }
 }
@@ -148,7 +170,11 @@ mod tests {
 
     #[test]
     fn an_impossible_cpu_is_a_warning_not_a_failure() {
-        let g = apply(&RtRequest { priority: 0, cpu: Some(100_000), mlockall: false });
+        let g = apply(&RtRequest {
+            priority: 0,
+            cpu: Some(100_000),
+            mlockall: false,
+        });
         assert_eq!(g.cpu, None);
         assert_eq!(g.warnings.len(), 1, "{g:?}");
     }

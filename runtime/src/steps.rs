@@ -119,7 +119,9 @@ impl KinematicStep {
                 v_mps: r.v_mps,
                 omega_radps: r.omega_radps,
                 init: u64::from(init),
-                init_pose: if init { xyh(*p) } else { [0.0; 3] },
+                // Every message carries the start shape: a real-time axle that missed the first
+                // reference still starts (18) from it.
+                init_pose: xyh(*p),
             };
         }
         let controller = self.layer.controller();
@@ -173,6 +175,7 @@ pub struct AxleStep {
     controller: AxleController,
     reference: AxleReference,
     reference_stamp_ns: u64,
+    started: bool,
 }
 
 impl AxleStep {
@@ -194,13 +197,16 @@ impl AxleStep {
             controller,
             reference: AxleReference::default(),
             reference_stamp_ns: 0,
+            started: false,
         })
     }
 
-    /// Takes a new reference; the first of a run also restarts (18) at its bent-shape pose.
+    /// Takes a new reference; the first of a run (or the first this axle hears) also restarts (18)
+    /// at its bent-shape pose.
     pub fn on_reference(&mut self, r: &AxleReferenceMsg) {
-        if r.init != 0 {
+        if r.init != 0 || !self.started {
             self.controller.set_reference(pose(r.init_pose));
+            self.started = true;
         }
         self.reference = AxleReference {
             v_mps: r.v_mps,
@@ -392,11 +398,14 @@ impl PlantStep {
             let stale = seen.is_none_or(|s| k.saturating_sub(s) > self.watchdog_limit_steps);
             if stale {
                 *t = WheelTorques::default();
-                self.watchdog.safe_stop_steps += 1;
-                if !*stopped {
-                    self.watchdog.safe_stops += 1;
+                // Before an axle's first command it simply waits; only a command gone stale counts.
+                if seen.is_some() {
+                    self.watchdog.safe_stop_steps += 1;
+                    if !*stopped {
+                        self.watchdog.safe_stops += 1;
+                    }
                 }
-            } else if *stopped {
+            } else if *stopped && seen.is_some() {
                 self.watchdog.recoveries += 1;
             }
             *stopped = stale;
