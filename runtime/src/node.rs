@@ -511,6 +511,7 @@ fn run_axle(
     let mut completed = true;
     let mut sensor = SensorSample::default();
     let mut have_reference = false;
+    let mut last_reference: Option<u64> = None;
     let mut k = 0;
     while k < args.steps {
         if stop.load(Ordering::Relaxed) {
@@ -537,19 +538,25 @@ fn run_axle(
                     }
                     Err(WaitError::TimedOut) => return Err(silent(&name, "sensors", k, c)),
                 }
-                if k.is_multiple_of(kin_every) {
+                // The newest kinematic step at or before k: its reference is published before the
+                // plant moves past it, and a newer one overwrites an older (as in-process).
+                let kk = k - k % kin_every;
+                if last_reference.is_none_or(|last| last < kk) {
                     match reference_sub.wait_for_step(
-                        |r| r.step == k,
+                        |r| r.step == kk,
                         stop,
                         timeout(c),
                         || torque_pub.refresh(),
                     ) {
-                        Ok(r) => axle.on_reference(&r),
+                        Ok(r) => {
+                            axle.on_reference(&r);
+                            last_reference = Some(kk);
+                        }
                         Err(WaitError::Stopped) => {
                             completed = false;
                             break;
                         }
-                        Err(WaitError::TimedOut) => return Err(silent(&name, "reference", k, c)),
+                        Err(WaitError::TimedOut) => return Err(silent(&name, "reference", kk, c)),
                     }
                 }
             }

@@ -7,6 +7,7 @@
 //! A lockstep driver waits on a port by polling it with back-off ([`Sub::wait_for_step`]):
 //! one node of the chain works at a time, so the waiters yield their core to it.
 
+use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -256,4 +257,26 @@ pub fn clean_stale_resources() -> (u64, u64) {
         CallbackProgression::Continue
     });
     (cleaned, failed)
+}
+
+/// The names of the iceoryx2 nodes on this machine, alive or dead (a dead one left resources
+/// behind); nodes whose details cannot be read are skipped.
+pub fn list_nodes() -> Vec<(String, bool)> {
+    let mut nodes = Vec::new();
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        let entry = match &state {
+            NodeState::Alive(view) => view
+                .details()
+                .as_ref()
+                .map(|d| (d.name().to_string(), true)),
+            NodeState::Dead(view) => view
+                .details()
+                .as_ref()
+                .map(|d| (d.name().to_string(), false)),
+            _ => None,
+        };
+        nodes.extend(entry);
+        CallbackProgression::Continue
+    });
+    nodes
 }

@@ -2,6 +2,7 @@
 
 mod alloc;
 mod cli;
+mod launch;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

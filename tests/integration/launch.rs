@@ -1,0 +1,372 @@
+//! `cfmmr launch` over the real binary, real processes and real iceoryx2 shared memory: lockstep
+//! equals `simulate` bit for bit, real time converges, clean Ctrl-C, a killed axle stops the run
+//! naming it, a relaunch after `kill -9` of the whole run, two runs at once. Every child process
+//! is guarded by a timeout.
+
+use crate::{cfmmr, scout, stderr, stdout};
+use serde_json::Value;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Runs the binary with `args`, killing it (and failing the test) after `limit`.
+fn run_with_timeout(args: &[String], limit: Duration) -> Output {
+    let child = spawn(args);
+    wait_with_timeout(child, limit)
+}
+
+fn spawn(args: &[String]) -> Child {
+    match Command::new(env!("CARGO_BIN_EXE_cfmmr"))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+    {
+        Ok(c) => c,
+        Err(e) => panic!("cannot start cfmmr: {e}"),
+    }
+}
+
+fn wait_with_timeout(mut child: Child, limit: Duration) -> Output {
+    let began = Instant::now();
+    loop {
+        match child.try_wait() {
+            Ok(Some(_)) => break,
+            Ok(None) if began.elapsed() > limit => {
+                let _ = child.kill();
+                let out = child.wait_with_output();
+                panic!("timed out after {limit:?}: {out:?}");
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+            Err(e) => panic!("wait failed: {e}"),
+        }
+    }
+    match child.wait_with_output() {
+        Ok(o) => o,
+        Err(e) => panic!("cannot collect output: {e}"),
+    }
+}
+
+fn args(list: &[&str]) -> Vec<String> {
+    list.iter().map(|s| (*s).to_owned()).collect()
+}
+
+fn with_sets(mut base: Vec<String>, sets: &[&str]) -> Vec<String> {
+    for s in sets {
+        base.push("--set".into());
+        base.push((*s).to_owned());
+    }
+    base
+}
+
+fn json(out: &Output) -> Value {
+    match serde_json::from_str(stdout(out).trim()) {
+        Ok(v) => v,
+        Err(e) => panic!(
+            "not JSON ({e}); status {:?}; stdout {}; stderr {}",
+            out.status,
+            stdout(out),
+            stderr(out)
+        ),
+    }
+}
+
+fn scout_arg() -> String {
+    scout().display().to_string()
+}
+
+/// The pids of the processes whose command line contains every one of `needles`.
+fn pids_with(needles: &[&str]) -> Vec<u32> {
+    let mut pids = Vec::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return pids;
+    };
+    for e in entries.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(raw) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&raw).replace('\0', " ");
+        if needles.iter().all(|n| cmd.contains(n)) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+fn kill(pid: u32, sig: &str) {
+    let _ = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(pid.to_string())
+        .status();
+}
+
+/// Waits until `count` node processes of `run_id` are up.
+fn wait_for_nodes(run_id: &str, count: usize, limit: Duration) {
+    let began = Instant::now();
+    while pids_with(&["node", run_id]).len() < count {
+        assert!(
+            began.elapsed() < limit,
+            "the nodes of {run_id} did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn unique(name: &str) -> String {
+    format!("t{}-{name}", std::process::id())
+}
+
+#[test]
+fn lockstep_launch_equals_simulate_bit_for_bit() {
+    let cases: &[&[&str]] = &[
+        &["scenario.case=1"],
+        &["scenario.case=2"],
+        &["scenario.case=3"],
+        &[
+            "scenario.case=3",
+            "robot.n_axles=4",
+            "scenario.duration_s=10.0",
+        ],
+        &[
+            "scenario.case=2",
+            "rates.kinematic_hz=200",
+            "rates.axle_hz=500",
+            "scenario.duration_s=10.0",
+        ],
+    ];
+    for sets in cases {
+        let sim = json(&cfmmr(with_sets(
+            args(&["simulate", &scout_arg(), "--json"]),
+            sets,
+        )));
+        let run_id = unique(&format!("eq{}", sets.join("").len()));
+        let out = run_with_timeout(
+            &with_sets(
+                args(&[
+                    "launch",
+                    &scout_arg(),
+                    "--mode",
+                    "lockstep",
+                    "--json",
+                    "--run-id",
+                    &run_id,
+                ]),
+                sets,
+            ),
+            Duration::from_secs(120),
+        );
+        assert!(out.status.success(), "{sets:?}: {}", stderr(&out));
+        let launched = json(&out);
+        assert_eq!(launched["outcome"], "completed", "{launched}");
+        // Bit for bit: serde_json prints the shortest representation that round-trips each f64.
+        assert_eq!(
+            launched["final"].to_string(),
+            sim["final"].to_string(),
+            "{sets:?}"
+        );
+        for key in [
+            "converged",
+            "time_to_5cm_s",
+            "max_speed_mps",
+            "max_abs_curvature_per_m",
+            "manoeuvres",
+            "steps",
+            "counters",
+        ] {
+            assert_eq!(launched[key], sim[key], "{sets:?}: {key}");
+        }
+        let n = sim["n_axles"].as_u64().unwrap_or(0) as usize;
+        let nodes = launched["nodes"].as_array().cloned().unwrap_or_default();
+        assert_eq!(nodes.len(), 2 + n, "{launched}");
+        for node in &nodes {
+            assert_eq!(node["exit_code"], 0, "{node}");
+            assert!(node["loops"].as_u64().unwrap_or(0) > 0, "{node}");
+        }
+    }
+}
+
+#[test]
+fn realtime_launch_converges_with_the_bounds_held() {
+    let run_id = unique("rt");
+    let out = run_with_timeout(
+        &args(&["launch", &scout_arg(), "--json", "--run-id", &run_id]),
+        Duration::from_secs(90),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v = json(&out);
+    assert_eq!(v["outcome"], "completed");
+    assert_eq!(v["mode"], "realtime");
+    assert_eq!(v["converged"], true, "{v}");
+    assert_eq!(v["bound_violations"], 0);
+    assert!(v["max_speed_mps"].as_f64().is_some_and(|s| s <= 0.5));
+    assert!(
+        v["max_abs_curvature_per_m"]
+            .as_f64()
+            .is_some_and(|k| k <= 3.0)
+    );
+    for node in v["nodes"].as_array().cloned().unwrap_or_default() {
+        // Overruns are counted and reported, whatever this machine gives.
+        assert!(
+            node["overruns"].is_u64() && node["skipped"].is_u64(),
+            "{node}"
+        );
+        assert!(node["loops"].as_u64().unwrap_or(0) > 1000, "{node}");
+    }
+}
+
+#[test]
+fn ctrl_c_stops_every_node_cleanly() {
+    let run_id = unique("int");
+    let child = spawn(&args(&[
+        "launch",
+        &scout_arg(),
+        "--json",
+        "--duration-s",
+        "600",
+        "--run-id",
+        &run_id,
+    ]));
+    let pid = child.id();
+    wait_for_nodes(&run_id, 4, Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(700));
+    kill(pid, "INT");
+    let out = wait_with_timeout(child, Duration::from_secs(20));
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
+    let v = json(&out);
+    assert_eq!(v["outcome"], "interrupted");
+    for node in v["nodes"].as_array().cloned().unwrap_or_default() {
+        assert_eq!(node["exit_code"], 0, "a clean stop: {node}");
+    }
+    assert!(
+        pids_with(&["node", &run_id]).is_empty(),
+        "nodes left behind"
+    );
+}
+
+#[test]
+fn a_killed_axle_stops_the_run_and_is_named() {
+    for mode in ["lockstep", "realtime"] {
+        let run_id = unique(&format!("kill{mode}"));
+        let child = spawn(&args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--mode",
+            mode,
+            "--duration-s",
+            "600",
+            "--run-id",
+            &run_id,
+        ]));
+        wait_for_nodes(&run_id, 4, Duration::from_secs(20));
+        std::thread::sleep(Duration::from_millis(500));
+        let axle = pids_with(&["node axle --index 0", &run_id]);
+        assert_eq!(axle.len(), 1, "{axle:?}");
+        kill(axle[0], "KILL");
+        let out = wait_with_timeout(child, Duration::from_secs(20));
+        assert_eq!(out.status.code(), Some(1), "{mode}: {}", stderr(&out));
+        let err = stderr(&out);
+        assert!(
+            err.contains(&format!("axle1 (pid {})", axle[0]))
+                && err.contains("killed by SIGKILL (signal 9)"),
+            "{mode}: {err}"
+        );
+        let v = json(&out);
+        assert_eq!(v["outcome"], "node_failed");
+        assert!(
+            pids_with(&["node", &run_id]).is_empty(),
+            "{mode}: nodes left behind"
+        );
+    }
+}
+
+#[test]
+fn a_relaunch_after_kill_9_of_the_whole_run_works() {
+    let run_id = unique("k9");
+    let child = spawn(&args(&[
+        "launch",
+        &scout_arg(),
+        "--duration-s",
+        "600",
+        "--run-id",
+        &run_id,
+    ]));
+    wait_for_nodes(&run_id, 4, Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(300));
+    kill(child.id(), "KILL");
+    for pid in pids_with(&["node", &run_id]) {
+        kill(pid, "KILL");
+    }
+    let _ = wait_with_timeout(child, Duration::from_secs(10));
+    let again = unique("k9again");
+    let out = run_with_timeout(
+        &args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--mode",
+            "lockstep",
+            "--duration-s",
+            "2",
+            "--run-id",
+            &again,
+        ]),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v = json(&out);
+    assert_eq!(v["outcome"], "completed");
+    // Whoever cleaned them (this launch, or another test's running beside it), nothing of the
+    // killed run is left.
+    let left: Vec<_> = cfmmr_runtime::ports::list_nodes()
+        .into_iter()
+        .filter(|(name, _)| name.contains(&run_id))
+        .collect();
+    assert!(left.is_empty(), "stale nodes of the killed run: {left:?}");
+}
+
+#[test]
+fn two_runs_at_once_do_not_interfere() {
+    let a = spawn(&with_sets(
+        args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--mode",
+            "lockstep",
+            "--run-id",
+            &unique("twoa"),
+        ]),
+        &["scenario.case=1", "scenario.duration_s=10.0"],
+    ));
+    let b = spawn(&with_sets(
+        args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--mode",
+            "lockstep",
+            "--run-id",
+            &unique("twob"),
+        ]),
+        &["scenario.case=3", "scenario.duration_s=10.0"],
+    ));
+    let (a, b) = (
+        wait_with_timeout(a, Duration::from_secs(120)),
+        wait_with_timeout(b, Duration::from_secs(120)),
+    );
+    for (out, case) in [(a, "scenario.case=1"), (b, "scenario.case=3")] {
+        assert!(out.status.success(), "{case}: {}", stderr(&out));
+        let sim = json(&cfmmr(with_sets(
+            args(&["simulate", &scout_arg(), "--json"]),
+            &[case, "scenario.duration_s=10.0"],
+        )));
+        assert_eq!(
+            json(&out)["final"].to_string(),
+            sim["final"].to_string(),
+            "{case}"
+        );
+    }
+}
