@@ -185,16 +185,15 @@ pub enum WaitError {
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
     /// The newest sample, if one arrived since the last call.
+    ///
+    /// Invariant: the subscriber's buffer holds one sample (`buffer_size(1)` with safe overflow),
+    /// so a single receive returns the newest.
     pub fn latest(&mut self) -> Option<T> {
-        let mut newest = None;
-        loop {
-            match self.subscriber.receive() {
-                Ok(Some(sample)) => newest = Some(*sample),
-                Ok(None) => return newest,
-                Err(_) => {
-                    self.receive_failures += 1;
-                    return newest;
-                }
+        match self.subscriber.receive() {
+            Ok(sample) => sample.map(|s| *s),
+            Err(_) => {
+                self.receive_failures += 1;
+                None
             }
         }
     }
@@ -205,8 +204,10 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
     }
 
     /// Waits for a sample for which `is_step` holds (the lockstep driver: the sample of step k),
-    /// polling with back-off: spin, then yield, then sleep 20 us between polls. `idle` runs every
-    /// 256 polls (the node refreshes its own publishers there).
+    /// polling with back-off: yield the core between polls (one node of the chain works at a time;
+    /// spinning instead was measured to slow a 2-core lockstep run down tenfold), then, after
+    /// 2048 empty polls, sleep 20 us between polls. `idle` runs every 256 polls (the node refreshes
+    /// its own publishers there).
     pub fn wait_for_step(
         &mut self,
         is_step: impl Fn(&T) -> bool,
@@ -229,9 +230,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
             if polls.is_multiple_of(256) {
                 idle();
             }
-            if polls < 64 {
-                std::hint::spin_loop();
-            } else if polls < 2048 {
+            if polls < 2048 {
                 std::thread::yield_now();
             } else {
                 if began.elapsed() > timeout {
