@@ -34,9 +34,12 @@ fn failed(what: impl Into<String>, e: impl Debug) -> PortCreateError {
     }
 }
 
-/// Most nodes a service of a run is opened by: the plant, the kinematic node, every axle node,
-/// telemetry, a replay and a test probe.
-const MAX_NODES_PER_SERVICE: usize = crate::wire::MAX_AXLES + 8;
+/// Subscribers a topic of a run may have: every topic has one or two consumers in the run
+/// (e.g. `sensors/<i>`: the kinematic node and axle i), plus telemetry, a replay or a probe.
+/// A publisher's send walks every subscriber slot, so this is kept small.
+pub const MAX_SUBSCRIBERS_PER_SERVICE: usize = 8;
+/// Nodes that may open one service.
+pub const MAX_NODES_PER_SERVICE: usize = 16;
 
 /// One process's iceoryx2 node and the run it belongs to.
 pub struct Ports {
@@ -98,7 +101,7 @@ impl Ports {
             .subscriber_max_buffer_size(1)
             .enable_safe_overflow(true)
             .max_publishers(2)
-            .max_subscribers(MAX_NODES_PER_SERVICE)
+            .max_subscribers(MAX_SUBSCRIBERS_PER_SERVICE)
             .max_nodes(MAX_NODES_PER_SERVICE)
             .open_or_create()
             .map_err(|e| failed(format!("service {full}"), e))

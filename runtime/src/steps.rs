@@ -456,3 +456,51 @@ impl PlantStep {
         &self.axle_counters
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> Config {
+        match Config::from_toml_str("", "default", &["plant.watchdog_periods=3".to_owned()]) {
+            Ok(c) => c,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    fn torque(axle: u64, step: u64) -> TorqueCommand {
+        TorqueCommand { axle, step, left_nm: 0.5, right_nm: 0.5, ..TorqueCommand::default() }
+    }
+
+    #[test]
+    fn watchdog_stops_an_axle_with_stale_commands_and_resumes_on_fresh_ones() {
+        let mut p = match PlantStep::new(&config(), Pose::default()) {
+            Ok(p) => p,
+            Err(e) => panic!("{e}"),
+        };
+        // Fresh commands for both axles: no safe stop.
+        for k in 0..10 {
+            p.on_torque(&torque(0, k));
+            p.on_torque(&torque(1, k));
+            p.advance();
+        }
+        assert_eq!(p.watchdog(), WatchdogCounters::default());
+        // Axle 1 (index 1) falls silent: after 3 periods its command is stale.
+        for k in 10..20 {
+            p.on_torque(&torque(0, k));
+            p.advance();
+        }
+        let w = p.watchdog();
+        assert_eq!(w.safe_stops, 1, "{w:?}");
+        // Steps 13..19 judged stale: the command of step 9 is more than 3 steps old from k = 13.
+        assert_eq!(w.safe_stop_steps, 7, "{w:?}");
+        assert_eq!(p.plant().truth()[1].applied_torque_nm, [0.0, 0.0], "safe stop applies zero torque");
+        assert!(p.plant().truth()[0].applied_torque_nm[0] > 0.0);
+        // Fresh commands again.
+        p.on_torque(&torque(0, 20));
+        p.on_torque(&torque(1, 20));
+        p.advance();
+        assert_eq!(p.watchdog().recoveries, 1);
+        assert!(p.plant().truth()[1].applied_torque_nm[0] > 0.0);
+    }
+}

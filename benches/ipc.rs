@@ -1,0 +1,246 @@
+//! The multi-process benchmark: lockstep steps per second for 2, 4 and 8 axles next to the
+//! in-process `simulate`, and the one-way hop latency of the port wrapper next to raw iceoryx2
+//! (same service settings) and a crossbeam channel, all measured in the same run.
+//!
+//! `cargo bench --bench ipc` prints two tables. Steps per second of a lockstep run come from the
+//! plant node's own loop timing (its mean cycle time, start-up excluded). Hop latency: a sender
+//! thread stamps a sample with CLOCK_MONOTONIC every 20 us, a receiver thread polls and records
+//! (receive time - stamp) into an HdrHistogram; both threads are in one process, so they share
+//! the clock. Set `CFMMR_BENCH_QUICK=1` for a short run.
+
+use cfmmr_runtime::ports::Ports;
+use cfmmr_runtime::rt::now_ns;
+use cfmmr_runtime::wire::SensorSample;
+use cfmmr_runtime::{Config, simulate};
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use std::process::Command;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+fn quick() -> bool {
+    std::env::var_os("CFMMR_BENCH_QUICK").is_some()
+}
+
+fn scout() -> String {
+    format!("{}/configs/scout.toml", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn lockstep_rate(n: usize, duration_s: f64) -> Option<f64> {
+    let out = Command::new(env!("CARGO_BIN_EXE_cfmmr"))
+        .args([
+            "launch",
+            &scout(),
+            "--mode",
+            "lockstep",
+            "--json",
+            "--duration-s",
+            &duration_s.to_string(),
+        ])
+        .args(["--set", &format!("robot.n_axles={n}")])
+        .output()
+        .ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+    let plant = v["nodes"]
+        .as_array()?
+        .iter()
+        .find(|n| n["node"] == "plant")?;
+    let mean_ns = plant["report"]["stats"]["mean_exec_ns"].as_f64()?;
+    Some(1e9 / mean_ns)
+}
+
+fn simulate_rate(n: usize, duration_s: f64) -> Option<f64> {
+    let sets = [
+        format!("robot.n_axles={n}"),
+        format!("scenario.duration_s={duration_s:?}"),
+    ];
+    let config = Config::load(std::path::Path::new(&scout()), &sets).ok()?;
+    let began = Instant::now();
+    let r = simulate(&config).ok()?;
+    Some(r.summary.steps as f64 / began.elapsed().as_secs_f64())
+}
+
+fn percentiles(h: &Histogram<u64>) -> [f64; 4] {
+    [0.5, 0.99, 0.999, 1.0].map(|q| h.value_at_quantile(q) as f64 / 1e3)
+}
+
+/// The sender a hop measurement builds inside its own thread (iceoryx2 `ipc` ports stay on the
+/// thread that made them).
+type Sender = Box<dyn FnMut(u64)>;
+
+/// Builds a sender on a paced sender thread and busy-polls `receive` on this thread.
+fn hop<B, R>(samples: usize, build: B, mut receive: R) -> Option<Histogram<u64>>
+where
+    B: FnOnce() -> Option<Sender> + Send + 'static,
+    R: FnMut() -> Option<u64>,
+{
+    let done = Arc::new(AtomicBool::new(false));
+    let sender_done = Arc::clone(&done);
+    let sender = std::thread::spawn(move || {
+        let Some(mut send) = build() else {
+            sender_done.store(true, Ordering::Relaxed);
+            return false;
+        };
+        let mut next = now_ns() + 10_000_000;
+        for _ in 0..samples + 100 {
+            while now_ns() < next {
+                std::hint::spin_loop();
+            }
+            send(now_ns());
+            next += 20_000;
+        }
+        sender_done.store(true, Ordering::Relaxed);
+        true
+    });
+    let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).ok()?;
+    let mut seen = 0usize;
+    while !done.load(Ordering::Relaxed) {
+        if let Some(stamp) = receive() {
+            seen += 1;
+            // The first samples warm caches and page in the shared memory.
+            if seen > 100 {
+                let _ = h.record(now_ns().saturating_sub(stamp).max(1));
+            }
+        }
+    }
+    sender.join().ok().filter(|ok| *ok).map(|_| h)
+}
+
+fn main() {
+    let duration_s = if quick() { 5.0 } else { 30.0 };
+    println!(
+        "lockstep across processes vs in-process simulate ({duration_s} s scenario, steps per second)"
+    );
+    println!("| axles | lockstep (processes) | simulate (in-process) | ratio |");
+    println!("|---|---|---|---|");
+    for n in [2usize, 4, 8] {
+        let ls = lockstep_rate(n, duration_s);
+        let sim = simulate_rate(n, duration_s);
+        let ratio = match (ls, sim) {
+            (Some(a), Some(b)) => format!("{:.3}", a / b),
+            _ => "-".into(),
+        };
+        let show = |v: Option<f64>| v.map_or("failed".into(), |v| format!("{v:.0}"));
+        println!("| {n} | {} | {} | {ratio} |", show(ls), show(sim));
+    }
+
+    let samples = if quick() { 30_000 } else { 150_000 };
+    println!();
+    println!("one-way hop latency, {samples} samples at 50 kHz, receiver busy-polling (us)");
+    println!("| path | p50 | p99 | p99.9 | max | p50 / raw iceoryx2 |");
+    println!("|---|---|---|---|---|---|");
+    let run = format!("bench{}", std::process::id());
+
+    // Three rounds, the paths interleaved, merged per path: the order of measurement and the
+    // machine's moment weigh on all three alike.
+    let (mut wrapper, mut raw, mut channel) = (None, None, None);
+    let merge =
+        |into: &mut Option<Histogram<u64>>, h: Option<Histogram<u64>>| match (into.as_mut(), h) {
+            (Some(a), Some(b)) => {
+                let _ = a.add(&b);
+            }
+            (None, Some(b)) => *into = Some(b),
+            _ => {}
+        };
+    for round in 0..3 {
+        let run = format!("{run}-{round}");
+        merge(&mut wrapper, wrapper_hop(&run, samples / 3));
+        merge(&mut raw, raw_iceoryx2(&run, samples / 3));
+        merge(&mut channel, channel_hop(samples / 3));
+    }
+    let raw_p50 = raw.as_ref().map(|h| percentiles(h)[0]);
+    for (name, h) in [
+        ("cfmmr port wrapper", wrapper.as_ref()),
+        ("raw iceoryx2", raw.as_ref()),
+        ("crossbeam channel", channel.as_ref()),
+    ] {
+        match h {
+            Some(h) => {
+                let p = percentiles(h);
+                let ratio = raw_p50.map_or("-".into(), |r| format!("{:.3}", p[0] / r));
+                println!(
+                    "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {ratio} |",
+                    p[0], p[1], p[2], p[3]
+                );
+            }
+            None => println!("| {name} | failed | | | | |"),
+        }
+    }
+}
+
+fn wrapper_hop(run: &str, samples: usize) -> Option<Histogram<u64>> {
+    let ports = Ports::new(run, &format!("{run}-rx")).ok()?;
+    let mut sub = ports.subscriber::<SensorSample>("hop/wrapper").ok()?;
+    let run = run.to_owned();
+    let build = move || -> Option<Sender> {
+        let tx = Ports::new(&run, &format!("{run}-tx")).ok()?;
+        let mut publisher = tx.publisher::<SensorSample>("hop/wrapper").ok()?;
+        Some(Box::new(move |stamp| {
+            let _keep = &tx;
+            publisher.send(&SensorSample {
+                stamp_ns: stamp,
+                ..SensorSample::default()
+            });
+        }))
+    };
+    hop(samples, build, move || sub.latest().map(|s| s.stamp_ns))
+}
+
+fn channel_hop(samples: usize) -> Option<Histogram<u64>> {
+    let (tx, rx) = crossbeam_channel::bounded::<u64>(1);
+    let build = move || -> Option<Sender> {
+        Some(Box::new(move |stamp| {
+            let _ = tx.try_send(stamp);
+        }))
+    };
+    hop(samples, build, move || rx.try_recv().ok())
+}
+
+fn raw_iceoryx2(run: &str, samples: usize) -> Option<Histogram<u64>> {
+    let name = format!("cfmmr/{run}/hop/raw");
+    let rx_node = NodeBuilder::new().create::<ipc::Service>().ok()?;
+    let service_name = ServiceName::new(&name).ok()?;
+    let service = rx_node
+        .service_builder(&service_name)
+        .publish_subscribe::<SensorSample>()
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .max_publishers(2)
+        .max_subscribers(cfmmr_runtime::ports::MAX_SUBSCRIBERS_PER_SERVICE)
+        .max_nodes(cfmmr_runtime::ports::MAX_NODES_PER_SERVICE)
+        .open_or_create()
+        .ok()?;
+    let sub = service.subscriber_builder().buffer_size(1).create().ok()?;
+    let build = move || -> Option<Sender> {
+        let node = NodeBuilder::new().create::<ipc::Service>().ok()?;
+        let service_name = ServiceName::new(&name).ok()?;
+        let service = node
+            .service_builder(&service_name)
+            .publish_subscribe::<SensorSample>()
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .max_publishers(2)
+            .max_subscribers(cfmmr_runtime::ports::MAX_SUBSCRIBERS_PER_SERVICE)
+            .max_nodes(cfmmr_runtime::ports::MAX_NODES_PER_SERVICE)
+            .open_or_create()
+            .ok()?;
+        let publisher = service.publisher_builder().create().ok()?;
+        Some(Box::new(move |stamp| {
+            let _keep = &node;
+            if let Ok(sample) = publisher.loan_uninit() {
+                let _ = sample
+                    .write_payload(SensorSample {
+                        stamp_ns: stamp,
+                        ..SensorSample::default()
+                    })
+                    .send();
+            }
+        }))
+    };
+    hop(samples, build, move || {
+        sub.receive().ok().flatten().map(|s| s.stamp_ns)
+    })
+}
