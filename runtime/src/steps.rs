@@ -405,10 +405,11 @@ impl PlantStep {
                         self.watchdog.safe_stops += 1;
                     }
                 }
-            } else if *stopped && seen.is_some() {
+            } else if *stopped {
                 self.watchdog.recoveries += 1;
             }
-            *stopped = stale;
+            // Only a command gone stale is a safe stop (not the wait for an axle's first command).
+            *stopped = stale && seen.is_some();
         }
     }
 
