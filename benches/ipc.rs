@@ -132,8 +132,8 @@ fn main() {
     println!("|---|---|---|---|---|---|");
     let run = format!("bench{}", std::process::id());
 
-    // Three rounds, the paths interleaved, merged per path: the order of measurement and the
-    // machine's moment weigh on all three alike.
+    // Four rounds, the paths interleaved (wrapper and raw alternate who goes first), merged per
+    // path: the order of measurement and the machine's moment weigh on all alike.
     let (mut wrapper, mut raw, mut channel) = (None, None, None);
     let merge =
         |into: &mut Option<Histogram<u64>>, h: Option<Histogram<u64>>| match (into.as_mut(), h) {
@@ -143,11 +143,16 @@ fn main() {
             (None, Some(b)) => *into = Some(b),
             _ => {}
         };
-    for round in 0..3 {
+    for round in 0..4 {
         let run = format!("{run}-{round}");
-        merge(&mut wrapper, wrapper_hop(&run, samples / 3));
-        merge(&mut raw, raw_iceoryx2(&run, samples / 3));
-        merge(&mut channel, channel_hop(samples / 3));
+        if round % 2 == 0 {
+            merge(&mut wrapper, wrapper_hop(&run, samples / 4));
+            merge(&mut raw, raw_iceoryx2(&run, samples / 4));
+        } else {
+            merge(&mut raw, raw_iceoryx2(&run, samples / 4));
+            merge(&mut wrapper, wrapper_hop(&run, samples / 4));
+        }
+        merge(&mut channel, channel_hop(samples / 4));
     }
     let raw_p50 = raw.as_ref().map(|h| percentiles(h)[0]);
     for (name, h) in [
