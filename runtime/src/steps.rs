@@ -470,7 +470,13 @@ mod tests {
     }
 
     fn torque(axle: u64, step: u64) -> TorqueCommand {
-        TorqueCommand { axle, step, left_nm: 0.5, right_nm: 0.5, ..TorqueCommand::default() }
+        TorqueCommand {
+            axle,
+            step,
+            left_nm: 0.5,
+            right_nm: 0.5,
+            ..TorqueCommand::default()
+        }
     }
 
     #[test]
@@ -495,7 +501,11 @@ mod tests {
         assert_eq!(w.safe_stops, 1, "{w:?}");
         // Steps 13..19 judged stale: the command of step 9 is more than 3 steps old from k = 13.
         assert_eq!(w.safe_stop_steps, 7, "{w:?}");
-        assert_eq!(p.plant().truth()[1].applied_torque_nm, [0.0, 0.0], "safe stop applies zero torque");
+        assert_eq!(
+            p.plant().truth()[1].applied_torque_nm,
+            [0.0, 0.0],
+            "safe stop applies zero torque"
+        );
         assert!(p.plant().truth()[0].applied_torque_nm[0] > 0.0);
         // Fresh commands again.
         p.on_torque(&torque(0, 20));
