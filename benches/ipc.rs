@@ -202,12 +202,13 @@ fn channel_hop(samples: usize) -> Option<Histogram<u64>> {
     hop(samples, build, move || rx.try_recv().ok())
 }
 
-fn raw_iceoryx2(run: &str, samples: usize) -> Option<Histogram<u64>> {
-    let name = format!("cfmmr/{run}/hop/raw");
-    let rx_node = NodeBuilder::new().create::<ipc::Service>().ok()?;
-    let service_name = ServiceName::new(&name).ok()?;
-    let service = rx_node
-        .service_builder(&service_name)
+/// The raw iceoryx2 service of the hop, with the wrapper's service settings.
+type RawService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, SensorSample, ()>;
+
+fn raw_service(node: &Node<ipc::Service>, name: &str) -> Option<RawService> {
+    let service_name = ServiceName::new(name).ok()?;
+    node.service_builder(&service_name)
         .publish_subscribe::<SensorSample>()
         .history_size(1)
         .subscriber_max_buffer_size(1)
@@ -216,23 +217,23 @@ fn raw_iceoryx2(run: &str, samples: usize) -> Option<Histogram<u64>> {
         .max_subscribers(cfmmr_runtime::ports::MAX_SUBSCRIBERS_PER_SERVICE)
         .max_nodes(cfmmr_runtime::ports::MAX_NODES_PER_SERVICE)
         .open_or_create()
+        .ok()
+}
+
+fn raw_iceoryx2(run: &str, samples: usize) -> Option<Histogram<u64>> {
+    let name = format!("cfmmr/{run}/hop/raw");
+    let rx_node = NodeBuilder::new().create::<ipc::Service>().ok()?;
+    let sub = raw_service(&rx_node, &name)?
+        .subscriber_builder()
+        .buffer_size(1)
+        .create()
         .ok()?;
-    let sub = service.subscriber_builder().buffer_size(1).create().ok()?;
     let build = move || -> Option<Sender> {
         let node = NodeBuilder::new().create::<ipc::Service>().ok()?;
-        let service_name = ServiceName::new(&name).ok()?;
-        let service = node
-            .service_builder(&service_name)
-            .publish_subscribe::<SensorSample>()
-            .history_size(1)
-            .subscriber_max_buffer_size(1)
-            .enable_safe_overflow(true)
-            .max_publishers(2)
-            .max_subscribers(cfmmr_runtime::ports::MAX_SUBSCRIBERS_PER_SERVICE)
-            .max_nodes(cfmmr_runtime::ports::MAX_NODES_PER_SERVICE)
-            .open_or_create()
+        let publisher = raw_service(&node, &name)?
+            .publisher_builder()
+            .create()
             .ok()?;
-        let publisher = service.publisher_builder().create().ok()?;
         Some(Box::new(move |stamp| {
             let _keep = &node;
             if let Ok(sample) = publisher.loan_uninit() {
@@ -245,7 +246,12 @@ fn raw_iceoryx2(run: &str, samples: usize) -> Option<Histogram<u64>> {
             }
         }))
     };
+    // The payload is copied out, as the wrapper (and any control loop) does.
     hop(samples, build, move || {
-        sub.receive().ok().flatten().map(|s| s.stamp_ns)
+        sub.receive()
+            .ok()
+            .flatten()
+            .map(|s| *s)
+            .map(|p: SensorSample| p.stamp_ns)
     })
 }

@@ -270,12 +270,48 @@ fn timeout(config: &Config) -> Duration {
     Duration::from_secs_f64(config.realtime.lockstep_timeout_s)
 }
 
-fn silent(node: &str, what: &str, step: u64, config: &Config) -> NodeError {
-    NodeError::PeerSilent {
-        node: node.into(),
-        what: what.into(),
-        step,
-        timeout_s: config.realtime.lockstep_timeout_s,
+/// A wire message's plant step.
+trait Stepped {
+    fn step(&self) -> u64;
+}
+
+macro_rules! stepped {
+    ($($t:ty),*) => {
+        $(impl Stepped for $t {
+            fn step(&self) -> u64 {
+                self.step
+            }
+        })*
+    };
+}
+
+stepped!(
+    SensorSample,
+    AxleReferenceMsg,
+    KinematicStatus,
+    TorqueCommand
+);
+
+/// The lockstep wait for the sample of `step`: `Ok(None)` when a stop was requested, an error
+/// naming `what` when the peer stayed silent for `realtime.lockstep_timeout_s`.
+fn await_step<T: Stepped + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static>(
+    sub: &mut Sub<T>,
+    step: u64,
+    stop: &AtomicBool,
+    config: &Config,
+    idle: impl FnMut(),
+    node: &str,
+    what: impl FnOnce() -> String,
+) -> Result<Option<T>, NodeError> {
+    match sub.wait_for_step(|v| v.step() == step, stop, timeout(config), idle) {
+        Ok(v) => Ok(Some(v)),
+        Err(WaitError::Stopped) => Ok(None),
+        Err(WaitError::TimedOut) => Err(NodeError::PeerSilent {
+            node: node.into(),
+            what: what(),
+            step,
+            timeout_s: config.realtime.lockstep_timeout_s,
+        }),
     }
 }
 
@@ -338,30 +374,24 @@ fn run_plant(
                     sensor_pubs.iter().for_each(Pub::refresh);
                     truth_pub.refresh();
                 };
-                match kinematic_sub.wait_for_step(|s| s.step == k, stop, timeout(c), refresh) {
-                    Ok(s) => plant.on_kinematic(&s),
-                    Err(WaitError::Stopped) => {
-                        completed = false;
-                        break;
-                    }
-                    Err(WaitError::TimedOut) => {
-                        return Err(silent("plant", "kinematic status", k, c));
-                    }
-                }
+                let Some(s) = await_step(&mut kinematic_sub, k, stop, c, refresh, "plant", || {
+                    "kinematic status".into()
+                })?
+                else {
+                    completed = false;
+                    break;
+                };
+                plant.on_kinematic(&s);
             }
             if k.is_multiple_of(axle_every) {
                 for (i, sub) in torque_subs.iter_mut().enumerate() {
                     let refresh = || sensor_pubs.iter().for_each(Pub::refresh);
-                    match sub.wait_for_step(|t| t.step == k, stop, timeout(c), refresh) {
-                        Ok(t) => plant.on_torque(&t),
-                        Err(WaitError::Stopped) => {
-                            completed = false;
-                            break;
-                        }
-                        Err(WaitError::TimedOut) => {
-                            return Err(silent("plant", &format!("torque of axle{}", i + 1), k, c));
-                        }
-                    }
+                    let what = || format!("torque of axle{}", i + 1);
+                    let Some(t) = await_step(sub, k, stop, c, refresh, "plant", what)? else {
+                        completed = false;
+                        break;
+                    };
+                    plant.on_torque(&t);
                 }
                 if !completed {
                     break;
@@ -432,21 +462,12 @@ fn run_kinematic(
                         reference_pubs.iter().for_each(Pub::refresh);
                         status_pub.refresh();
                     };
-                    match sub.wait_for_step(|s| s.step == k, stop, timeout(c), refresh) {
-                        Ok(s) => sensors[i] = s,
-                        Err(WaitError::Stopped) => {
-                            completed = false;
-                            break;
-                        }
-                        Err(WaitError::TimedOut) => {
-                            return Err(silent(
-                                "kinematic",
-                                &format!("sensors of axle{}", i + 1),
-                                k,
-                                c,
-                            ));
-                        }
-                    }
+                    let what = || format!("sensors of axle{}", i + 1);
+                    let Some(s) = await_step(sub, k, stop, c, refresh, "kinematic", what)? else {
+                        completed = false;
+                        break;
+                    };
+                    sensors[i] = s;
                 }
                 if !completed {
                     break;
@@ -525,39 +546,35 @@ fn run_axle(
         let mut act = true;
         match args.mode {
             DriveMode::Lockstep => {
-                match sensor_sub.wait_for_step(
-                    |s| s.step == k,
+                let Some(s) = await_step(
+                    &mut sensor_sub,
+                    k,
                     stop,
-                    timeout(c),
+                    c,
                     || torque_pub.refresh(),
-                ) {
-                    Ok(s) => sensor = s,
-                    Err(WaitError::Stopped) => {
-                        completed = false;
-                        break;
-                    }
-                    Err(WaitError::TimedOut) => return Err(silent(&name, "sensors", k, c)),
-                }
+                    &name,
+                    || "sensors".into(),
+                )?
+                else {
+                    completed = false;
+                    break;
+                };
+                sensor = s;
                 // The newest kinematic step at or before k: its reference is published before the
                 // plant moves past it, and a newer one overwrites an older (as in-process).
                 let kk = k - k % kin_every;
                 if last_reference.is_none_or(|last| last < kk) {
-                    match reference_sub.wait_for_step(
-                        |r| r.step == kk,
-                        stop,
-                        timeout(c),
-                        || torque_pub.refresh(),
-                    ) {
-                        Ok(r) => {
-                            axle.on_reference(&r);
-                            last_reference = Some(kk);
-                        }
-                        Err(WaitError::Stopped) => {
-                            completed = false;
-                            break;
-                        }
-                        Err(WaitError::TimedOut) => return Err(silent(&name, "reference", kk, c)),
-                    }
+                    let refresh = || torque_pub.refresh();
+                    let Some(r) =
+                        await_step(&mut reference_sub, kk, stop, c, refresh, &name, || {
+                            "reference".into()
+                        })?
+                    else {
+                        completed = false;
+                        break;
+                    };
+                    axle.on_reference(&r);
+                    last_reference = Some(kk);
                 }
             }
             DriveMode::Realtime => {
