@@ -211,18 +211,18 @@ fn run_simulate(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
             serde_json::to_string(&report).context("encoding the report")?
         );
     } else {
-        print_simulation(cfg, &report);
+        print_simulation("simulate", cfg, &report);
     }
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_simulation(cfg: &Config, r: &SimulationReport) {
+fn print_simulation(command: &str, cfg: &Config, r: &SimulationReport) {
     let s = &r.summary;
     let f = &s.final_errors;
     let [tx, ty, th] = cfg.scenario.target;
     let [sx, sy, sh] = cfg.scenario.start;
     println!(
-        "cfmmr simulate: {} axles, Case {}, {:.1} s, {} steps, start ({sx}, {sy}, {sh}) -> target ({tx}, {ty}, {th})",
+        "cfmmr {command}: {} axles, Case {}, {:.1} s, {} steps, start ({sx}, {sy}, {sh}) -> target ({tx}, {ty}, {th})",
         r.n_axles, r.case, r.duration_s, s.steps
     );
     let verdict = if s.converged {
@@ -328,7 +328,7 @@ fn run_launch(
         );
     } else {
         if let Some(s) = &report.summary {
-            print_simulation(cfg, s);
+            print_simulation("launch", cfg, s);
         }
         println!(
             "  run {} ({}), {:.2} s wall time, {} stale iceoryx2 nodes cleaned",
