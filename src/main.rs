@@ -81,6 +81,28 @@ enum Command {
         #[arg(long)]
         steps: u64,
     },
+    /// Measure the wake-up latency of a fixed-rate loop, as cyclictest does (mlockall, absolute
+    /// CLOCK_MONOTONIC timer, histogram), to qualify a machine before a real-time run.
+    Jitter {
+        /// Loop rate (Hz).
+        #[arg(long = "rate-hz", default_value_t = 1000.0)]
+        rate_hz: f64,
+        /// Measurement time (s).
+        #[arg(long = "duration-s", default_value_t = 10.0)]
+        duration_s: f64,
+        /// SCHED_FIFO priority 1-99 (0: SCHED_OTHER); refused priority is a warning.
+        #[arg(long, default_value_t = 0)]
+        priority: u8,
+        /// Pin the loop to this CPU.
+        #[arg(long)]
+        cpu: Option<usize>,
+        /// Load every core with a busy thread while measuring.
+        #[arg(long)]
+        load: bool,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Sweep start poses (distances x bearings x headings) and report how many converge.
     Scan {
         /// Scenario config (TOML); its [scan] table sets the grid.
@@ -188,6 +210,31 @@ fn main() -> ExitCode {
                 steps,
             };
             run_node(&args)
+        }
+        Command::Jitter {
+            rate_hz,
+            duration_s,
+            priority,
+            cpu,
+            load,
+            json,
+        } => {
+            let opts = cfmmr_runtime::jitter::JitterOptions {
+                rate_hz,
+                duration_s,
+                priority,
+                cpu,
+                load,
+                mlockall: true,
+            };
+            match cfmmr_runtime::jitter::measure(&opts) {
+                Ok(r) => print_jitter(&r, json),
+                Err(e @ cfmmr_runtime::jitter::JitterError::Invalid { .. }) => {
+                    eprintln!("cfmmr jitter: {e}");
+                    return ExitCode::from(2);
+                }
+                Err(e) => Err(e.into()),
+            }
         }
         Command::Scan { config, set, json } => match load(&config, &set) {
             Ok(cfg) => run_scan(&cfg, json),
@@ -380,6 +427,39 @@ fn run_launch(
         ),
     }
     Ok(ExitCode::from(report.exit_code(signal)))
+}
+
+fn print_jitter(r: &cfmmr_runtime::jitter::JitterReport, json: bool) -> anyhow::Result<ExitCode> {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(r).context("encoding the report")?
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "cfmmr jitter: {} Hz for {} s{}, priority {} (SCHED_{}), cpu {}, mlockall {}",
+        r.rate_hz,
+        r.duration_s,
+        if r.load { " under load" } else { "" },
+        r.rt.priority,
+        if r.rt.priority > 0 { "FIFO" } else { "OTHER" },
+        r.rt.cpu.map_or("any".into(), |c| c.to_string()),
+        r.rt.mlockall
+    );
+    for w in &r.rt.warnings {
+        println!("  warning: {w}");
+    }
+    println!("  wake-up latency (us), {} samples:", r.samples);
+    println!(
+        "    min {:.1}  mean {:.1}  p50 {:.1}  p90 {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1}",
+        r.min_us, r.mean_us, r.p50_us, r.p90_us, r.p99_us, r.p99_9_us, r.max_us
+    );
+    println!(
+        "  cycles that woke more than a period late: {}",
+        r.over_period
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {

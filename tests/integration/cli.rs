@@ -219,3 +219,37 @@ fn scan_reports_shares_and_bound_violations() {
         "some of these poses start inside the circles: {v}"
     );
 }
+
+#[test]
+fn jitter_reports_percentiles_and_refuses_bad_flags() {
+    let v = json(&cfmmr([
+        "jitter",
+        "--rate-hz",
+        "500",
+        "--duration-s",
+        "0.4",
+        "--json",
+    ]));
+    assert_eq!(v["samples"].as_u64(), Some(200), "{v}");
+    for key in [
+        "min_us", "mean_us", "p50_us", "p90_us", "p99_us", "p99_9_us", "max_us",
+    ] {
+        assert!(v[key].as_f64().is_some_and(|x| x >= 0.0), "{key} in {v}");
+    }
+    assert!(
+        v["p50_us"].as_f64() <= v["p99_9_us"].as_f64()
+            && v["p99_9_us"].as_f64() <= v["max_us"].as_f64(),
+        "{v}"
+    );
+    assert!(
+        v["over_period"].is_u64() && v["rt"]["warnings"].is_array(),
+        "{v}"
+    );
+    let out = cfmmr(["jitter", "--rate-hz", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("--rate-hz = 0 must be in [1, 100000]"),
+        "{}",
+        stderr(&out)
+    );
+}
