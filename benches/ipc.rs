@@ -211,7 +211,7 @@ fn raw_service(node: &Node<ipc::Service>, name: &str) -> Option<RawService> {
     node.service_builder(&service_name)
         .publish_subscribe::<SensorSample>()
         .history_size(1)
-        .subscriber_max_buffer_size(1)
+        .subscriber_max_buffer_size(cfmmr_runtime::ports::QUEUE_DEPTH)
         .enable_safe_overflow(true)
         .max_publishers(2)
         .max_subscribers(cfmmr_runtime::ports::MAX_SUBSCRIBERS_PER_SERVICE)

@@ -80,6 +80,9 @@ enum Command {
         /// Plant steps of the run.
         #[arg(long)]
         steps: u64,
+        /// A telemetry node runs (the plant waits for it before step 0).
+        #[arg(long = "with-telemetry")]
+        with_telemetry: bool,
     },
     /// Measure the wake-up latency of a fixed-rate loop, as cyclictest does (mlockall, absolute
     /// CLOCK_MONOTONIC timer, histogram), to qualify a machine before a real-time run.
@@ -136,6 +139,7 @@ enum Kind {
     Plant,
     Kinematic,
     Axle,
+    Telemetry,
 }
 
 fn load(path: &Path, set: &[String]) -> Result<Config, ExitCode> {
@@ -184,6 +188,7 @@ fn main() -> ExitCode {
             mode,
             epoch_ns,
             steps,
+            with_telemetry,
         } => {
             let cfg = match load(&config, &[]) {
                 Ok(cfg) => cfg,
@@ -192,6 +197,7 @@ fn main() -> ExitCode {
             let kind = match kind {
                 Kind::Plant => NodeKind::Plant,
                 Kind::Kinematic => NodeKind::Kinematic,
+                Kind::Telemetry => NodeKind::Telemetry,
                 Kind::Axle if index < cfg.robot.n_axles => NodeKind::Axle(index),
                 Kind::Axle => {
                     eprintln!(
@@ -208,6 +214,7 @@ fn main() -> ExitCode {
                 mode: mode.into(),
                 epoch_ns,
                 steps,
+                with_telemetry,
             };
             run_node(&args)
         }
@@ -348,6 +355,37 @@ fn run_node(args: &NodeArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn print_telemetry(t: &serde_json::Value) {
+    let p = |v: &serde_json::Value| {
+        format!(
+            "p50 {:>8.1}  p99 {:>8.1}  p99.9 {:>8.1}  max {:>8.1}",
+            v["p50_us"].as_f64().unwrap_or(0.0),
+            v["p99_us"].as_f64().unwrap_or(0.0),
+            v["p99_9_us"].as_f64().unwrap_or(0.0),
+            v["max_us"].as_f64().unwrap_or(0.0)
+        )
+    };
+    println!("  telemetry (us):");
+    for n in t["nodes"].as_array().into_iter().flatten() {
+        println!(
+            "    {:<10} wake {}   exec {}   deadline misses {}",
+            n["node"].as_str().unwrap_or("?"),
+            p(&n["wake_latency"]),
+            p(&n["execution"]),
+            n["deadline_misses"].as_u64().unwrap_or(0)
+        );
+    }
+    println!("    data age at actuation  {}", p(&t["data_age"]));
+    println!("    inter-axle skew        {}", p(&t["actuation_skew"]));
+    let dropped: u64 = t["topics"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|x| x["dropped"].as_u64().unwrap_or(0))
+        .sum();
+    println!("    samples dropped on any topic: {dropped}");
+}
+
 fn parse_run_id(s: &str) -> Result<String, String> {
     let ok = !s.is_empty()
         && s.len() <= 64
@@ -388,22 +426,9 @@ fn run_launch(
             report.stale_nodes_cleaned
         );
         for n in &report.nodes {
-            let age = n
-                .report
-                .as_ref()
-                .and_then(|r| r["max_data_age_ns"].as_u64());
             println!(
-                "    {:<10} pid {:<7} {:<28} loops {:>8}  overruns {:>5}  skipped {:>5}{}",
-                n.node,
-                n.pid,
-                n.exit,
-                n.loops,
-                n.overruns,
-                n.skipped,
-                age.map_or(String::new(), |a| format!(
-                    "  max data age {:.1} us",
-                    a as f64 / 1e3
-                ))
+                "    {:<10} pid {:<7} {:<28} loops {:>8}  overruns {:>5}  skipped {:>5}",
+                n.node, n.pid, n.exit, n.loops, n.overruns, n.skipped
             );
             let warnings = n
                 .report
@@ -414,6 +439,9 @@ fn run_launch(
                 println!("      warning: {}", w.as_str().unwrap_or_default());
             }
         }
+    }
+    if !json && let Some(t) = &report.telemetry {
+        print_telemetry(t);
     }
     match report.outcome {
         Outcome::Completed => {}

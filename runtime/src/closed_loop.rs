@@ -196,7 +196,7 @@ impl ClosedLoop {
         }
         if k.is_multiple_of(self.axle_every) {
             for (axle, s) in self.axles.iter_mut().zip(&self.sensors) {
-                let t = axle.step(s);
+                let t = axle.step(s, 0);
                 self.plant.on_torque(&t);
             }
         }

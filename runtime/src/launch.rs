@@ -105,6 +105,9 @@ pub struct LaunchReport {
     pub stale_nodes_cleaned: u64,
     /// Every node's end.
     pub nodes: Vec<NodeOutcome>,
+    /// What the telemetry process measured: per-node wake-up latency and execution time
+    /// percentiles and deadline misses, data age at actuation, inter-axle skew, drops per topic.
+    pub telemetry: Option<Value>,
     /// Wall-clock time of the run (s).
     pub wall_time_s: f64,
 }
@@ -169,7 +172,8 @@ pub fn launch(
 
     let steps = config.steps_for(config.scenario.duration_s);
     let epoch_ns = rt::now_ns() + u64::from(config.realtime.startup_ms) * 1_000_000;
-    let mut kinds = vec![NodeKind::Plant, NodeKind::Kinematic];
+    // Telemetry first, so it follows every topic from the first sample.
+    let mut kinds = vec![NodeKind::Telemetry, NodeKind::Plant, NodeKind::Kinematic];
     kinds.extend((0..config.robot.n_axles).map(NodeKind::Axle));
     let mut running: Vec<Running> = Vec::with_capacity(kinds.len());
     for kind in kinds {
@@ -252,6 +256,7 @@ pub fn launch(
 
     let mut nodes = Vec::with_capacity(running.len());
     let mut summary = None;
+    let mut telemetry = None;
     for r in &mut running {
         let text = r
             .stdout
@@ -273,6 +278,9 @@ pub fn launch(
                 .as_ref()
                 .and_then(|v| v.get("summary"))
                 .and_then(|s| serde_json::from_value::<SimulationReport>(s.clone()).ok());
+        }
+        if r.kind == NodeKind::Telemetry {
+            telemetry = report.as_ref().and_then(|v| v.get("telemetry")).cloned();
         }
         let status = r.status;
         nodes.push(NodeOutcome {
@@ -297,6 +305,7 @@ pub fn launch(
         run_id,
         stale_nodes_cleaned,
         nodes,
+        telemetry,
         wall_time_s: began.elapsed().as_secs_f64(),
     };
     Ok((report, sig))
@@ -317,6 +326,7 @@ fn spawn(
         NodeKind::Plant => cmd.arg("plant"),
         NodeKind::Kinematic => cmd.arg("kinematic"),
         NodeKind::Axle(i) => cmd.arg("axle").arg("--index").arg(i.to_string()),
+        NodeKind::Telemetry => cmd.arg("telemetry"),
     };
     cmd.arg("--config")
         .arg(config_path)
@@ -331,6 +341,7 @@ fn spawn(
         .arg(epoch_ns.to_string())
         .arg("--steps")
         .arg(steps.to_string())
+        .arg("--with-telemetry")
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());

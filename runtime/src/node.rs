@@ -22,6 +22,7 @@ use crate::steps::{AxleStep, KinematicStep, PlantStep};
 use crate::wire::{
     AxleReferenceMsg, KinematicStatus, LoopTiming, SensorSample, TorqueCommand, TruthSample,
 };
+use cfmmr_telemetry::timing::{LatencyHistogram, Percentiles};
 use serde::Serialize;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -37,6 +38,8 @@ pub enum NodeKind {
     Kinematic,
     /// Axle controller `i` (0 = front).
     Axle(usize),
+    /// The telemetry process: every topic, histograms, drops.
+    Telemetry,
 }
 
 impl NodeKind {
@@ -46,6 +49,7 @@ impl NodeKind {
             Self::Plant => "plant".into(),
             Self::Kinematic => "kinematic".into(),
             Self::Axle(i) => format!("axle{}", i + 1),
+            Self::Telemetry => "telemetry".into(),
         }
     }
 }
@@ -75,6 +79,8 @@ pub struct NodeArgs {
     pub epoch_ns: u64,
     /// Plant steps of the run.
     pub steps: u64,
+    /// A telemetry node runs: the plant waits for it before step 0.
+    pub with_telemetry: bool,
 }
 
 /// Why a node could not run.
@@ -138,9 +144,50 @@ pub struct NodeReport {
     /// The run summary (the plant only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub summary: Option<SimulationReport>,
-    /// Largest data age at actuation seen by the plant (ns; real-time plant only).
+    /// What telemetry measured (the telemetry node only).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_data_age_ns: Option<u64>,
+    pub telemetry: Option<TelemetryReport>,
+}
+
+/// One topic as telemetry saw it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TopicStats {
+    /// The topic, e.g. `sensors/0`.
+    pub topic: String,
+    /// Samples received.
+    pub received: u64,
+    /// Samples missed: gaps in the step (sensors, truth) or cycle (timing) sequence.
+    pub dropped: u64,
+}
+
+/// One node's loop timing as telemetry saw it (from its `timing/<node>` samples).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NodeTiming {
+    /// The node.
+    pub node: String,
+    /// Wake-up latency: actual minus intended wake time (real time; 0 in lockstep).
+    pub wake_latency: Percentiles,
+    /// Execution time of a cycle.
+    pub execution: Percentiles,
+    /// Deadline misses (cycles that ended past their deadline).
+    pub deadline_misses: u64,
+    /// Cycles skipped by the `skip` policy.
+    pub skipped: u64,
+}
+
+/// What the telemetry process measured over a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TelemetryReport {
+    /// Per node.
+    pub nodes: Vec<NodeTiming>,
+    /// Data age at actuation: from a plant sample to the plant applying the torque computed from
+    /// it, across every process in between (all axles).
+    pub data_age: Percentiles,
+    /// Inter-axle actuation skew: for one plant sample, the time between the first and the last
+    /// axle controller acting on it.
+    pub actuation_skew: Percentiles,
+    /// Per topic.
+    pub topics: Vec<TopicStats>,
 }
 
 /// Counts a loop's timing and publishes it each cycle.
@@ -226,6 +273,7 @@ fn rt_request(config: &Config, kind: NodeKind, mode: DriveMode) -> RtRequest {
         NodeKind::Plant => 0,
         NodeKind::Kinematic => 1,
         NodeKind::Axle(i) => 2 + i,
+        NodeKind::Telemetry => return RtRequest::default(),
     };
     RtRequest {
         priority: rt.priority,
@@ -252,12 +300,13 @@ pub fn run(args: &NodeArgs) -> Result<NodeReport, NodeError> {
         rt: granted,
         completed: false,
         summary: None,
-        max_data_age_ns: None,
+        telemetry: None,
     };
     match args.kind {
         NodeKind::Plant => run_plant(args, &ports, timer, &stop, &mut report)?,
         NodeKind::Kinematic => run_kinematic(args, &ports, timer, &stop, &mut report)?,
         NodeKind::Axle(i) => run_axle(args, i, &ports, timer, &stop, &mut report)?,
+        NodeKind::Telemetry => run_telemetry(args, &ports, &stop, &mut report)?,
     }
     Ok(report)
 }
@@ -335,12 +384,30 @@ fn run_plant(
         .collect::<Result<Vec<_>, _>>()?;
     let mut sensors = vec![SensorSample::default(); n];
     let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
+    if args.with_telemetry {
+        let mut ready = ports.subscriber::<LoopTiming>("telemetry/ready")?;
+        let refresh = || sensor_pubs.iter().for_each(Pub::refresh);
+        match ready.wait_for_step(|_| true, stop, timeout(c), refresh) {
+            Ok(_) => {}
+            Err(WaitError::Stopped) => {
+                report.summary = Some(SimulationReport::from_plant(&plant, c.scenario.case));
+                return Ok(());
+            }
+            Err(WaitError::TimedOut) => {
+                return Err(NodeError::PeerSilent {
+                    node: "plant".into(),
+                    what: "telemetry ready".into(),
+                    step: 0,
+                    timeout_s: c.realtime.lockstep_timeout_s,
+                });
+            }
+        }
+    }
     let mut schedule = Schedule {
         next_ns: args.epoch_ns,
         period_ns: 1_000_000_000 / u64::from(c.rates.plant_hz),
         policy: c.realtime.overrun,
     };
-    let mut max_age = 0u64;
     let mut completed = true;
     for k in 0..args.steps {
         if stop.load(Ordering::Relaxed) {
@@ -358,7 +425,6 @@ fn run_plant(
             }
             for sub in &mut torque_subs {
                 if let Some(t) = sub.latest() {
-                    max_age = max_age.max(woke.saturating_sub(t.stamp_ns));
                     plant.on_torque(&t);
                 }
             }
@@ -410,9 +476,6 @@ fn run_plant(
     report.stats = timer.finish(send_failures);
     report.completed = completed;
     report.summary = Some(SimulationReport::from_plant(&plant, c.scenario.case));
-    if args.mode == DriveMode::Realtime {
-        report.max_data_age_ns = Some(max_age);
-    }
     Ok(())
 }
 
@@ -590,7 +653,7 @@ fn run_axle(
             }
         }
         if act {
-            torque_pub.send(&axle.step(&sensor));
+            torque_pub.send(&axle.step(&sensor, rt::now_ns()));
         }
         let end = rt::now_ns();
         timer.record(sensor.step, woke, latency, end.saturating_sub(woke));
@@ -602,5 +665,190 @@ fn run_axle(
     report.stats = timer.finish(torque_pub.send_failures());
     // A real-time controller runs until the supervisor stops it: that is its normal end.
     report.completed = completed || args.mode == DriveMode::Realtime;
+    Ok(())
+}
+
+/// A topic telemetry follows, with its drop count.
+struct Followed<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> {
+    sub: Sub<T>,
+    stats: TopicStats,
+    /// The last sequence number seen; it starts one before the first expected (step 0, cycle 1),
+    /// so samples missed at the start count as drops too.
+    last: Option<u64>,
+}
+
+impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Followed<T> {
+    fn new(ports: &Ports, topic: &str) -> Result<Self, NodeError> {
+        Ok(Self {
+            sub: ports.queue_subscriber(topic)?,
+            stats: TopicStats {
+                topic: topic.into(),
+                received: 0,
+                dropped: 0,
+            },
+            last: None,
+        })
+    }
+
+    /// Expect the sequence to start at `first`.
+    fn expect_first(mut self, first: u64) -> Self {
+        self.last = first.checked_sub(1);
+        if first == 0 {
+            self.stats.dropped = 0;
+        }
+        self
+    }
+
+    /// Drains the topic; `seq` gives a sample's sequence number (step or cycle) when gaps in it
+    /// are drops.
+    fn drain(&mut self, seq: impl Fn(&T) -> Option<u64>, mut f: impl FnMut(&T)) {
+        let (stats, last) = (&mut self.stats, &mut self.last);
+        self.sub.drain(|v| {
+            stats.received += 1;
+            if let Some(n) = seq(v) {
+                match *last {
+                    Some(prev) if n > prev + 1 => stats.dropped += n - prev - 1,
+                    // Expected to start at 0: everything before n was missed.
+                    None if stats.received == 1 => stats.dropped += n,
+                    _ => {}
+                }
+                *last = Some(n);
+            }
+            f(v);
+        });
+    }
+}
+
+/// Skew of one plant step's actuation across the axles.
+#[derive(Clone, Copy, Default)]
+struct SkewSlot {
+    step: u64,
+    seen: usize,
+    first_ns: u64,
+    last_ns: u64,
+}
+
+fn run_telemetry(
+    args: &NodeArgs,
+    ports: &Ports,
+    stop: &AtomicBool,
+    report: &mut NodeReport,
+) -> Result<(), NodeError> {
+    let c = &args.config;
+    let n = c.robot.n_axles;
+    let mut names = vec![NodeKind::Plant.name(), NodeKind::Kinematic.name()];
+    names.extend((0..n).map(|i| NodeKind::Axle(i).name()));
+    let mut sensors = (0..n)
+        .map(|i| Followed::<SensorSample>::new(ports, &format!("sensors/{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut truth = Followed::<TruthSample>::new(ports, "truth")?;
+    let mut references = (0..n)
+        .map(|i| Followed::<AxleReferenceMsg>::new(ports, &format!("reference/{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut kinematic = Followed::<KinematicStatus>::new(ports, "kinematic")?;
+    let mut torques = (0..n)
+        .map(|i| Followed::<TorqueCommand>::new(ports, &format!("torque/{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut timings = names
+        .iter()
+        .map(|name| {
+            Followed::<LoopTiming>::new(ports, &format!("timing/{name}")).map(|f| f.expect_first(1))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    // Every subscriber is up: tell the plant it may start (it waits for this, so nothing of the
+    // run's first steps is missed).
+    let mut ready = ports.publisher::<LoopTiming>("telemetry/ready")?;
+    ready.send(&LoopTiming::default());
+    let mut wake = vec![LatencyHistogram::new(); names.len()];
+    let mut exec = vec![LatencyHistogram::new(); names.len()];
+    let mut last_timing = vec![LoopTiming::default(); names.len()];
+    let mut data_age = LatencyHistogram::new();
+    let mut skew = LatencyHistogram::new();
+    let mut slots = [SkewSlot::default(); 64];
+    let mut cycles = 0u64;
+    loop {
+        let stopping = stop.load(Ordering::Relaxed);
+        for s in &mut sensors {
+            s.drain(|v| Some(v.step), |_| {});
+        }
+        truth.drain(
+            |v| Some(v.step),
+            |t| {
+                for age in t.data_age_ns.iter().take(n).filter(|a| **a > 0) {
+                    data_age.record_ns(*age);
+                }
+            },
+        );
+        for r in &mut references {
+            r.drain(|_| None, |_| {});
+        }
+        kinematic.drain(|_| None, |_| {});
+        for t in &mut torques {
+            t.drain(
+                |_| None,
+                |t| {
+                    if t.acted_ns == 0 {
+                        return;
+                    }
+                    let slot = &mut slots[(t.step % 64) as usize];
+                    if slot.step != t.step || slot.seen == 0 {
+                        *slot = SkewSlot {
+                            step: t.step,
+                            seen: 0,
+                            first_ns: t.acted_ns,
+                            last_ns: t.acted_ns,
+                        };
+                    }
+                    slot.seen += 1;
+                    slot.first_ns = slot.first_ns.min(t.acted_ns);
+                    slot.last_ns = slot.last_ns.max(t.acted_ns);
+                    if slot.seen == n {
+                        skew.record_ns(slot.last_ns - slot.first_ns);
+                    }
+                },
+            );
+        }
+        for (i, t) in timings.iter_mut().enumerate() {
+            t.drain(
+                |v| Some(v.cycle),
+                |v| {
+                    wake[i].record_ns(u64::try_from(v.wake_latency_ns).unwrap_or(0));
+                    exec[i].record_ns(v.exec_ns);
+                    last_timing[i] = *v;
+                },
+            );
+        }
+        cycles += 1;
+        if stopping {
+            break;
+        }
+        ready.refresh();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let mut topics: Vec<TopicStats> = Vec::new();
+    topics.extend(sensors.iter().map(|f| f.stats.clone()));
+    topics.push(truth.stats.clone());
+    topics.extend(references.iter().map(|f| f.stats.clone()));
+    topics.push(kinematic.stats.clone());
+    topics.extend(torques.iter().map(|f| f.stats.clone()));
+    topics.extend(timings.iter().map(|f| f.stats.clone()));
+    report.stats.loops = cycles;
+    report.completed = true;
+    report.telemetry = Some(TelemetryReport {
+        nodes: names
+            .iter()
+            .enumerate()
+            .map(|(i, name)| NodeTiming {
+                node: name.clone(),
+                wake_latency: wake[i].percentiles(),
+                execution: exec[i].percentiles(),
+                deadline_misses: last_timing[i].overruns,
+                skipped: last_timing[i].skipped,
+            })
+            .collect(),
+        data_age: data_age.percentiles(),
+        actuation_skew: skew.percentiles(),
+        topics,
+    });
     Ok(())
 }

@@ -3,7 +3,8 @@
 //! one machine never see each other.
 //!
 //! Every service of a run is configured by [`Ports::service`] alone, so every process opens it with
-//! the same settings: history 1, subscriber buffer 1 with safe overflow (the newest sample wins).
+//! the same settings: history 1 and safe overflow. A control loop's subscriber has a buffer of 1
+//! (the newest sample wins); telemetry's queue subscriber holds [`QUEUE_DEPTH`] samples.
 //! A lockstep driver waits on a port by polling it with back-off ([`Sub::wait_for_step`]):
 //! one node of the chain works at a time, so the waiters yield their core to it.
 
@@ -40,6 +41,8 @@ fn failed(what: impl Into<String>, e: impl Debug) -> PortCreateError {
 pub const MAX_SUBSCRIBERS_PER_SERVICE: usize = 8;
 /// Nodes that may open one service.
 pub const MAX_NODES_PER_SERVICE: usize = 16;
+/// Samples a queue subscriber (telemetry) can hold between two polls: at 1 kHz, half a second.
+pub const QUEUE_DEPTH: usize = 512;
 
 /// One process's iceoryx2 node and the run it belongs to.
 pub struct Ports {
@@ -98,7 +101,7 @@ impl Ports {
             .service_builder(&name)
             .publish_subscribe::<T>()
             .history_size(1)
-            .subscriber_max_buffer_size(1)
+            .subscriber_max_buffer_size(QUEUE_DEPTH)
             .enable_safe_overflow(true)
             .max_publishers(2)
             .max_subscribers(MAX_SUBSCRIBERS_PER_SERVICE)
@@ -120,6 +123,24 @@ impl Ports {
         Ok(Pub {
             publisher,
             send_failures: 0,
+        })
+    }
+
+    /// A queue subscriber on `topic` that holds up to [`QUEUE_DEPTH`] samples (telemetry: every
+    /// sample, in order; the oldest is overwritten when it falls behind).
+    pub fn queue_subscriber<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<Sub<T>, PortCreateError> {
+        let service = self.service::<T>(topic)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(QUEUE_DEPTH)
+            .create()
+            .map_err(|e| failed(format!("queue subscriber {topic}"), e))?;
+        Ok(Sub {
+            subscriber,
+            receive_failures: 0,
         })
     }
 
@@ -197,6 +218,24 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
             Err(_) => {
                 self.receive_failures += 1;
                 None
+            }
+        }
+    }
+
+    /// Hands every waiting sample, oldest first, to `f` (a queue subscriber); returns how many.
+    pub fn drain(&mut self, mut f: impl FnMut(&T)) -> usize {
+        let mut n = 0;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    f(&sample);
+                    n += 1;
+                }
+                Ok(None) => return n,
+                Err(_) => {
+                    self.receive_failures += 1;
+                    return n;
+                }
             }
         }
     }

@@ -215,8 +215,8 @@ impl AxleStep {
         self.reference_stamp_ns = r.stamp_ns;
     }
 
-    /// One step from the axle's own sensor sample.
-    pub fn step(&mut self, s: &SensorSample) -> TorqueCommand {
+    /// One step from the axle's own sensor sample, at monotonic time `now_ns` (0 in-process).
+    pub fn step(&mut self, s: &SensorSample, now_ns: u64) -> TorqueCommand {
         let m = AxleMeasurement {
             pose: pose(s.odometry),
             speed_mps: s.speed_mps,
@@ -237,6 +237,7 @@ impl AxleStep {
             velocity_error: diag.velocity_error,
             xi_sq: diag.xi_sq,
             counters: [c.torque_saturations, c.xi_clamps, c.rejected_inputs],
+            acted_ns: now_ns,
         }
     }
 }
@@ -259,6 +260,7 @@ pub struct PlantStep {
     summary: SummaryBuilder,
     torques: Vec<WheelTorques>,
     torque_step: Vec<Option<u64>>,
+    torque_stamp_ns: Vec<u64>,
     safe_stop: Vec<bool>,
     references_after: Vec<[f64; 3]>,
     axle_counters: Vec<[u64; 3]>,
@@ -288,6 +290,7 @@ impl PlantStep {
             summary: SummaryBuilder::new(limits.v_max_mps, limits.kappa_max_per_m),
             torques: vec![WheelTorques::default(); n],
             torque_step: vec![None; n],
+            torque_stamp_ns: vec![0; n],
             safe_stop: vec![false; n],
             references_after: vec![[0.0; 3]; n],
             axle_counters: vec![[0; 3]; n],
@@ -340,6 +343,13 @@ impl PlantStep {
             odometry_centre: plant_xyh(self.plant.odometry_centre()),
             ..TruthSample::default()
         };
+        for (age, s) in t.data_age_ns.iter_mut().zip(&self.torque_stamp_ns) {
+            *age = if *s == 0 {
+                0
+            } else {
+                stamp_ns.saturating_sub(*s)
+            };
+        }
         for (w, a) in t.axles.iter_mut().zip(self.plant.truth()) {
             *w = AxleTruthWire {
                 pose: plant_xyh(a.pose),
@@ -374,6 +384,7 @@ impl PlantStep {
             right_nm: t.right_nm,
         };
         self.torque_step[i] = Some(t.step);
+        self.torque_stamp_ns[i] = t.stamp_ns;
         self.references_after[i] = t.reference_after;
         self.axle_counters[i] = t.counters;
     }

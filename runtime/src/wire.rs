@@ -78,6 +78,9 @@ pub struct TruthSample {
     pub odometry_centre: [f64; 3],
     /// Per axle; slots past `n_axles` are zero.
     pub axles: [AxleTruthWire; MAX_AXLES],
+    /// Per axle, the data age at actuation of the torque this step applies: publish time minus
+    /// the stamp of the plant sample the torque descends from (ns); 0 before a first command.
+    pub data_age_ns: [u64; MAX_AXLES],
 }
 
 /// One axle's reference from the kinematic layer (topic `reference/<i>`).
@@ -177,6 +180,8 @@ pub struct TorqueCommand {
     pub xi_sq: f64,
     /// Counters: torque saturations, xi clamps, rejected inputs.
     pub counters: [u64; 3],
+    /// Monotonic time the axle controller computed this torque (ns; 0 in-process).
+    pub acted_ns: u64,
 }
 
 /// One loop cycle's timing (topic `timing/<node>`).
@@ -203,10 +208,10 @@ pub struct LoopTiming {
 // Layout: no padding, sizes fixed (field order and size are part of the protocol).
 const _: () = assert!(size_of::<SensorSample>() == 12 * 8);
 const _: () = assert!(size_of::<AxleTruthWire>() == 11 * 8);
-const _: () = assert!(size_of::<TruthSample>() == 10 * 8 + MAX_AXLES * 11 * 8);
+const _: () = assert!(size_of::<TruthSample>() == 10 * 8 + MAX_AXLES * 12 * 8);
 const _: () = assert!(size_of::<AxleReferenceMsg>() == 10 * 8);
 const _: () = assert!(size_of::<KinematicStatus>() == 35 * 8);
-const _: () = assert!(size_of::<TorqueCommand>() == 18 * 8);
+const _: () = assert!(size_of::<TorqueCommand>() == 19 * 8);
 const _: () = assert!(size_of::<LoopTiming>() == 7 * 8);
 const _: () = assert!(align_of::<TruthSample>() == 8 && align_of::<KinematicStatus>() == 8);
 

@@ -179,7 +179,31 @@ fn lockstep_launch_equals_simulate_bit_for_bit() {
         }
         let n = sim["n_axles"].as_u64().unwrap_or(0) as usize;
         let nodes = launched["nodes"].as_array().cloned().unwrap_or_default();
-        assert_eq!(nodes.len(), 2 + n, "{launched}");
+        assert_eq!(
+            nodes.len(),
+            3 + n,
+            "telemetry, plant, kinematic and the axles: {launched}"
+        );
+        // Telemetry saw every sample of every topic.
+        let topics = launched["telemetry"]["topics"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default();
+        assert_eq!(topics.len(), 4 * n + 4, "{launched}");
+        for t in &topics {
+            assert_eq!(t["dropped"], 0, "{sets:?}: {t}");
+            assert!(t["received"].as_u64().unwrap_or(0) > 0, "{sets:?}: {t}");
+        }
+        let steps = sim["steps"].as_u64().unwrap_or(0);
+        // The plant publishes truth and every axle's sensors once per step.
+        for t in topics.iter().filter(|t| {
+            t["topic"] == "truth"
+                || t["topic"]
+                    .as_str()
+                    .is_some_and(|n| n.starts_with("sensors/"))
+        }) {
+            assert_eq!(t["received"].as_u64(), Some(steps), "{sets:?}: {t}");
+        }
         for node in &nodes {
             assert_eq!(node["exit_code"], 0, "{node}");
             assert!(node["loops"].as_u64().unwrap_or(0) > 0, "{node}");
@@ -206,13 +230,27 @@ fn realtime_launch_converges_with_the_bounds_held() {
             .as_f64()
             .is_some_and(|k| k <= 3.0)
     );
+    let t = &v["telemetry"];
+    assert!(
+        t["data_age"]["count"].as_u64().is_some_and(|c| c > 1000),
+        "{t}"
+    );
+    assert!(
+        t["actuation_skew"]["count"]
+            .as_u64()
+            .is_some_and(|c| c > 1000),
+        "{t}"
+    );
+    assert_eq!(t["nodes"].as_array().map(Vec::len), Some(4), "{t}");
     for node in v["nodes"].as_array().cloned().unwrap_or_default() {
         // Overruns are counted and reported, whatever this machine gives.
         assert!(
             node["overruns"].is_u64() && node["skipped"].is_u64(),
             "{node}"
         );
-        assert!(node["loops"].as_u64().unwrap_or(0) > 1000, "{node}");
+        if node["node"] != "telemetry" {
+            assert!(node["loops"].as_u64().unwrap_or(0) > 1000, "{node}");
+        }
     }
 }
 
@@ -229,7 +267,7 @@ fn ctrl_c_stops_every_node_cleanly() {
         &run_id,
     ]));
     let pid = child.id();
-    wait_for_nodes(&run_id, 4, Duration::from_secs(20));
+    wait_for_nodes(&run_id, 5, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(700));
     kill(pid, "INT");
     let out = wait_with_timeout(child, Duration::from_secs(20));
@@ -260,7 +298,7 @@ fn a_killed_axle_stops_the_run_and_is_named() {
             "--run-id",
             &run_id,
         ]));
-        wait_for_nodes(&run_id, 4, Duration::from_secs(20));
+        wait_for_nodes(&run_id, 5, Duration::from_secs(20));
         std::thread::sleep(Duration::from_millis(500));
         let axle = pids_with(&["node axle --index 0", &run_id]);
         assert_eq!(axle.len(), 1, "{axle:?}");
@@ -293,7 +331,7 @@ fn a_relaunch_after_kill_9_of_the_whole_run_works() {
         "--run-id",
         &run_id,
     ]));
-    wait_for_nodes(&run_id, 4, Duration::from_secs(20));
+    wait_for_nodes(&run_id, 5, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(300));
     kill(child.id(), "KILL");
     for pid in pids_with(&["node", &run_id]) {
