@@ -52,6 +52,9 @@ enum Command {
         /// The run's id, the service-name prefix `cfmmr/<RUN_ID>/` (default: from pid and time).
         #[arg(long = "run-id", value_name = "RUN_ID", value_parser = parse_run_id)]
         run_id: Option<String>,
+        /// Record every topic to an MCAP file (default: `<run_id>.mcap` in the working directory).
+        #[arg(long, value_name = "PATH", num_args = 0..=1, default_missing_value = "")]
+        record: Option<PathBuf>,
         /// Print one JSON object instead of the human summary.
         #[arg(long)]
         json: bool,
@@ -83,6 +86,9 @@ enum Command {
         /// A telemetry node runs (the plant waits for it before step 0).
         #[arg(long = "with-telemetry")]
         with_telemetry: bool,
+        /// The telemetry node records to this MCAP file.
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// Measure the wake-up latency of a fixed-rate loop, as cyclictest does (mlockall, absolute
     /// CLOCK_MONOTONIC timer, histogram), to qualify a machine before a real-time run.
@@ -170,13 +176,14 @@ fn main() -> ExitCode {
             mode,
             duration_s,
             run_id,
+            record,
             json,
         } => {
             if let Some(d) = duration_s {
                 set.push(format!("scenario.duration_s={d:?}"));
             }
             match load(&config, &set) {
-                Ok(cfg) => run_launch(&cfg, mode.into(), run_id, json),
+                Ok(cfg) => run_launch(&cfg, mode.into(), run_id, record, json),
                 Err(code) => return code,
             }
         }
@@ -189,6 +196,7 @@ fn main() -> ExitCode {
             epoch_ns,
             steps,
             with_telemetry,
+            record,
         } => {
             let cfg = match load(&config, &[]) {
                 Ok(cfg) => cfg,
@@ -215,6 +223,7 @@ fn main() -> ExitCode {
                 epoch_ns,
                 steps,
                 with_telemetry,
+                record,
             };
             run_node(&args)
         }
@@ -384,6 +393,23 @@ fn print_telemetry(t: &serde_json::Value) {
         .map(|x| x["dropped"].as_u64().unwrap_or(0))
         .sum();
     println!("    samples dropped on any topic: {dropped}");
+    let r = &t["recording"];
+    if let Some(path) = r["path"].as_str() {
+        let unrecorded: u64 = t["topics"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|x| x["record_dropped"].as_u64().unwrap_or(0))
+            .sum();
+        println!(
+            "  recorded {} messages to {path} ({:.2} MB), {unrecorded} not recorded{}",
+            r["messages"].as_u64().unwrap_or(0),
+            r["bytes"].as_u64().unwrap_or(0) as f64 / 1e6,
+            r["error"]
+                .as_str()
+                .map_or(String::new(), |e| format!(", error: {e}"))
+        );
+    }
 }
 
 fn parse_run_id(s: &str) -> Result<String, String> {
@@ -402,10 +428,11 @@ fn run_launch(
     cfg: &Config,
     mode: DriveMode,
     run_id: Option<String>,
+    record: Option<PathBuf>,
     json: bool,
 ) -> anyhow::Result<ExitCode> {
     let (report, signal): (LaunchReport, Option<i32>) =
-        launch(cfg, mode, &current_exe(), run_id).context("launching the run")?;
+        launch(cfg, mode, &current_exe(), run_id, record).context("launching the run")?;
     if json {
         println!(
             "{}",

@@ -150,6 +150,7 @@ pub fn launch(
     mode: DriveMode,
     exe: &Path,
     run_id: Option<String>,
+    record: Option<PathBuf>,
 ) -> Result<(LaunchReport, Option<i32>), LaunchError> {
     let began = Instant::now();
     let signal = Arc::new(AtomicUsize::new(0));
@@ -160,6 +161,14 @@ pub fn launch(
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let (stale_nodes_cleaned, _) = clean_stale_resources();
     let run_id = run_id.unwrap_or_else(new_run_id);
+    // `--record` without a path: `<run_id>.mcap` in the working directory.
+    let record = record.map(|p| {
+        if p.as_os_str().is_empty() {
+            PathBuf::from(format!("{run_id}.mcap"))
+        } else {
+            p
+        }
+    });
     let dir = std::env::temp_dir().join(format!("cfmmr-{run_id}"));
     let dir_err = |source| LaunchError::RunDir {
         path: dir.display().to_string(),
@@ -176,8 +185,17 @@ pub fn launch(
     let mut kinds = vec![NodeKind::Telemetry, NodeKind::Plant, NodeKind::Kinematic];
     kinds.extend((0..config.robot.n_axles).map(NodeKind::Axle));
     let mut running: Vec<Running> = Vec::with_capacity(kinds.len());
+    let run = RunArgs {
+        exe,
+        config_path: &config_path,
+        run_id: &run_id,
+        mode,
+        epoch_ns,
+        steps,
+    };
     for kind in kinds {
-        match spawn(exe, kind, &config_path, &run_id, mode, epoch_ns, steps) {
+        let record = record.as_deref().filter(|_| kind == NodeKind::Telemetry);
+        match spawn(&run, kind, record) {
             Ok(r) => running.push(r),
             Err(e) => {
                 stop_all(&mut running);
@@ -311,15 +329,25 @@ pub fn launch(
     Ok((report, sig))
 }
 
-fn spawn(
-    exe: &Path,
-    kind: NodeKind,
-    config_path: &Path,
-    run_id: &str,
+/// What every node of a run is started with.
+struct RunArgs<'a> {
+    exe: &'a Path,
+    config_path: &'a Path,
+    run_id: &'a str,
     mode: DriveMode,
     epoch_ns: u64,
     steps: u64,
-) -> Result<Running, LaunchError> {
+}
+
+fn spawn(run: &RunArgs<'_>, kind: NodeKind, record: Option<&Path>) -> Result<Running, LaunchError> {
+    let RunArgs {
+        exe,
+        config_path,
+        run_id,
+        mode,
+        epoch_ns,
+        steps,
+    } = *run;
     let mut cmd = Command::new(exe);
     cmd.arg("node");
     match kind {
@@ -341,8 +369,11 @@ fn spawn(
         .arg(epoch_ns.to_string())
         .arg("--steps")
         .arg(steps.to_string())
-        .arg("--with-telemetry")
-        .stdin(Stdio::null())
+        .arg("--with-telemetry");
+    if let Some(path) = record {
+        cmd.arg("--record").arg(path);
+    }
+    cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());
     let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn {

@@ -21,7 +21,9 @@ use crate::rt::{self, RtGranted, RtRequest};
 use crate::steps::{AxleStep, KinematicStep, PlantStep};
 use crate::wire::{
     AxleReferenceMsg, KinematicStatus, LoopTiming, SensorSample, TorqueCommand, TruthSample,
+    WireMessage,
 };
+use cfmmr_telemetry::record::Recorder;
 use cfmmr_telemetry::timing::{LatencyHistogram, Percentiles};
 use serde::Serialize;
 use std::sync::Arc;
@@ -81,6 +83,8 @@ pub struct NodeArgs {
     pub steps: u64,
     /// A telemetry node runs: the plant waits for it before step 0.
     pub with_telemetry: bool,
+    /// The telemetry node records every topic to this MCAP file.
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// Why a node could not run.
@@ -107,7 +111,14 @@ pub enum NodeError {
     /// Installing the signal handlers failed.
     #[error("cannot install signal handlers: {0}")]
     Signals(std::io::Error),
+    /// The recording could not be started.
+    #[error("recording: {0}")]
+    Record(String),
 }
+
+/// Samples the recorder's queue holds: a third of a second of every topic of a two-axle run at
+/// 1 kHz. Slots are fixed-size (the largest message), so this bounds the queue at ~7 MiB.
+const RECORD_QUEUE: usize = 4096;
 
 /// Loop statistics of a node.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
@@ -158,7 +169,78 @@ pub struct TopicStats {
     pub received: u64,
     /// Samples missed: gaps in the step (sensors, truth) or cycle (timing) sequence.
     pub dropped: u64,
+    /// Samples received but not recorded (the recorder's queue was full).
+    pub record_dropped: u64,
 }
+
+/// What the recording held.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecordingReport {
+    /// The MCAP file.
+    pub path: String,
+    /// Messages written.
+    pub messages: u64,
+    /// Size of the file (bytes).
+    pub bytes: u64,
+    /// The first write error, if any (the file is still finalised).
+    pub error: Option<String>,
+}
+
+/// A sample on its way to the MCAP writer thread (a fixed-size value: queueing never allocates).
+// The size difference is the point: every slot of the preallocated queue holds any sample;
+// boxing the truth sample would allocate per message.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy)]
+enum Payload {
+    Sensor(SensorSample),
+    Truth(TruthSample),
+    Reference(AxleReferenceMsg),
+    Kinematic(KinematicStatus),
+    Torque(TorqueCommand),
+    Timing(LoopTiming),
+}
+
+impl Payload {
+    fn bytes(&self) -> &[u8] {
+        match self {
+            Self::Sensor(v) => v.as_bytes(),
+            Self::Truth(v) => v.as_bytes(),
+            Self::Reference(v) => v.as_bytes(),
+            Self::Kinematic(v) => v.as_bytes(),
+            Self::Torque(v) => v.as_bytes(),
+            Self::Timing(v) => v.as_bytes(),
+        }
+    }
+}
+
+/// One queued record.
+struct Rec {
+    channel: u16,
+    log_time_ns: u64,
+    payload: Payload,
+}
+
+/// A wire message telemetry records.
+trait Recordable: WireMessage {
+    fn payload(&self) -> Payload;
+    /// MCAP log time: the stamp of the plant sample it belongs to (monotonic ns).
+    fn log_time_ns(&self) -> u64;
+}
+
+macro_rules! recordable {
+    ($($t:ty => $variant:ident),*) => {
+        $(impl Recordable for $t {
+            fn payload(&self) -> Payload {
+                Payload::$variant(*self)
+            }
+            fn log_time_ns(&self) -> u64 {
+                self.stamp_ns
+            }
+        })*
+    };
+}
+
+recordable!(SensorSample => Sensor, TruthSample => Truth, AxleReferenceMsg => Reference, KinematicStatus => Kinematic, TorqueCommand => Torque, LoopTiming => Timing);
 
 /// One node's loop timing as telemetry saw it (from its `timing/<node>` samples).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -188,6 +270,8 @@ pub struct TelemetryReport {
     pub actuation_skew: Percentiles,
     /// Per topic.
     pub topics: Vec<TopicStats>,
+    /// The MCAP recording, if one was made.
+    pub recording: Option<RecordingReport>,
 }
 
 /// Counts a loop's timing and publishes it each cycle.
@@ -672,6 +756,8 @@ fn run_axle(
 struct Followed<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> {
     sub: Sub<T>,
     stats: TopicStats,
+    /// The MCAP channel of this topic, when recording.
+    channel: Option<u16>,
     /// The last sequence number seen; it starts one before the first expected (step 0, cycle 1),
     /// so samples missed at the start count as drops too.
     last: Option<u64>,
@@ -685,7 +771,9 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Foll
                 topic: topic.into(),
                 received: 0,
                 dropped: 0,
+                record_dropped: 0,
             },
+            channel: None,
             last: None,
         })
     }
@@ -700,11 +788,30 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Foll
     }
 
     /// Drains the topic; `seq` gives a sample's sequence number (step or cycle) when gaps in it
-    /// are drops.
-    fn drain(&mut self, seq: impl Fn(&T) -> Option<u64>, mut f: impl FnMut(&T)) {
-        let (stats, last) = (&mut self.stats, &mut self.last);
+    /// are drops. When recording, each sample is also queued for the writer thread (never
+    /// waiting: a full queue counts the sample as a recording drop).
+    fn drain(
+        &mut self,
+        seq: impl Fn(&T) -> Option<u64>,
+        mut f: impl FnMut(&T),
+        sink: Option<&crossbeam_channel::Sender<Rec>>,
+    ) where
+        T: Recordable,
+    {
+        let (stats, last, channel) = (&mut self.stats, &mut self.last, self.channel);
         self.sub.drain(|v| {
             stats.received += 1;
+            if let (Some(tx), Some(channel)) = (sink, channel)
+                && tx
+                    .try_send(Rec {
+                        channel,
+                        log_time_ns: v.log_time_ns(),
+                        payload: v.payload(),
+                    })
+                    .is_err()
+            {
+                stats.record_dropped += 1;
+            }
             if let Some(n) = seq(v) {
                 match *last {
                     Some(prev) if n > prev + 1 => stats.dropped += n - prev - 1,
@@ -757,6 +864,104 @@ fn run_telemetry(
         .collect::<Result<Vec<_>, _>>()?;
     // Every subscriber is up: tell the plant it may start (it waits for this, so nothing of the
     // run's first steps is missed).
+    // Recording: channels added here, then the recorder moves to its writer thread, fed through
+    // a bounded queue so that a slow disk never slows this loop (a full queue counts a drop).
+    let mut writer = None;
+    let mut sink = None;
+    if let Some(path) = &args.record {
+        let mut rec = Recorder::create(path).map_err(|e| NodeError::Record(e.to_string()))?;
+        let channel = |rec: &mut Recorder, topic: &str, name: &str, schema: &str| {
+            rec.add_channel(topic, name, schema)
+                .map_err(|e| NodeError::Record(e.to_string()))
+        };
+        for f in &mut sensors {
+            f.channel = Some(channel(
+                &mut rec,
+                &f.stats.topic,
+                SensorSample::SCHEMA_NAME,
+                SensorSample::SCHEMA,
+            )?);
+        }
+        truth.channel = Some(channel(
+            &mut rec,
+            "truth",
+            TruthSample::SCHEMA_NAME,
+            TruthSample::SCHEMA,
+        )?);
+        for f in &mut references {
+            f.channel = Some(channel(
+                &mut rec,
+                &f.stats.topic,
+                AxleReferenceMsg::SCHEMA_NAME,
+                AxleReferenceMsg::SCHEMA,
+            )?);
+        }
+        kinematic.channel = Some(channel(
+            &mut rec,
+            "kinematic",
+            KinematicStatus::SCHEMA_NAME,
+            KinematicStatus::SCHEMA,
+        )?);
+        for f in &mut torques {
+            f.channel = Some(channel(
+                &mut rec,
+                &f.stats.topic,
+                TorqueCommand::SCHEMA_NAME,
+                TorqueCommand::SCHEMA,
+            )?);
+        }
+        for f in &mut timings {
+            f.channel = Some(channel(
+                &mut rec,
+                &f.stats.topic,
+                LoopTiming::SCHEMA_NAME,
+                LoopTiming::SCHEMA,
+            )?);
+        }
+        let config = toml::to_string(c).unwrap_or_default();
+        let meta = |pairs: &[(&str, String)]| {
+            pairs
+                .iter()
+                .map(|(k, v)| ((*k).to_owned(), v.clone()))
+                .collect()
+        };
+        rec.metadata("config", meta(&[("toml", config)]))
+            .map_err(|e| NodeError::Record(e.to_string()))?;
+        let versions = meta(&[
+            ("cfmmr", env!("CARGO_PKG_VERSION").to_owned()),
+            ("run_id", args.run_id.clone()),
+            ("mode", format!("{:?}", args.mode).to_lowercase()),
+            ("n_axles", n.to_string()),
+        ]);
+        rec.metadata("run", versions)
+            .map_err(|e| NodeError::Record(e.to_string()))?;
+        let (tx, rx) = crossbeam_channel::bounded::<Rec>(RECORD_QUEUE);
+        sink = Some(tx);
+        let path = path.display().to_string();
+        writer = Some(std::thread::spawn(move || {
+            let mut messages = 0u64;
+            let mut error = None;
+            for r in rx {
+                match rec.write(r.channel, r.log_time_ns, r.log_time_ns, r.payload.bytes()) {
+                    Ok(()) => messages += 1,
+                    Err(e) => {
+                        error.get_or_insert(e.to_string());
+                    }
+                }
+            }
+            if let Err(e) = rec.finish() {
+                error.get_or_insert(e.to_string());
+            }
+            let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+            RecordingReport {
+                path,
+                messages,
+                bytes,
+                error,
+            }
+        }));
+    }
+    let sink_ref = sink.as_ref();
     let mut ready = ports.publisher::<LoopTiming>("telemetry/ready")?;
     ready.send(&LoopTiming::default());
     let mut wake = vec![LatencyHistogram::new(); names.len()];
@@ -769,7 +974,7 @@ fn run_telemetry(
     loop {
         let stopping = stop.load(Ordering::Relaxed);
         for s in &mut sensors {
-            s.drain(|v| Some(v.step), |_| {});
+            s.drain(|v| Some(v.step), |_| {}, sink_ref);
         }
         truth.drain(
             |v| Some(v.step),
@@ -778,11 +983,12 @@ fn run_telemetry(
                     data_age.record_ns(*age);
                 }
             },
+            sink_ref,
         );
         for r in &mut references {
-            r.drain(|_| None, |_| {});
+            r.drain(|_| None, |_| {}, sink_ref);
         }
-        kinematic.drain(|_| None, |_| {});
+        kinematic.drain(|_| None, |_| {}, sink_ref);
         for t in &mut torques {
             t.drain(
                 |_| None,
@@ -806,6 +1012,7 @@ fn run_telemetry(
                         skew.record_ns(slot.last_ns - slot.first_ns);
                     }
                 },
+                sink_ref,
             );
         }
         for (i, t) in timings.iter_mut().enumerate() {
@@ -816,6 +1023,7 @@ fn run_telemetry(
                     exec[i].record_ns(v.exec_ns);
                     last_timing[i] = *v;
                 },
+                sink_ref,
             );
         }
         cycles += 1;
@@ -832,6 +1040,9 @@ fn run_telemetry(
     topics.push(kinematic.stats.clone());
     topics.extend(torques.iter().map(|f| f.stats.clone()));
     topics.extend(timings.iter().map(|f| f.stats.clone()));
+    // Closing the queue ends the writer thread, which finalises the file.
+    drop(sink);
+    let recording = writer.and_then(|w| w.join().ok());
     report.stats.loops = cycles;
     report.completed = true;
     report.telemetry = Some(TelemetryReport {
@@ -849,6 +1060,7 @@ fn run_telemetry(
         data_age: data_age.percentiles(),
         actuation_skew: skew.percentiles(),
         topics,
+        recording,
     });
     Ok(())
 }

@@ -9,8 +9,36 @@
 //!
 //! The in-process closed loop passes the same structs between the same step functions, which is
 //! what makes the multi-process lockstep run equal `simulate` bit for bit.
+//!
+//! Behind the 4-byte CDR little-endian header `00 01 00 00`, the bytes of each struct are valid
+//! CDR for the `ros2msg` schema of [`WireMessage::SCHEMA`] (every field 8-byte aligned, fixed
+//! arrays without a length): MCAP records them with zero serialisation cost, and Foxglove and the
+//! official readers decode them.
+
+#![allow(unsafe_code)]
 
 use iceoryx2::prelude::ZeroCopySend;
+
+/// A wire message: a `#[repr(C)]` struct without padding, recordable as CDR.
+///
+/// # Safety
+/// Implementors are `#[repr(C)]`, `Copy`, and made only of 8-byte fields (so no padding bytes).
+pub unsafe trait WireMessage: Copy {
+    /// The ros2msg schema name.
+    const SCHEMA_NAME: &'static str;
+    /// The ros2msg schema text, field by field in struct order.
+    const SCHEMA: &'static str;
+
+    /// The struct's bytes (host order: little-endian on every target this runs on).
+    fn as_bytes(&self) -> &[u8] {
+        // SAFETY: the trait's contract: repr(C), no padding, plain 8-byte fields, so every byte
+        // of the struct is initialised and the slice covers exactly the struct.
+        unsafe { std::slice::from_raw_parts((self as *const Self).cast::<u8>(), size_of::<Self>()) }
+    }
+}
+
+/// The CDR encapsulation header for little-endian plain CDR.
+pub const CDR_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
 /// The largest train the messages carry (`TruthSample` has one slot per axle).
 pub const MAX_AXLES: usize = 16;
@@ -223,4 +251,36 @@ pub fn xyh(p: cfmmr_controllers::Pose) -> [f64; 3] {
 /// Decodes a pose.
 pub fn pose(a: [f64; 3]) -> cfmmr_controllers::Pose {
     cfmmr_controllers::Pose::new(a[0], a[1], a[2])
+}
+
+// SAFETY (all impls below): each struct is #[repr(C)], Copy, and made only of u64, i64 and f64
+// fields or arrays of them (or of AxleTruthWire, itself such a struct); its size is asserted above.
+unsafe impl WireMessage for SensorSample {
+    const SCHEMA_NAME: &'static str = "cfmmr/msg/SensorSample";
+    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 axle\nint64[2] counts\nfloat64 speed_mps\nfloat64 yaw_rate_radps\nfloat64[3] odometry\nfloat64 frame_load\n";
+}
+
+unsafe impl WireMessage for TruthSample {
+    const SCHEMA_NAME: &'static str = "cfmmr/msg/TruthSample";
+    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 n_axles\nfloat64[3] centre\nfloat64[3] odometry_centre\nAxleTruth[16] axles\nuint64[16] data_age_ns\n================================================================================\nMSG: cfmmr/AxleTruth\nfloat64[3] pose\nfloat64 speed_mps\nfloat64 yaw_rate_radps\nfloat64[3] frame_force\nfloat64 lateral_slip_mps\nfloat64[2] applied_torque_nm\n";
+}
+
+unsafe impl WireMessage for AxleReferenceMsg {
+    const SCHEMA_NAME: &'static str = "cfmmr/msg/AxleReference";
+    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 axle\nfloat64 v_mps\nfloat64 omega_radps\nuint64 init\nfloat64[3] init_pose\n";
+}
+
+unsafe impl WireMessage for KinematicStatus {
+    const SCHEMA_NAME: &'static str = "cfmmr/msg/KinematicStatus";
+    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nfloat64 v_mps\nfloat64 kappa_per_m\nfloat64 phi_dot_radps\nfloat64[3] err\nfloat64[3] pose\nfloat64[3] target\nfloat64 psi_rad\nuint64 mode\nuint64[7] counters\nuint64 manoeuvre_started\nfloat64 manoeuvre_time_s\nuint64 manoeuvre_cause\nuint64 manoeuvre_path\nfloat64 manoeuvre_length_m\nfloat64[3] manoeuvre_from\nfloat64[3] manoeuvre_staging\n";
+}
+
+unsafe impl WireMessage for TorqueCommand {
+    const SCHEMA_NAME: &'static str = "cfmmr/msg/TorqueCommand";
+    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 axle\nfloat64 left_nm\nfloat64 right_nm\nfloat64[3] reference_after\nfloat64[3] error\nfloat64[2] velocity_error\nfloat64 xi_sq\nuint64[3] counters\nuint64 acted_ns\n";
+}
+
+unsafe impl WireMessage for LoopTiming {
+    const SCHEMA_NAME: &'static str = "cfmmr/msg/LoopTiming";
+    const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\n";
 }

@@ -2,5 +2,6 @@
 //!
 //! Telemetry observes: it knows nothing of the controllers' or the plant's internals.
 
+pub mod record;
 pub mod summary;
 pub mod timing;

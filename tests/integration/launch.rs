@@ -257,6 +257,8 @@ fn realtime_launch_converges_with_the_bounds_held() {
 #[test]
 fn ctrl_c_stops_every_node_cleanly() {
     let run_id = unique("int");
+    let dir = crate::scratch("interrupted");
+    let path = dir.join("int.mcap");
     let child = spawn(&args(&[
         "launch",
         &scout_arg(),
@@ -265,6 +267,8 @@ fn ctrl_c_stops_every_node_cleanly() {
         "600",
         "--run-id",
         &run_id,
+        "--record",
+        &path.display().to_string(),
     ]));
     let pid = child.id();
     wait_for_nodes(&run_id, 5, Duration::from_secs(20));
@@ -281,6 +285,33 @@ fn ctrl_c_stops_every_node_cleanly() {
         pids_with(&["node", &run_id]).is_empty(),
         "nodes left behind"
     );
+    // The recording was finalised: the official reader reads it to the end.
+    let d = decode_mcap(&path);
+    assert!(
+        d["topics"]["truth"]["count"]
+            .as_u64()
+            .is_some_and(|c| c > 100),
+        "{d}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Decodes a recording with the official `mcap` reader and ROS 2 decoder (Python).
+fn decode_mcap(path: &std::path::Path) -> Value {
+    let script = crate::root().join("tests/integration/py/decode_mcap.py");
+    let decoded = match Command::new("python3").arg(&script).arg(path).output() {
+        Ok(o) => o,
+        Err(e) => panic!("cannot run python3: {e}"),
+    };
+    assert!(
+        decoded.status.success(),
+        "the official reader failed: {}",
+        String::from_utf8_lossy(&decoded.stderr)
+    );
+    match serde_json::from_slice(&decoded.stdout) {
+        Ok(d) => d,
+        Err(e) => panic!("{e}: {}", String::from_utf8_lossy(&decoded.stdout)),
+    }
 }
 
 #[test]
@@ -407,4 +438,78 @@ fn two_runs_at_once_do_not_interfere() {
             "{case}"
         );
     }
+}
+
+#[test]
+fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
+    let dir = crate::scratch("record");
+    let path = dir.join("run.mcap");
+    let run_id = unique("rec");
+    let out = run_with_timeout(
+        &args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--mode",
+            "lockstep",
+            "--duration-s",
+            "3",
+            "--run-id",
+            &run_id,
+            "--record",
+            &path.display().to_string(),
+        ]),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v = json(&out);
+    let recording = &v["telemetry"]["recording"];
+    assert_eq!(
+        recording["messages"].as_u64(),
+        Some(12 * 3000),
+        "{recording}"
+    );
+    assert!(recording["error"].is_null(), "{recording}");
+    let d = decode_mcap(&path);
+    assert_eq!(d["summary_channels"], 12, "{d}");
+    for topic in [
+        "sensors/0",
+        "sensors/1",
+        "truth",
+        "reference/0",
+        "reference/1",
+        "kinematic",
+        "torque/0",
+        "torque/1",
+    ] {
+        let t = &d["topics"][topic];
+        assert_eq!(
+            (t["count"].as_u64(), t["first"].as_u64(), t["last"].as_u64()),
+            (Some(3000), Some(0), Some(2999)),
+            "{topic}: {t}"
+        );
+    }
+    for node in ["plant", "kinematic", "axle1", "axle2"] {
+        let t = &d["topics"][format!("timing/{node}")];
+        assert_eq!(
+            (t["count"].as_u64(), t["first"].as_u64(), t["last"].as_u64()),
+            (Some(3000), Some(1), Some(3000)),
+            "{node}: {t}"
+        );
+    }
+    assert_eq!(d["schemas"]["truth"], "cfmmr/msg/TruthSample");
+    // The scout starts straight at the origin: the front axle is L/2 ahead of O.
+    assert_eq!(d["truth_first"]["n_axles"], 2);
+    assert_eq!(
+        d["truth_first"]["axle0_pose"],
+        serde_json::json!([0.175, 0.0, 0.0])
+    );
+    assert_eq!(d["torque0_last"]["step"], 2999);
+    assert!(
+        d["metadata"]["config"]
+            .as_array()
+            .is_some_and(|k| k.iter().any(|x| x == "toml")),
+        "{d}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

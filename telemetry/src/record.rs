@@ -1,0 +1,186 @@
+//! MCAP recording: chunked and zstd-compressed, with a summary section and indexes at the end,
+//! schemas in `ros2msg` and messages in `cdr`, so that the file opens in Foxglove and in the
+//! official `mcap` readers.
+//!
+//! The recorder writes what it is given; it knows nothing of the wire types (the runtime passes
+//! each channel's schema text and each message's bytes).
+
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Compression, WriteOptions, Writer};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+use thiserror::Error;
+
+/// The CDR encapsulation header for little-endian plain CDR, put before every message.
+const CDR_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+
+/// Recording failed.
+#[derive(Debug, Error)]
+pub enum RecordError {
+    /// The file could not be created.
+    #[error("cannot create {path}: {source}")]
+    Create {
+        /// The path.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The MCAP writer failed.
+    #[error("writing {path}: {message}")]
+    Write {
+        /// The path.
+        path: String,
+        /// The writer's error.
+        message: String,
+    },
+}
+
+/// An MCAP file being written.
+pub struct Recorder {
+    writer: Writer<BufWriter<File>>,
+    path: String,
+    buf: Vec<u8>,
+    sequence: Vec<u32>,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder")
+            .field("path", &self.path)
+            .finish()
+    }
+}
+
+impl Recorder {
+    /// Creates `path` (zstd chunks, one compression thread: faster than the default on 2 cores).
+    pub fn create(path: &Path) -> Result<Self, RecordError> {
+        let shown = path.display().to_string();
+        let file = File::create(path).map_err(|source| RecordError::Create {
+            path: shown.clone(),
+            source,
+        })?;
+        let writer = WriteOptions::new()
+            .compression(Some(Compression::Zstd))
+            .compression_threads(0)
+            .profile("cfmmr")
+            .create(BufWriter::new(file))
+            .map_err(|e| RecordError::Write {
+                path: shown.clone(),
+                message: e.to_string(),
+            })?;
+        Ok(Self {
+            writer,
+            path: shown,
+            buf: Vec::with_capacity(4096),
+            sequence: Vec::new(),
+        })
+    }
+
+    fn fail(&self, e: impl std::fmt::Display) -> RecordError {
+        RecordError::Write {
+            path: self.path.clone(),
+            message: e.to_string(),
+        }
+    }
+
+    /// Adds a CDR channel on `topic` with a ros2msg schema; returns its id.
+    pub fn add_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: &str,
+    ) -> Result<u16, RecordError> {
+        let schema_id = self
+            .writer
+            .add_schema(schema_name, "ros2msg", schema.as_bytes())
+            .map_err(|e| self.fail(e))?;
+        let id = self
+            .writer
+            .add_channel(schema_id, topic, "cdr", &BTreeMap::new())
+            .map_err(|e| self.fail(e))?;
+        let slot = usize::from(id);
+        if self.sequence.len() <= slot {
+            self.sequence.resize(slot + 1, 0);
+        }
+        Ok(id)
+    }
+
+    /// Writes one message: the CDR header, then `payload`.
+    pub fn write(
+        &mut self,
+        channel: u16,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), RecordError> {
+        let slot = usize::from(channel);
+        let sequence = self.sequence.get(slot).copied().unwrap_or(0);
+        if let Some(s) = self.sequence.get_mut(slot) {
+            *s = s.wrapping_add(1);
+        }
+        self.buf.clear();
+        self.buf.extend_from_slice(&CDR_HEADER);
+        self.buf.extend_from_slice(payload);
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
+        let result = self.writer.write_to_known_channel(&header, &self.buf);
+        result.map_err(|e| self.fail(e))
+    }
+
+    /// Writes a metadata record.
+    pub fn metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), RecordError> {
+        let result = self.writer.write_metadata(&Metadata {
+            name: name.to_owned(),
+            metadata: entries,
+        });
+        result.map_err(|e| self.fail(e))
+    }
+
+    /// Writes the summary section and indexes and closes the file.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        let result = self.writer.finish();
+        result.map(|_| ()).map_err(|e| self.fail(e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_a_readable_file() {
+        let dir = std::env::temp_dir().join(format!("cfmmr-record-{}", std::process::id()));
+        let _ = std::fs::create_dir_all(&dir);
+        let path = dir.join("t.mcap");
+        let mut r = Recorder::create(&path).unwrap();
+        let ch = r.add_channel("/x", "t/msg/X", "uint64 a\n").unwrap();
+        for i in 0..100u64 {
+            r.write(ch, i, i, &i.to_le_bytes()).unwrap();
+        }
+        r.metadata("config", BTreeMap::from([("k".to_owned(), "v".to_owned())]))
+            .unwrap();
+        r.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let messages: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(messages.len(), 100);
+        assert_eq!(
+            &messages[7].data[..],
+            &[0, 1, 0, 0, 7, 0, 0, 0, 0, 0, 0, 0][..]
+        );
+        assert_eq!(messages[7].channel.topic, "/x");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
