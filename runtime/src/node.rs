@@ -318,8 +318,24 @@ struct Schedule {
 }
 
 impl Schedule {
-    /// Sleeps to the next deadline; returns (woke_ns, latency_ns).
-    fn wait(&self) -> (u64, i64) {
+    /// A node's schedule: every `every` plant periods, starting `phase` of a plant period after
+    /// the common epoch.
+    fn new(args: &NodeArgs, phase: f64, every: u64) -> Self {
+        let c = &args.config;
+        let plant_period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
+        Self {
+            next_ns: args.epoch_ns + (phase * plant_period_ns as f64) as u64,
+            period_ns: plant_period_ns * every,
+            policy: c.realtime.overrun,
+        }
+    }
+
+    /// Real time: sleeps to the next deadline; lockstep: the time now, no latency.
+    /// Returns (woke_ns, latency_ns).
+    fn tick(&self, mode: DriveMode) -> (u64, i64) {
+        if mode == DriveMode::Lockstep {
+            return (rt::now_ns(), 0);
+        }
         rt::sleep_until_ns(self.next_ns);
         let woke = rt::now_ns();
         (woke, woke as i64 - self.next_ns as i64)
@@ -487,21 +503,14 @@ fn run_plant(
             }
         }
     }
-    let mut schedule = Schedule {
-        next_ns: args.epoch_ns,
-        period_ns: 1_000_000_000 / u64::from(c.rates.plant_hz),
-        policy: c.realtime.overrun,
-    };
+    let mut schedule = Schedule::new(args, 0.0, 1);
     let mut completed = true;
     for k in 0..args.steps {
         if stop.load(Ordering::Relaxed) {
             completed = false;
             break;
         }
-        let (woke, latency) = match args.mode {
-            DriveMode::Realtime => schedule.wait(),
-            DriveMode::Lockstep => (rt::now_ns(), 0),
-        };
+        let (woke, latency) = schedule.tick(args.mode);
         if args.mode == DriveMode::Realtime {
             // Inputs computed from earlier samples (latest-value); the watchdog judges their age.
             if let Some(s) = kinematic_sub.latest() {
@@ -583,12 +592,7 @@ fn run_kinematic(
     let mut sensors = vec![SensorSample::default(); n];
     let mut references = vec![AxleReferenceMsg::default(); n];
     let kin_every = every(c, c.rates.kinematic_hz);
-    let plant_period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
-    let mut schedule = Schedule {
-        next_ns: args.epoch_ns + (c.realtime.kinematic_phase * plant_period_ns as f64) as u64,
-        period_ns: plant_period_ns * kin_every,
-        policy: c.realtime.overrun,
-    };
+    let mut schedule = Schedule::new(args, c.realtime.kinematic_phase, kin_every);
     let mut completed = true;
     let mut have_all = false;
     let mut k = 0;
@@ -597,10 +601,7 @@ fn run_kinematic(
             completed = false;
             break;
         }
-        let (woke, latency) = match args.mode {
-            DriveMode::Realtime => schedule.wait(),
-            DriveMode::Lockstep => (rt::now_ns(), 0),
-        };
+        let (woke, latency) = schedule.tick(args.mode);
         let mut fresh = true;
         match args.mode {
             DriveMode::Lockstep => {
@@ -670,12 +671,7 @@ fn run_axle(
         ports.subscriber(&format!("reference/{index}"))?;
     let mut torque_pub: Pub<TorqueCommand> = ports.publisher(&format!("torque/{index}"))?;
     let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
-    let plant_period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
-    let mut schedule = Schedule {
-        next_ns: args.epoch_ns + (c.realtime.axle_phase * plant_period_ns as f64) as u64,
-        period_ns: plant_period_ns * axle_every,
-        policy: c.realtime.overrun,
-    };
+    let mut schedule = Schedule::new(args, c.realtime.axle_phase, axle_every);
     let mut completed = true;
     let mut sensor = SensorSample::default();
     let mut have_reference = false;
@@ -686,10 +682,7 @@ fn run_axle(
             completed = false;
             break;
         }
-        let (woke, latency) = match args.mode {
-            DriveMode::Realtime => schedule.wait(),
-            DriveMode::Lockstep => (rt::now_ns(), 0),
-        };
+        let (woke, latency) = schedule.tick(args.mode);
         let mut act = true;
         match args.mode {
             DriveMode::Lockstep => {
