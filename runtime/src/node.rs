@@ -120,6 +120,9 @@ pub enum NodeError {
 /// 1 kHz. Slots are fixed-size (the largest message), so this bounds the queue at ~7 MiB.
 const RECORD_QUEUE: usize = 4096;
 
+/// How many plant steps a lockstep plant may run ahead of telemetry (well inside QUEUE_DEPTH).
+const TELEMETRY_LAG: u64 = 256;
+
 /// Loop statistics of a node.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct LoopStats {
@@ -209,6 +212,24 @@ impl Payload {
             Self::Kinematic(v) => v.as_bytes(),
             Self::Torque(v) => v.as_bytes(),
             Self::Timing(v) => v.as_bytes(),
+        }
+    }
+}
+
+/// The queue to the MCAP writer thread.
+struct Sink {
+    tx: crossbeam_channel::Sender<Rec>,
+    /// Lockstep: wait for room (the plant waits for telemetry in turn, so nothing is lost).
+    /// Real time: never wait; a full queue is a counted drop.
+    wait: bool,
+}
+
+impl Sink {
+    fn push(&self, r: Rec) -> bool {
+        if self.wait {
+            self.tx.send(r).is_ok()
+        } else {
+            self.tx.try_send(r).is_ok()
         }
     }
 }
@@ -503,6 +524,12 @@ fn run_plant(
             }
         }
     }
+    let mut telemetry_sub = if args.with_telemetry && args.mode == DriveMode::Lockstep {
+        Some(ports.subscriber::<LoopTiming>("telemetry/ready")?)
+    } else {
+        None
+    };
+    let mut telemetry_step = 0u64;
     let mut schedule = Schedule::new(args, 0.0, 1);
     let mut completed = true;
     for k in 0..args.steps {
@@ -519,6 +546,31 @@ fn run_plant(
             for sub in &mut torque_subs {
                 if let Some(t) = sub.latest() {
                     plant.on_torque(&t);
+                }
+            }
+        }
+        // Lockstep runs faster than real time: keep within TELEMETRY_LAG steps of telemetry, so
+        // its queues (QUEUE_DEPTH deep) never overflow and the recording is complete.
+        if let Some(p) = telemetry_sub.as_mut().and_then(Sub::latest) {
+            telemetry_step = telemetry_step.max(p.step);
+        }
+        if let Some(sub) = telemetry_sub.as_mut()
+            && k > telemetry_step + TELEMETRY_LAG
+        {
+            let refresh = || sensor_pubs.iter().for_each(Pub::refresh);
+            match sub.wait_for_step(|p| p.step + TELEMETRY_LAG >= k, stop, timeout(c), refresh) {
+                Ok(p) => telemetry_step = p.step,
+                Err(WaitError::Stopped) => {
+                    completed = false;
+                    break;
+                }
+                Err(WaitError::TimedOut) => {
+                    return Err(NodeError::PeerSilent {
+                        node: "plant".into(),
+                        what: "telemetry progress".into(),
+                        step: k,
+                        timeout_s: c.realtime.lockstep_timeout_s,
+                    });
                 }
             }
         }
@@ -781,27 +833,20 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Foll
     }
 
     /// Drains the topic; `seq` gives a sample's sequence number (step or cycle) when gaps in it
-    /// are drops. When recording, each sample is also queued for the writer thread (never
-    /// waiting: a full queue counts the sample as a recording drop).
-    fn drain(
-        &mut self,
-        seq: impl Fn(&T) -> Option<u64>,
-        mut f: impl FnMut(&T),
-        sink: Option<&crossbeam_channel::Sender<Rec>>,
-    ) where
+    /// are drops. When recording, each sample is also queued for the writer thread.
+    fn drain(&mut self, seq: impl Fn(&T) -> Option<u64>, mut f: impl FnMut(&T), sink: Option<&Sink>)
+    where
         T: Recordable,
     {
         let (stats, last, channel) = (&mut self.stats, &mut self.last, self.channel);
         self.sub.drain(|v| {
             stats.received += 1;
-            if let (Some(tx), Some(channel)) = (sink, channel)
-                && tx
-                    .try_send(Rec {
-                        channel,
-                        log_time_ns: v.log_time_ns(),
-                        payload: v.payload(),
-                    })
-                    .is_err()
+            if let (Some(sink), Some(channel)) = (sink, channel)
+                && !sink.push(Rec {
+                    channel,
+                    log_time_ns: v.log_time_ns(),
+                    payload: v.payload(),
+                })
             {
                 stats.record_dropped += 1;
             }
@@ -929,7 +974,10 @@ fn run_telemetry(
         rec.metadata("run", versions)
             .map_err(|e| NodeError::Record(e.to_string()))?;
         let (tx, rx) = crossbeam_channel::bounded::<Rec>(RECORD_QUEUE);
-        sink = Some(tx);
+        sink = Some(Sink {
+            tx,
+            wait: args.mode == DriveMode::Lockstep,
+        });
         let path = path.display().to_string();
         writer = Some(std::thread::spawn(move || {
             let mut messages = 0u64;
@@ -1023,7 +1071,13 @@ fn run_telemetry(
         if stopping {
             break;
         }
-        ready.refresh();
+        // Progress: the newest plant step telemetry has taken in. A lockstep plant keeps within
+        // TELEMETRY_LAG steps of it.
+        ready.send(&LoopTiming {
+            cycle: cycles,
+            step: truth.last.unwrap_or(0),
+            ..LoopTiming::default()
+        });
         std::thread::sleep(Duration::from_millis(1));
     }
     let mut topics: Vec<TopicStats> = Vec::new();
