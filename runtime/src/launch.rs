@@ -237,9 +237,12 @@ pub fn launch(
                 break;
             }
             Some(Outcome::Completed) => {
-                // Lockstep controllers end on their own with the plant; real-time ones are stopped.
+                // Lockstep controllers end on their own with the plant; real-time ones, and
+                // telemetry (which drains and finalises its recording), are stopped.
                 let grace = Instant::now();
-                while running.iter().any(|r| r.status.is_none())
+                while running
+                    .iter()
+                    .any(|r| r.status.is_none() && r.kind != NodeKind::Telemetry)
                     && grace.elapsed() < Duration::from_millis(300)
                 {
                     reap(&mut running);
