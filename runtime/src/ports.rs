@@ -132,16 +132,7 @@ impl Ports {
         &self,
         topic: &str,
     ) -> Result<Sub<T>, PortCreateError> {
-        let service = self.service::<T>(topic)?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(QUEUE_DEPTH)
-            .create()
-            .map_err(|e| failed(format!("queue subscriber {topic}"), e))?;
-        Ok(Sub {
-            subscriber,
-            receive_failures: 0,
-        })
+        self.subscriber_with(topic, QUEUE_DEPTH)
     }
 
     /// A latest-value subscriber on `topic`.
@@ -149,12 +140,20 @@ impl Ports {
         &self,
         topic: &str,
     ) -> Result<Sub<T>, PortCreateError> {
+        self.subscriber_with(topic, 1)
+    }
+
+    fn subscriber_with<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: &str,
+        depth: usize,
+    ) -> Result<Sub<T>, PortCreateError> {
         let service = self.service::<T>(topic)?;
         let subscriber = service
             .subscriber_builder()
-            .buffer_size(1)
+            .buffer_size(depth)
             .create()
-            .map_err(|e| failed(format!("subscriber {topic}"), e))?;
+            .map_err(|e| failed(format!("subscriber {topic} (buffer {depth})"), e))?;
         Ok(Sub {
             subscriber,
             receive_failures: 0,
