@@ -215,8 +215,18 @@ fn lockstep_launch_equals_simulate_bit_for_bit() {
 fn realtime_launch_converges_with_the_bounds_held() {
     let run_id = unique("rt");
     let out = run_with_timeout(
-        &args(&["launch", &scout_arg(), "--json", "--run-id", &run_id]),
-        Duration::from_secs(90),
+        // 45 s, not the scenario's 30: under the load of the tests running beside it, skipped
+        // cycles slow the run down (it converged after 30 s once in a loaded full-suite run).
+        &args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--duration-s",
+            "45",
+            "--run-id",
+            &run_id,
+        ]),
+        Duration::from_secs(120),
     );
     assert!(out.status.success(), "{}", stderr(&out));
     let v = json(&out);
