@@ -1,0 +1,343 @@
+//! Reading MCAP logs, damaged ones included: one pass over the file in write order, chunks
+//! unpacked and their CRCs checked, every message handed to a visitor with its channel.
+//!
+//! A file cut short (a writer killed before it wrote its summary, a disk that filled) or with a
+//! chunk whose CRC fails is read up to the damage: everything before it is delivered, and the scan
+//! says what stopped it. A file that is not MCAP at all is an error naming the file. Nothing here
+//! panics on any input (a property test feeds it corrupted files).
+
+use mcap::records::Record;
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use std::collections::BTreeMap;
+use std::path::Path;
+use thiserror::Error;
+
+/// A log could not be read at all.
+#[derive(Debug, Error)]
+pub enum LogError {
+    /// The file could not be opened or read.
+    #[error("cannot read {path}: {source}")]
+    Open {
+        /// The path.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not an MCAP file (empty, or no MCAP magic at its start).
+    #[error("{path} is not an MCAP file: {reason}")]
+    NotMcap {
+        /// The path.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// A channel of the log, with its schema.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LogChannel {
+    /// The channel id.
+    pub id: u16,
+    /// Its topic.
+    pub topic: String,
+    /// The message encoding (`cdr`, `json`, ...).
+    pub message_encoding: String,
+    /// The schema's name (empty when it has none).
+    pub schema_name: String,
+    /// The schema's encoding (`ros2msg`, `jsonschema`, ...).
+    pub schema_encoding: String,
+}
+
+/// One message as the visitor sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct LogMessage<'a> {
+    /// Its channel.
+    pub channel: &'a LogChannel,
+    /// The channel's sequence number.
+    pub sequence: u32,
+    /// Log time (ns).
+    pub log_time_ns: u64,
+    /// Publish time (ns).
+    pub publish_time_ns: u64,
+    /// The payload as recorded (for `cdr`, the encapsulation header comes first).
+    pub data: &'a [u8],
+}
+
+/// What a pass over a log found.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct LogScan {
+    /// Messages delivered to the visitor.
+    pub messages: u64,
+    /// Messages whose channel was never declared (skipped).
+    pub orphan_messages: u64,
+    /// The channels, by id.
+    pub channels: BTreeMap<u16, LogChannel>,
+    /// Metadata records by name (a later record of the same name wins).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Bytes of the file.
+    pub bytes: u64,
+    /// What stopped the pass before the end of the file, if anything: everything before it was
+    /// delivered. `None` means the file was whole, summary and end magic included.
+    pub damage: Option<String>,
+}
+
+/// Reads `path` and calls `visit` for each message in the order they were written.
+pub fn read_log(path: &Path, visit: impl FnMut(&LogMessage<'_>)) -> Result<LogScan, LogError> {
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| LogError::Open {
+        path: shown.clone(),
+        source,
+    })?;
+    read_log_bytes(&bytes, &shown, visit)
+}
+
+/// [`read_log`] over bytes already in memory; `name` names them in errors.
+pub fn read_log_bytes(
+    bytes: &[u8],
+    name: &str,
+    mut visit: impl FnMut(&LogMessage<'_>),
+) -> Result<LogScan, LogError> {
+    let not_mcap = |reason: &str| LogError::NotMcap {
+        path: name.to_owned(),
+        reason: reason.to_owned(),
+    };
+    if bytes.is_empty() {
+        return Err(not_mcap("the file is empty"));
+    }
+    if bytes.len() < MAGIC.len() || bytes[..MAGIC.len()] != MAGIC {
+        return Err(not_mcap("it does not start with the MCAP magic bytes"));
+    }
+    let mut scan = LogScan {
+        bytes: bytes.len() as u64,
+        ..LogScan::default()
+    };
+    // A corrupted length field must not make the reader allocate without bound: no record or
+    // decompressed chunk may exceed 32 times the file (16 MiB at least, 256 MiB at most).
+    let limit = bytes.len().saturating_mul(32).clamp(16 << 20, 256 << 20);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(limit),
+    );
+    let mut rest = bytes;
+    // Schema id -> (name, encoding).
+    let mut schemas: BTreeMap<u16, (String, String)> = BTreeMap::new();
+    let mut past_data_end = false;
+    let mut failure = None;
+    loop {
+        let need = match reader.next_event() {
+            None => break,
+            Some(Err(e)) => {
+                failure = Some(e);
+                break;
+            }
+            Some(Ok(LinearReadEvent::ReadRequest(need))) => need,
+            Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                match mcap::parse_record(opcode, data) {
+                    Ok(record) => {
+                        take(
+                            record,
+                            &mut scan,
+                            &mut schemas,
+                            &mut past_data_end,
+                            &mut visit,
+                        );
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        break;
+                    }
+                }
+                continue;
+            }
+        };
+        let n = need.min(rest.len());
+        reader.insert(n).copy_from_slice(&rest[..n]);
+        reader.notify_read(n);
+        rest = &rest[n..];
+    }
+    if let Some(e) = failure {
+        scan.damage = Some(if past_data_end {
+            format!("the summary section is damaged ({e}); every message was read")
+        } else {
+            format!(
+                "the file is damaged or cut short after {} messages ({e}); \
+                 the messages before the damage were read",
+                scan.messages
+            )
+        });
+    }
+    if scan.damage.is_none() && !past_data_end {
+        scan.damage = Some("the file has no data end record".into());
+    }
+    Ok(scan)
+}
+
+/// Takes one record of the pass into the scan.
+fn take(
+    record: Record<'_>,
+    scan: &mut LogScan,
+    schemas: &mut BTreeMap<u16, (String, String)>,
+    past_data_end: &mut bool,
+    visit: &mut impl FnMut(&LogMessage<'_>),
+) {
+    if *past_data_end {
+        // The summary repeats schemas, channels and metadata indexes: nothing new.
+        return;
+    }
+    match record {
+        Record::Schema { header, .. } => {
+            schemas.insert(header.id, (header.name, header.encoding));
+        }
+        Record::Channel(c) => {
+            let (schema_name, schema_encoding) =
+                schemas.get(&c.schema_id).cloned().unwrap_or_default();
+            scan.channels.insert(
+                c.id,
+                LogChannel {
+                    id: c.id,
+                    topic: c.topic,
+                    message_encoding: c.message_encoding,
+                    schema_name,
+                    schema_encoding,
+                },
+            );
+        }
+        Record::Message { header, data } => match scan.channels.get(&header.channel_id) {
+            Some(channel) => {
+                visit(&LogMessage {
+                    channel,
+                    sequence: header.sequence,
+                    log_time_ns: header.log_time,
+                    publish_time_ns: header.publish_time,
+                    data: &data,
+                });
+                scan.messages += 1;
+            }
+            None => scan.orphan_messages += 1,
+        },
+        Record::Metadata(m) => {
+            scan.metadata.insert(m.name, m.metadata);
+        }
+        Record::DataEnd(_) => *past_data_end = true,
+        _ => {}
+    }
+}
+
+/// The MCAP magic bytes.
+const MAGIC: [u8; 8] = [0x89, b'M', b'C', b'A', b'P', 0x30, b'\r', b'\n'];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::Recorder;
+    use proptest::prelude::*;
+
+    /// A small real recording: 3000 messages on two channels, in several chunks.
+    fn sample_file() -> Vec<u8> {
+        let dir = std::env::temp_dir().join(format!("cfmmr-read-{}", std::process::id()));
+        let _ = std::fs::create_dir_all(&dir);
+        let path = dir.join(format!("{:?}.mcap", std::thread::current().id()));
+        let mut r = Recorder::create(&path).unwrap();
+        let a = r.add_channel("/a", "t/msg/A", "uint64 a\n").unwrap();
+        let b = r.add_channel("/b", "t/msg/B", "uint64 b\n").unwrap();
+        r.metadata("run", BTreeMap::from([("k".to_owned(), "v".to_owned())]))
+            .unwrap();
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        for i in 0..3000u64 {
+            // Incompressible payloads (xorshift), so the file has several chunks.
+            let payload: Vec<u8> = (0..128)
+                .flat_map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    x.to_le_bytes()
+                })
+                .collect();
+            r.write(if i % 2 == 0 { a } else { b }, i, i, &payload)
+                .unwrap();
+        }
+        r.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        bytes
+    }
+
+    fn count(bytes: &[u8]) -> Result<LogScan, LogError> {
+        read_log_bytes(bytes, "test.mcap", |_| {})
+    }
+
+    #[test]
+    fn a_whole_file_reads_completely() {
+        let bytes = sample_file();
+        let mut topics = Vec::new();
+        let scan = read_log_bytes(&bytes, "t", |m| {
+            if m.sequence < 2 {
+                topics.push((m.channel.topic.clone(), m.log_time_ns));
+            }
+        })
+        .unwrap();
+        assert_eq!(scan.messages, 3000);
+        assert_eq!(scan.damage, None);
+        assert_eq!(scan.metadata["run"]["k"], "v");
+        assert_eq!(scan.channels.len(), 2);
+        assert_eq!(scan.channels[&1].schema_encoding, "ros2msg");
+        assert_eq!(topics[..2], [("/a".into(), 0), ("/b".into(), 1)]);
+    }
+
+    #[test]
+    fn a_truncated_file_yields_what_its_whole_chunks_hold() {
+        let bytes = sample_file();
+        let scan = count(&bytes[..bytes.len() / 2]).unwrap();
+        assert!(scan.messages > 0 && scan.messages < 3000, "{scan:?}");
+        let damage = scan.damage.unwrap();
+        assert!(damage.contains("cut short"), "{damage}");
+    }
+
+    #[test]
+    fn a_chunk_with_a_bad_crc_stops_the_pass_there() {
+        let mut bytes = sample_file();
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0xFF;
+        let scan = count(&bytes).unwrap();
+        assert!(scan.messages < 3000, "{scan:?}");
+        assert!(scan.damage.is_some());
+    }
+
+    #[test]
+    fn empty_and_foreign_files_are_errors_naming_the_file() {
+        for (bytes, why) in [
+            (&b""[..], "empty"),
+            (&b"PK\x03\x04 not an mcap"[..], "magic"),
+            (&b"\x89MC"[..], "magic"),
+        ] {
+            let e = count(bytes).unwrap_err().to_string();
+            assert!(e.contains("test.mcap") && e.contains(why), "{e}");
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+        /// Any corruption of a real file (bytes flipped, cut short, spliced) never panics, and
+        /// never delivers more messages than were written.
+        #[test]
+        fn corrupted_files_never_panic(
+            flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 0..8),
+            cut in any::<prop::sample::Index>(),
+            do_cut in any::<bool>(),
+        ) {
+            static FILE: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+            let mut bytes = FILE.get_or_init(sample_file).clone();
+            for (at, x) in flips {
+                let i = at.index(bytes.len());
+                bytes[i] ^= x;
+            }
+            if do_cut {
+                bytes.truncate(cut.index(bytes.len()));
+            }
+            if let Ok(scan) = count(&bytes) {
+                prop_assert!(scan.messages <= 3000);
+            }
+        }
+    }
+}
