@@ -5,6 +5,7 @@ use anyhow::Context;
 use cfmmr_runtime::config::{Config, ConfigLoadError};
 use cfmmr_runtime::launch::{LaunchReport, Outcome, current_exe, launch};
 use cfmmr_runtime::node::{self, DriveMode, NodeArgs, NodeKind};
+use cfmmr_runtime::runlog::{CheckOptions, CheckReport, RecordedJitter, RunLog, check};
 use cfmmr_runtime::scan::{ScanReport, scan};
 use cfmmr_runtime::{SimulationReport, simulate};
 use clap::{Parser, Subcommand};
@@ -92,22 +93,47 @@ enum Command {
     },
     /// Measure the wake-up latency of a fixed-rate loop, as cyclictest does (mlockall, absolute
     /// CLOCK_MONOTONIC timer, histogram), to qualify a machine before a real-time run.
+    ///
+    /// With a recording (`cfmmr jitter run.mcap`), reports instead the recorded jitter of each
+    /// node of that run.
     Jitter {
+        /// A recording of `launch --record`: report its nodes' recorded jitter.
+        #[arg(conflicts_with_all = ["rate_hz", "duration_s", "priority", "cpu", "load"])]
+        file: Option<PathBuf>,
         /// Loop rate (Hz).
-        #[arg(long = "rate-hz", default_value_t = 1000.0)]
-        rate_hz: f64,
+        #[arg(long = "rate-hz")]
+        rate_hz: Option<f64>,
         /// Measurement time (s).
-        #[arg(long = "duration-s", default_value_t = 10.0)]
-        duration_s: f64,
+        #[arg(long = "duration-s")]
+        duration_s: Option<f64>,
         /// SCHED_FIFO priority 1-99 (0: SCHED_OTHER); refused priority is a warning.
-        #[arg(long, default_value_t = 0)]
-        priority: u8,
+        #[arg(long)]
+        priority: Option<u8>,
         /// Pin the loop to this CPU.
         #[arg(long)]
         cpu: Option<usize>,
         /// Load every core with a busy thread while measuring.
         #[arg(long)]
         load: bool,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check a recording against a timing contract, for CI: prints each node's verdict and exits
+    /// 1 when a contract is broken (deadline misses, data age, a damaged or incomplete file).
+    Check {
+        /// A recording of `launch --record`.
+        file: PathBuf,
+        /// Most deadline misses a node may have.
+        #[arg(long = "max-misses", default_value_t = 0)]
+        max_misses: u64,
+        /// Largest data age at actuation an axle may show at --percentile (us); default: the
+        /// plant period plus the axle period of the recorded config.
+        #[arg(long = "max-data-age-us", allow_negative_numbers = true)]
+        max_data_age_us: Option<f64>,
+        /// The percentile the data age is judged at, in (0, 100].
+        #[arg(long, default_value_t = 99.0, allow_negative_numbers = true)]
+        percentile: f64,
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
@@ -228,6 +254,18 @@ fn main() -> ExitCode {
             run_node(&args)
         }
         Command::Jitter {
+            file: Some(file),
+            json,
+            ..
+        } => match RunLog::read(&file) {
+            Ok(log) => print_recorded_jitter(&log.jitter(), json),
+            Err(e) => {
+                eprintln!("cfmmr jitter: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        Command::Jitter {
+            file: None,
             rate_hz,
             duration_s,
             priority,
@@ -236,9 +274,9 @@ fn main() -> ExitCode {
             json,
         } => {
             let opts = cfmmr_runtime::jitter::JitterOptions {
-                rate_hz,
-                duration_s,
-                priority,
+                rate_hz: rate_hz.unwrap_or(1000.0),
+                duration_s: duration_s.unwrap_or(10.0),
+                priority: priority.unwrap_or(0),
                 cpu,
                 load,
                 mlockall: true,
@@ -250,6 +288,33 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
                 Err(e) => Err(e.into()),
+            }
+        }
+        Command::Check {
+            file,
+            max_misses,
+            max_data_age_us,
+            percentile,
+            json,
+        } => {
+            let log = match RunLog::read(&file) {
+                Ok(log) => log,
+                Err(e) => {
+                    eprintln!("cfmmr check: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let opts = CheckOptions {
+                max_misses,
+                max_data_age_us,
+                percentile,
+            };
+            match check(&log, &opts) {
+                Ok(r) => print_check(&r, json),
+                Err(e) => {
+                    eprintln!("cfmmr check: {e}");
+                    return ExitCode::from(2);
+                }
             }
         }
         Command::Scan { config, set, json } => match load(&config, &set) {
@@ -364,28 +429,37 @@ fn run_node(args: &NodeArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_telemetry(t: &serde_json::Value) {
-    let p = |v: &serde_json::Value| {
-        format!(
-            "p50 {:>8.1}  p99 {:>8.1}  p99.9 {:>8.1}  max {:>8.1}",
-            v["p50_us"].as_f64().unwrap_or(0.0),
-            v["p99_us"].as_f64().unwrap_or(0.0),
-            v["p99_9_us"].as_f64().unwrap_or(0.0),
-            v["max_us"].as_f64().unwrap_or(0.0)
-        )
-    };
-    println!("  telemetry (us):");
+/// Percentiles of a histogram (us) in one line.
+fn percentiles_line(v: &serde_json::Value) -> String {
+    format!(
+        "p50 {:>8.1}  p99 {:>8.1}  p99.9 {:>8.1}  max {:>8.1}",
+        v["p50_us"].as_f64().unwrap_or(0.0),
+        v["p99_us"].as_f64().unwrap_or(0.0),
+        v["p99_9_us"].as_f64().unwrap_or(0.0),
+        v["max_us"].as_f64().unwrap_or(0.0)
+    )
+}
+
+/// The per-node timing table of a telemetry report or a recording (`nodes`, `data_age`,
+/// `actuation_skew`).
+fn print_timing_table(t: &serde_json::Value) {
+    let p = percentiles_line;
     for n in t["nodes"].as_array().into_iter().flatten() {
         println!(
-            "    {:<10} wake {}   exec {}   deadline misses {}",
+            "    {:<11} wake {}   exec {}   deadline misses {}",
             n["node"].as_str().unwrap_or("?"),
             p(&n["wake_latency"]),
             p(&n["execution"]),
             n["deadline_misses"].as_u64().unwrap_or(0)
         );
     }
-    println!("    data age at actuation  {}", p(&t["data_age"]));
-    println!("    inter-axle skew        {}", p(&t["actuation_skew"]));
+    println!("    data age at actuation   {}", p(&t["data_age"]));
+    println!("    inter-axle skew         {}", p(&t["actuation_skew"]));
+}
+
+fn print_telemetry(t: &serde_json::Value) {
+    println!("  telemetry (us):");
+    print_timing_table(t);
     let dropped: u64 = t["topics"]
         .as_array()
         .into_iter()
@@ -515,6 +589,70 @@ fn print_jitter(r: &cfmmr_runtime::jitter::JitterReport, json: bool) -> anyhow::
         r.over_period
     );
     Ok(ExitCode::SUCCESS)
+}
+
+fn print_recorded_jitter(r: &RecordedJitter, json: bool) -> anyhow::Result<ExitCode> {
+    let value = serde_json::to_value(r).context("encoding the report")?;
+    if json {
+        println!("{value}");
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "cfmmr jitter: {} ({} run, {} messages, {} events)",
+        r.file,
+        r.mode.as_deref().unwrap_or("unknown"),
+        r.messages,
+        r.events
+    );
+    if let Some(d) = &r.damage {
+        println!("  warning: {d}");
+    }
+    print_timing_table(&value);
+    match r.snapshot_agrees {
+        Some(true) => {
+            println!("  the final histogram snapshot in the file agrees with these figures")
+        }
+        Some(false) => println!(
+            "  warning: the final histogram snapshot in the file differs from these figures \
+             (samples were lost before recording)"
+        ),
+        None => {
+            println!("  the file has no final histogram snapshot (the run did not end cleanly)")
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_check(r: &CheckReport, json: bool) -> anyhow::Result<ExitCode> {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(r).context("encoding the report")?
+        );
+    } else {
+        println!(
+            "cfmmr check: {} (at most {} deadline misses per node, data age p{} <= {:.1} us)",
+            r.file, r.max_misses, r.percentile, r.max_data_age_us
+        );
+        for n in &r.nodes {
+            let age = n
+                .data_age_us
+                .map_or(String::new(), |a| format!("  data age {a:.1} us"));
+            println!(
+                "  {:<12} {:<5} misses {:>6}{age}{}",
+                n.node,
+                n.verdict.to_uppercase(),
+                n.deadline_misses,
+                if n.reasons.is_empty() {
+                    String::new()
+                } else {
+                    format!("  ({})", n.reasons.join("; "))
+                }
+            );
+        }
+        println!("  {}", if r.pass { "PASS" } else { "FAIL" });
+    }
+    Ok(ExitCode::from(if r.pass { 0 } else { 1 }))
 }
 
 fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {

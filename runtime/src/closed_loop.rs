@@ -16,7 +16,7 @@
 
 use crate::config::{Config, ConfigLoadError};
 use crate::steps::{AxleStep, KinematicStep, PATH_WORDS, PlantStep, WatchdogCounters};
-use crate::wire::{AxleReferenceMsg, SensorSample};
+use crate::wire::{AxleReferenceMsg, KinematicStatus, SensorSample};
 use cfmmr_controllers::Pose;
 use cfmmr_telemetry::summary::RunSummary;
 use serde::{Deserialize, Serialize};
@@ -66,6 +66,29 @@ pub struct ManoeuvreEntry {
     pub staging: [f64; 3],
 }
 
+impl ManoeuvreEntry {
+    /// The manoeuvre a kinematic status reports (`manoeuvre_started` set).
+    pub fn from_status(m: &KinematicStatus) -> Self {
+        Self {
+            time_s: m.manoeuvre_time_s,
+            cause: if m.manoeuvre_cause == 0 {
+                "non_conforming_start"
+            } else {
+                "no_progress"
+            }
+            .to_owned(),
+            path: PATH_WORDS
+                .get(m.manoeuvre_path as usize)
+                .copied()
+                .unwrap_or("?")
+                .to_owned(),
+            length_m: m.manoeuvre_length_m,
+            start: m.manoeuvre_from,
+            staging: m.manoeuvre_staging,
+        }
+    }
+}
+
 /// The summary of a run plus what it did: the object `simulate --json` prints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimulationReport {
@@ -103,23 +126,7 @@ impl SimulationReport {
             manoeuvre_log: plant
                 .manoeuvres()
                 .iter()
-                .map(|m| ManoeuvreEntry {
-                    time_s: m.manoeuvre_time_s,
-                    cause: if m.manoeuvre_cause == 0 {
-                        "non_conforming_start"
-                    } else {
-                        "no_progress"
-                    }
-                    .to_owned(),
-                    path: PATH_WORDS
-                        .get(m.manoeuvre_path as usize)
-                        .copied()
-                        .unwrap_or("?")
-                        .to_owned(),
-                    length_m: m.manoeuvre_length_m,
-                    start: m.manoeuvre_from,
-                    staging: m.manoeuvre_staging,
-                })
+                .map(ManoeuvreEntry::from_status)
                 .collect(),
             case,
             n_axles: plant.plant().n_axles(),

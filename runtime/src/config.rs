@@ -275,6 +275,9 @@ pub struct RealtimeConfig {
     pub startup_ms: u32,
     /// A lockstep node that hears nothing from its peers for this long gives up (s).
     pub lockstep_timeout_s: f64,
+    /// Run the OS baseline probe (a cyclictest-style thread in the telemetry process at the
+    /// plant's rate and priority) beside the nodes in real-time mode.
+    pub os_baseline: bool,
 }
 
 impl Default for RealtimeConfig {
@@ -288,6 +291,7 @@ impl Default for RealtimeConfig {
             axle_phase: 0.6,
             startup_ms: 500,
             lockstep_timeout_s: 10.0,
+            os_baseline: true,
         }
     }
 }

@@ -113,6 +113,28 @@ impl JitterOptions {
     }
 }
 
+/// The probe loop: sleeps to absolute deadlines `first_ns + k * period_ns` and calls
+/// `on_cycle(cycle, intended_ns, woke_ns)` (cycles from 1) after each wake-up, for `cycles`
+/// cycles or until `stop`. Intended times advance by one period whatever happened, as
+/// cyclictest's do.
+pub fn probe(
+    period_ns: u64,
+    first_ns: u64,
+    cycles: Option<u64>,
+    stop: &AtomicBool,
+    mut on_cycle: impl FnMut(u64, u64, u64),
+) {
+    let mut next = first_ns;
+    let mut cycle = 0;
+    while cycles.is_none_or(|n| cycle < n) && !stop.load(Ordering::Relaxed) {
+        rt::sleep_until_ns(next);
+        let woke = rt::now_ns();
+        cycle += 1;
+        on_cycle(cycle, next, woke);
+        next += period_ns;
+    }
+}
+
 /// Measures; blocks for `duration_s`.
 pub fn measure(opts: &JitterOptions) -> Result<JitterReport, JitterError> {
     opts.validate()?;
@@ -145,15 +167,19 @@ pub fn measure(opts: &JitterOptions) -> Result<JitterReport, JitterError> {
     let period_ns = (1e9 / opts.rate_hz).round() as u64;
     let cycles = (opts.duration_s * opts.rate_hz).round() as u64;
     let mut over_period = 0;
-    let mut next = rt::now_ns() + period_ns;
-    for _ in 0..cycles {
-        rt::sleep_until_ns(next);
-        let latency = rt::now_ns().saturating_sub(next);
-        over_period += u64::from(latency > period_ns);
-        // Recording saturates at the histogram's bound instead of failing.
-        h.saturating_record(latency.max(1));
-        next += period_ns;
-    }
+    let first = rt::now_ns() + period_ns;
+    probe(
+        period_ns,
+        first,
+        Some(cycles),
+        &AtomicBool::new(false),
+        |_, intended, woke| {
+            let latency = woke.saturating_sub(intended);
+            over_period += u64::from(latency > period_ns);
+            // Recording saturates at the histogram's bound instead of failing.
+            h.saturating_record(latency.max(1));
+        },
+    );
     stop_load.store(true, Ordering::Relaxed);
     for t in load {
         let _ = t.join();

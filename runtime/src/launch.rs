@@ -6,8 +6,9 @@
 use crate::closed_loop::SimulationReport;
 use crate::config::Config;
 use crate::node::{DriveMode, NodeKind};
-use crate::ports::clean_stale_resources;
+use crate::ports::{Ports, Pub, clean_stale_resources};
 use crate::rt;
+use crate::wire::NodeExit;
 use serde::Serialize;
 use serde_json::Value;
 use std::io::Read;
@@ -128,6 +129,38 @@ struct Running {
     child: Child,
     stdout: Option<JoinHandle<String>>,
     status: Option<ExitStatus>,
+    /// Its exit went out on `supervisor/exits`.
+    announced: bool,
+}
+
+/// Where the supervisor tells telemetry of every node's exit (so the recording holds it).
+type ExitPub = Option<Pub<NodeExit>>;
+
+/// Announces on `supervisor/exits` every controller or plant exit not yet announced.
+fn announce_exits(running: &mut [Running], exits: &mut ExitPub) {
+    for r in running
+        .iter_mut()
+        .filter(|r| !r.announced && r.kind != NodeKind::Telemetry)
+    {
+        let Some(status) = r.status else { continue };
+        r.announced = true;
+        let node = match r.kind {
+            NodeKind::Plant => 0,
+            NodeKind::Kinematic => 1,
+            NodeKind::Axle(i) => 2 + i as u64,
+            NodeKind::Telemetry => continue,
+        };
+        if let Some(p) = exits.as_mut() {
+            p.refresh();
+            p.send(&NodeExit {
+                stamp_ns: rt::now_ns(),
+                node,
+                pid: u64::from(r.child.id()),
+                exit_code: status.code().map_or(-1, i64::from),
+                signal: status.signal().map_or(0, i64::from),
+            });
+        }
+    }
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -198,20 +231,25 @@ pub fn launch(
         match spawn(&run, kind, record) {
             Ok(r) => running.push(r),
             Err(e) => {
-                stop_all(&mut running);
+                stop_all(&mut running, &mut None);
                 let _ = std::fs::remove_dir_all(&dir);
                 return Err(e);
             }
         }
     }
 
+    // The supervisor's own port: node exits, for the recording. Without it the run goes on.
+    let supervisor_ports = Ports::new(&run_id, &format!("cfmmr-{run_id}-supervisor")).ok();
+    let mut exits: ExitPub = supervisor_ports
+        .as_ref()
+        .and_then(|p| p.publisher::<NodeExit>("supervisor/exits").ok());
     let mut outcome = None;
     let mut failure = None;
     while running.iter().any(|r| r.status.is_none()) {
         let sig = signal.load(Ordering::Relaxed);
         if sig != 0 && outcome.is_none() {
             outcome = Some(Outcome::Interrupted);
-            stop_all(&mut running);
+            stop_all(&mut running, &mut exits);
             break;
         }
         for r in running.iter_mut().filter(|r| r.status.is_none()) {
@@ -231,9 +269,10 @@ pub fn launch(
                 }
             }
         }
+        announce_exits(&mut running, &mut exits);
         match outcome {
             Some(Outcome::NodeFailed) => {
-                stop_all(&mut running);
+                stop_all(&mut running, &mut exits);
                 break;
             }
             Some(Outcome::Completed) => {
@@ -246,9 +285,10 @@ pub fn launch(
                     && grace.elapsed() < Duration::from_millis(300)
                 {
                     reap(&mut running);
+                    announce_exits(&mut running, &mut exits);
                     std::thread::sleep(POLL);
                 }
-                stop_all(&mut running);
+                stop_all(&mut running, &mut exits);
                 break;
             }
             _ => std::thread::sleep(POLL),
@@ -395,6 +435,7 @@ fn spawn(run: &RunArgs<'_>, kind: NodeKind, record: Option<&Path>) -> Result<Run
         child,
         stdout,
         status: None,
+        announced: false,
     })
 }
 
@@ -406,19 +447,26 @@ fn reap(running: &mut [Running]) {
     }
 }
 
-/// SIGTERM to every live child, then SIGKILL to those still alive after the grace period.
-fn stop_all(running: &mut [Running]) {
-    for r in running.iter().filter(|r| r.status.is_none()) {
-        rt::send_signal(r.child.id(), libc::SIGTERM);
-    }
-    let began = Instant::now();
-    while running.iter().any(|r| r.status.is_none()) && began.elapsed() < STOP_GRACE {
-        reap(running);
-        std::thread::sleep(POLL);
-    }
-    for r in running.iter_mut().filter(|r| r.status.is_none()) {
-        let _ = r.child.kill();
-        r.status = r.child.wait().ok();
+/// Stops every live child: the plant and the controllers first, then, once their exits are
+/// announced, telemetry (so it records them and finalises its file). Each gets SIGTERM, then
+/// SIGKILL if it is still alive after the grace period.
+fn stop_all(running: &mut [Running], exits: &mut ExitPub) {
+    for telemetry in [false, true] {
+        let group =
+            |r: &Running| r.status.is_none() && (r.kind == NodeKind::Telemetry) == telemetry;
+        for r in running.iter().filter(|r| group(r)) {
+            rt::send_signal(r.child.id(), libc::SIGTERM);
+        }
+        let began = Instant::now();
+        while running.iter().any(group) && began.elapsed() < STOP_GRACE {
+            reap(running);
+            std::thread::sleep(POLL);
+        }
+        for r in running.iter_mut().filter(|r| group(r)) {
+            let _ = r.child.kill();
+            r.status = r.child.wait().ok();
+        }
+        announce_exits(running, exits);
     }
 }
 

@@ -1,14 +1,16 @@
 //! The runtime of cfmmr: the scenario config, the deterministic in-process closed loop that
-//! `cfmmr simulate` runs, and the start-pose scan. (The multi-process drivers over iceoryx2 come
-//! with `cfmmr launch`.)
+//! `cfmmr simulate` runs, the start-pose scan, the multi-process drivers over iceoryx2 that
+//! `cfmmr launch` supervises, telemetry, and the readers of its recordings.
 
 pub mod closed_loop;
 pub mod config;
 pub mod jitter;
 pub mod launch;
 pub mod node;
+pub mod observe;
 pub mod ports;
 pub mod rt;
+pub mod runlog;
 pub mod scan;
 pub mod steps;
 pub mod wire;

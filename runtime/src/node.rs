@@ -16,16 +16,19 @@
 
 use crate::closed_loop::SimulationReport;
 use crate::config::{Config, ConfigLoadError, OverrunPolicy};
+use crate::observe::{
+    EVENT_JSONSCHEMA, Event, EventDetector, NodeTiming, OS_BASELINE, RunTiming, SNAPSHOT_JSONSCHEMA,
+};
 use crate::ports::{PortCreateError, Ports, Pub, Sub, WaitError};
 use crate::rt::{self, RtGranted, RtRequest};
 use crate::steps::{AxleStep, KinematicStep, PlantStep};
 use crate::wire::{
-    AxleReferenceMsg, KinematicStatus, LoopTiming, SensorSample, TorqueCommand, TruthSample,
-    WireMessage,
+    AxleReferenceMsg, KinematicStatus, LoopTiming, NodeExit, SensorSample, TorqueCommand,
+    TruthSample, WireMessage,
 };
 use cfmmr_telemetry::record::Recorder;
-use cfmmr_telemetry::timing::{LatencyHistogram, Percentiles};
-use serde::Serialize;
+use cfmmr_telemetry::timing::Percentiles;
+use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -164,7 +167,7 @@ pub struct NodeReport {
 }
 
 /// One topic as telemetry saw it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TopicStats {
     /// The topic, e.g. `sensors/0`.
     pub topic: String,
@@ -193,7 +196,6 @@ pub struct RecordingReport {
 // The size difference is the point: every slot of the preallocated queue holds any sample;
 // boxing the truth sample would allocate per message.
 #[allow(clippy::large_enum_variant)]
-#[derive(Clone, Copy)]
 enum Payload {
     Sensor(SensorSample),
     Truth(TruthSample),
@@ -201,17 +203,23 @@ enum Payload {
     Kinematic(KinematicStatus),
     Torque(TorqueCommand),
     Timing(LoopTiming),
+    Exit(NodeExit),
+    /// A low-rate JSON message (an event, a histogram snapshot): the only variant that owns
+    /// memory, allocated when it happens, never per sample.
+    Json(String),
 }
 
 impl Payload {
     fn bytes(&self) -> &[u8] {
         match self {
+            Self::Json(s) => s.as_bytes(),
             Self::Sensor(v) => v.as_bytes(),
             Self::Truth(v) => v.as_bytes(),
             Self::Reference(v) => v.as_bytes(),
             Self::Kinematic(v) => v.as_bytes(),
             Self::Torque(v) => v.as_bytes(),
             Self::Timing(v) => v.as_bytes(),
+            Self::Exit(v) => v.as_bytes(),
         }
     }
 }
@@ -261,22 +269,7 @@ macro_rules! recordable {
     };
 }
 
-recordable!(SensorSample => Sensor, TruthSample => Truth, AxleReferenceMsg => Reference, KinematicStatus => Kinematic, TorqueCommand => Torque, LoopTiming => Timing);
-
-/// One node's loop timing as telemetry saw it (from its `timing/<node>` samples).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct NodeTiming {
-    /// The node.
-    pub node: String,
-    /// Wake-up latency: actual minus intended wake time (real time; 0 in lockstep).
-    pub wake_latency: Percentiles,
-    /// Execution time of a cycle.
-    pub execution: Percentiles,
-    /// Deadline misses (cycles that ended past their deadline).
-    pub deadline_misses: u64,
-    /// Cycles skipped by the `skip` policy.
-    pub skipped: u64,
-}
+recordable!(SensorSample => Sensor, TruthSample => Truth, AxleReferenceMsg => Reference, KinematicStatus => Kinematic, TorqueCommand => Torque, LoopTiming => Timing, NodeExit => Exit);
 
 /// What the telemetry process measured over a run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -291,6 +284,12 @@ pub struct TelemetryReport {
     pub actuation_skew: Percentiles,
     /// Per topic.
     pub topics: Vec<TopicStats>,
+    /// Events found (overruns, safe stops, recoveries, manoeuvres, node exits).
+    pub events: u64,
+    /// Events not recorded (the recorder's queue was full).
+    pub events_dropped: u64,
+    /// What the OS granted the baseline probe (real time only).
+    pub os_baseline_rt: Option<RtGranted>,
     /// The MCAP recording, if one was made.
     pub recording: Option<RecordingReport>,
 }
@@ -864,13 +863,52 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Foll
     }
 }
 
-/// Skew of one plant step's actuation across the axles.
-#[derive(Clone, Copy, Default)]
-struct SkewSlot {
-    step: u64,
-    seen: usize,
-    first_ns: u64,
-    last_ns: u64,
+/// When the OS baseline probe wakes, as a fraction of the plant period after each plant
+/// deadline: where no node wakes with the default phases (kinematic 0.3, axles 0.6).
+const BASELINE_PHASE: f64 = 0.9;
+
+/// How often a recording gets a histogram snapshot.
+const SNAPSHOT_PERIOD_NS: u64 = 1_000_000_000;
+
+/// The OS baseline probe: a cyclictest-style loop at the plant's rate, priority and CPU, in its
+/// own thread of the telemetry process; its cycles go to telemetry as `LoopTiming` samples.
+fn start_baseline(
+    args: &NodeArgs,
+    stop: &Arc<AtomicBool>,
+) -> (
+    crossbeam_channel::Receiver<LoopTiming>,
+    std::thread::JoinHandle<RtGranted>,
+) {
+    let c = &args.config;
+    let request = RtRequest {
+        priority: c.realtime.priority,
+        cpu: c.realtime.cpus.first().map(|&cpu| cpu as usize),
+        mlockall: false,
+    };
+    let period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
+    let first_ns = args.epoch_ns + (BASELINE_PHASE * period_ns as f64) as u64;
+    let (tx, rx) = crossbeam_channel::bounded::<LoopTiming>(RECORD_QUEUE);
+    let stop = Arc::clone(stop);
+    let thread = std::thread::spawn(move || {
+        let granted = rt::apply(&request);
+        let mut over_period = 0;
+        crate::jitter::probe(period_ns, first_ns, None, &stop, |cycle, intended, woke| {
+            let latency = woke.saturating_sub(intended);
+            over_period += u64::from(latency > period_ns);
+            // A full queue loses a probe sample, never blocks the probe.
+            let _ = tx.try_send(LoopTiming {
+                cycle,
+                step: cycle - 1,
+                stamp_ns: woke,
+                wake_latency_ns: latency as i64,
+                exec_ns: 0,
+                overruns: over_period,
+                skipped: 0,
+            });
+        });
+        granted
+    });
+    (rx, thread)
 }
 
 fn run_telemetry(
@@ -881,8 +919,12 @@ fn run_telemetry(
 ) -> Result<(), NodeError> {
     let c = &args.config;
     let n = c.robot.n_axles;
-    let mut names = vec![NodeKind::Plant.name(), NodeKind::Kinematic.name()];
-    names.extend((0..n).map(|i| NodeKind::Axle(i).name()));
+    let with_baseline = args.mode == DriveMode::Realtime && c.realtime.os_baseline;
+    let mut timing = RunTiming::new(n, with_baseline);
+    let names = timing.names().to_vec();
+    // The nodes that publish `timing/<node>` (the baseline's samples come from its thread).
+    let published = &names[..names.len() - usize::from(with_baseline)];
+    let baseline_index = with_baseline.then(|| names.len() - 1);
     let mut sensors = (0..n)
         .map(|i| Followed::<SensorSample>::new(ports, &format!("sensors/{i}")))
         .collect::<Result<Vec<_>, _>>()?;
@@ -894,124 +936,75 @@ fn run_telemetry(
     let mut torques = (0..n)
         .map(|i| Followed::<TorqueCommand>::new(ports, &format!("torque/{i}")))
         .collect::<Result<Vec<_>, _>>()?;
-    let mut timings = names
+    let mut timings = published
         .iter()
         .map(|name| {
             Followed::<LoopTiming>::new(ports, &format!("timing/{name}")).map(|f| f.expect_first(1))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    // Every subscriber is up: tell the plant it may start (it waits for this, so nothing of the
-    // run's first steps is missed).
+    let mut exits = Followed::<NodeExit>::new(ports, "supervisor/exits")?;
     // Recording: channels added here, then the recorder moves to its writer thread, fed through
     // a bounded queue so that a slow disk never slows this loop (a full queue counts a drop).
     let mut writer = None;
     let mut sink = None;
+    let mut baseline_channel = None;
+    let mut events_channel = None;
+    let mut snapshot_channel = None;
     if let Some(path) = &args.record {
         let mut rec = Recorder::create(path).map_err(|e| NodeError::Record(e.to_string()))?;
-        let channel = |rec: &mut Recorder, topic: &str, name: &str, schema: &str| {
-            rec.add_channel(topic, name, schema)
-                .map_err(|e| NodeError::Record(e.to_string()))
-        };
-        for f in &mut sensors {
-            f.channel = Some(channel(
-                &mut rec,
-                &f.stats.topic,
-                SensorSample::SCHEMA_NAME,
-                SensorSample::SCHEMA,
-            )?);
-        }
-        truth.channel = Some(channel(
+        let channels = add_channels(
             &mut rec,
-            "truth",
-            TruthSample::SCHEMA_NAME,
-            TruthSample::SCHEMA,
-        )?);
-        for f in &mut references {
-            f.channel = Some(channel(
-                &mut rec,
-                &f.stats.topic,
-                AxleReferenceMsg::SCHEMA_NAME,
-                AxleReferenceMsg::SCHEMA,
-            )?);
-        }
-        kinematic.channel = Some(channel(
-            &mut rec,
-            "kinematic",
-            KinematicStatus::SCHEMA_NAME,
-            KinematicStatus::SCHEMA,
-        )?);
-        for f in &mut torques {
-            f.channel = Some(channel(
-                &mut rec,
-                &f.stats.topic,
-                TorqueCommand::SCHEMA_NAME,
-                TorqueCommand::SCHEMA,
-            )?);
-        }
-        for f in &mut timings {
-            f.channel = Some(channel(
-                &mut rec,
-                &f.stats.topic,
-                LoopTiming::SCHEMA_NAME,
-                LoopTiming::SCHEMA,
-            )?);
-        }
-        let config = toml::to_string(c).unwrap_or_default();
-        let meta = |pairs: &[(&str, String)]| {
-            pairs
-                .iter()
-                .map(|(k, v)| ((*k).to_owned(), v.clone()))
-                .collect()
-        };
-        rec.metadata("config", meta(&[("toml", config)]))
-            .map_err(|e| NodeError::Record(e.to_string()))?;
-        let versions = meta(&[
-            ("cfmmr", env!("CARGO_PKG_VERSION").to_owned()),
-            ("run_id", args.run_id.clone()),
-            ("mode", format!("{:?}", args.mode).to_lowercase()),
-            ("n_axles", n.to_string()),
-        ]);
-        rec.metadata("run", versions)
-            .map_err(|e| NodeError::Record(e.to_string()))?;
+            with_baseline,
+            &mut sensors,
+            &mut truth,
+            &mut references,
+            &mut kinematic,
+            &mut torques,
+            &mut timings,
+            &mut exits,
+        );
+        let channels = channels.map_err(|e| NodeError::Record(e.to_string()))?;
+        (baseline_channel, events_channel, snapshot_channel) =
+            (channels.0, Some(channels.1), Some(channels.2));
+        write_metadata(&mut rec, args).map_err(|e| NodeError::Record(e.to_string()))?;
         let (tx, rx) = crossbeam_channel::bounded::<Rec>(RECORD_QUEUE);
         sink = Some(Sink {
             tx,
             wait: args.mode == DriveMode::Lockstep,
         });
         let path = path.display().to_string();
-        writer = Some(std::thread::spawn(move || {
-            let mut messages = 0u64;
-            let mut error = None;
-            for r in rx {
-                match rec.write(r.channel, r.log_time_ns, r.log_time_ns, r.payload.bytes()) {
-                    Ok(()) => messages += 1,
-                    Err(e) => {
-                        error.get_or_insert(e.to_string());
-                    }
-                }
-            }
-            if let Err(e) = rec.finish() {
-                error.get_or_insert(e.to_string());
-            }
-            let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
-            RecordingReport {
-                path,
-                messages,
-                bytes,
-                error,
-            }
-        }));
+        writer = Some(std::thread::spawn(move || write_records(rec, &rx, path)));
     }
     let sink_ref = sink.as_ref();
+    let probe_stop = Arc::new(AtomicBool::new(false));
+    let probe = with_baseline.then(|| start_baseline(args, &probe_stop));
+    // Every subscriber is up: tell the plant it may start (it waits for this, so nothing of the
+    // run's first steps is missed).
     let mut ready = ports.publisher::<LoopTiming>("telemetry/ready")?;
     ready.send(&LoopTiming::default());
-    let mut wake = vec![LatencyHistogram::new(); names.len()];
-    let mut exec = vec![LatencyHistogram::new(); names.len()];
-    let mut last_timing = vec![LoopTiming::default(); names.len()];
-    let mut data_age = LatencyHistogram::new();
-    let mut skew = LatencyHistogram::new();
-    let mut slots = [SkewSlot::default(); 64];
+    let mut detector = EventDetector::default();
+    let (mut events, mut events_dropped) = (0u64, 0u64);
+    let mut emit = |e: Event| {
+        events += 1;
+        if let (Some(sink), Some(channel)) = (sink_ref, events_channel) {
+            let json = serde_json::to_string(&e).unwrap_or_default();
+            if !sink.push(Rec {
+                channel,
+                log_time_ns: e.time_ns,
+                payload: Payload::Json(json),
+            }) {
+                events_dropped += 1;
+            }
+        }
+    };
+    let mut baseline_stats = TopicStats {
+        topic: format!("timing/{OS_BASELINE}"),
+        received: 0,
+        dropped: 0,
+        record_dropped: 0,
+    };
     let mut cycles = 0u64;
+    let mut last_snapshot_ns = rt::now_ns();
     loop {
         let stopping = stop.load(Ordering::Relaxed);
         for s in &mut sensors {
@@ -1020,56 +1013,56 @@ fn run_telemetry(
         truth.drain(
             |v| Some(v.step),
             |t| {
-                for age in t.data_age_ns.iter().take(n).filter(|a| **a > 0) {
-                    data_age.record_ns(*age);
-                }
+                timing.on_truth(t);
+                detector.on_truth(t, &mut emit);
             },
             sink_ref,
         );
         for r in &mut references {
             r.drain(|_| None, |_| {}, sink_ref);
         }
-        kinematic.drain(|_| None, |_| {}, sink_ref);
+        kinematic.drain(|_| None, |s| detector.on_kinematic(s, &mut emit), sink_ref);
         for t in &mut torques {
-            t.drain(
-                |_| None,
-                |t| {
-                    if t.acted_ns == 0 {
-                        return;
-                    }
-                    let slot = &mut slots[(t.step % 64) as usize];
-                    if slot.step != t.step || slot.seen == 0 {
-                        *slot = SkewSlot {
-                            step: t.step,
-                            seen: 0,
-                            first_ns: t.acted_ns,
-                            last_ns: t.acted_ns,
-                        };
-                    }
-                    slot.seen += 1;
-                    slot.first_ns = slot.first_ns.min(t.acted_ns);
-                    slot.last_ns = slot.last_ns.max(t.acted_ns);
-                    if slot.seen == n {
-                        skew.record_ns(slot.last_ns - slot.first_ns);
-                    }
-                },
-                sink_ref,
-            );
+            t.drain(|_| None, |t| timing.on_torque(t), sink_ref);
         }
         for (i, t) in timings.iter_mut().enumerate() {
             t.drain(
                 |v| Some(v.cycle),
                 |v| {
-                    wake[i].record_ns(u64::try_from(v.wake_latency_ns).unwrap_or(0));
-                    exec[i].record_ns(v.exec_ns);
-                    last_timing[i] = *v;
+                    timing.on_timing(i, v);
+                    detector.on_timing(i, &names[i], v, &mut emit);
                 },
                 sink_ref,
             );
         }
+        if let (Some((rx, _)), Some(i)) = (probe.as_ref(), baseline_index) {
+            for v in rx.try_iter() {
+                take_baseline(
+                    &v,
+                    &mut timing,
+                    i,
+                    &mut baseline_stats,
+                    sink_ref,
+                    baseline_channel,
+                );
+            }
+        }
+        exits.drain(|_| None, |e| detector.on_exit(e, &mut emit), sink_ref);
         cycles += 1;
         if stopping {
             break;
+        }
+        let now = rt::now_ns();
+        if let (Some(sink), Some(channel)) = (sink_ref, snapshot_channel)
+            && now - last_snapshot_ns >= SNAPSHOT_PERIOD_NS
+        {
+            last_snapshot_ns = now;
+            let json = serde_json::to_string(&timing.snapshot(now, None)).unwrap_or_default();
+            sink.push(Rec {
+                channel,
+                log_time_ns: now,
+                payload: Payload::Json(json),
+            });
         }
         // Progress: the newest plant step telemetry has taken in. A lockstep plant keeps within
         // TELEMETRY_LAG steps of it.
@@ -1080,6 +1073,24 @@ fn run_telemetry(
         });
         std::thread::sleep(Duration::from_millis(1));
     }
+    probe_stop.store(true, Ordering::Relaxed);
+    let baseline_rt = probe.and_then(|(rx, thread)| {
+        let granted = thread.join().ok();
+        // Samples of the probe's last cycles.
+        if let Some(i) = baseline_index {
+            for v in rx.try_iter() {
+                take_baseline(
+                    &v,
+                    &mut timing,
+                    i,
+                    &mut baseline_stats,
+                    sink_ref,
+                    baseline_channel,
+                );
+            }
+        }
+        granted
+    });
     let mut topics: Vec<TopicStats> = Vec::new();
     topics.extend(sensors.iter().map(|f| f.stats.clone()));
     topics.push(truth.stats.clone());
@@ -1087,27 +1098,179 @@ fn run_telemetry(
     topics.push(kinematic.stats.clone());
     topics.extend(torques.iter().map(|f| f.stats.clone()));
     topics.extend(timings.iter().map(|f| f.stats.clone()));
+    if with_baseline {
+        topics.push(baseline_stats);
+    }
+    topics.push(exits.stats.clone());
+    if let (Some(sink), Some(channel)) = (sink_ref, snapshot_channel) {
+        let now = rt::now_ns();
+        let snapshot = timing.snapshot(now, Some(topics.clone()));
+        // The loop is over: wait for room rather than lose the final snapshot.
+        let _ = sink.tx.send(Rec {
+            channel,
+            log_time_ns: now,
+            payload: Payload::Json(serde_json::to_string(&snapshot).unwrap_or_default()),
+        });
+    }
     // Closing the queue ends the writer thread, which finalises the file.
     drop(sink);
     let recording = writer.and_then(|w| w.join().ok());
     report.stats.loops = cycles;
     report.completed = true;
     report.telemetry = Some(TelemetryReport {
-        nodes: names
-            .iter()
-            .enumerate()
-            .map(|(i, name)| NodeTiming {
-                node: name.clone(),
-                wake_latency: wake[i].percentiles(),
-                execution: exec[i].percentiles(),
-                deadline_misses: last_timing[i].overruns,
-                skipped: last_timing[i].skipped,
-            })
-            .collect(),
-        data_age: data_age.percentiles(),
-        actuation_skew: skew.percentiles(),
+        nodes: timing.nodes(),
+        data_age: timing.data_age(),
+        actuation_skew: timing.actuation_skew(),
         topics,
+        events,
+        events_dropped,
+        os_baseline_rt: baseline_rt,
         recording,
     });
     Ok(())
+}
+
+/// One cycle of the OS baseline probe: into its histograms, and into the recording.
+fn take_baseline(
+    v: &LoopTiming,
+    timing: &mut RunTiming,
+    index: usize,
+    stats: &mut TopicStats,
+    sink: Option<&Sink>,
+    channel: Option<u16>,
+) {
+    stats.received += 1;
+    timing.on_timing(index, v);
+    if let (Some(sink), Some(channel)) = (sink, channel)
+        && !sink.push(Rec {
+            channel,
+            log_time_ns: v.stamp_ns,
+            payload: Payload::Timing(*v),
+        })
+    {
+        stats.record_dropped += 1;
+    }
+}
+
+/// The MCAP channels of every followed topic, plus (returned) the OS baseline's timing, the
+/// events and the histogram snapshots.
+#[allow(clippy::too_many_arguments)]
+fn add_channels(
+    rec: &mut Recorder,
+    with_baseline: bool,
+    sensors: &mut [Followed<SensorSample>],
+    truth: &mut Followed<TruthSample>,
+    references: &mut [Followed<AxleReferenceMsg>],
+    kinematic: &mut Followed<KinematicStatus>,
+    torques: &mut [Followed<TorqueCommand>],
+    timings: &mut [Followed<LoopTiming>],
+    exits: &mut Followed<NodeExit>,
+) -> Result<(Option<u16>, u16, u16), cfmmr_telemetry::record::RecordError> {
+    fn follow<T: WireMessage + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
+        rec: &mut Recorder,
+        f: &mut Followed<T>,
+    ) -> Result<(), cfmmr_telemetry::record::RecordError> {
+        f.channel = Some(rec.add_channel(&f.stats.topic, T::SCHEMA_NAME, T::SCHEMA)?);
+        Ok(())
+    }
+    for f in sensors {
+        follow(rec, f)?;
+    }
+    follow(rec, truth)?;
+    for f in references {
+        follow(rec, f)?;
+    }
+    follow(rec, kinematic)?;
+    for f in torques {
+        follow(rec, f)?;
+    }
+    for f in timings {
+        follow(rec, f)?;
+    }
+    follow(rec, exits)?;
+    let baseline = if with_baseline {
+        Some(rec.add_channel(
+            &format!("timing/{OS_BASELINE}"),
+            LoopTiming::SCHEMA_NAME,
+            LoopTiming::SCHEMA,
+        )?)
+    } else {
+        None
+    };
+    Ok((
+        baseline,
+        rec.add_json_channel("events", "cfmmr.Event", EVENT_JSONSCHEMA)?,
+        rec.add_json_channel(
+            "telemetry/histograms",
+            "cfmmr.TimingSnapshot",
+            SNAPSHOT_JSONSCHEMA,
+        )?,
+    ))
+}
+
+/// The `config` (the resolved TOML) and `run` (versions, id, mode, host) metadata records.
+fn write_metadata(
+    rec: &mut Recorder,
+    args: &NodeArgs,
+) -> Result<(), cfmmr_telemetry::record::RecordError> {
+    let c = &args.config;
+    let meta = |pairs: &[(&str, String)]| {
+        pairs
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), v.clone()))
+            .collect()
+    };
+    let config = toml::to_string(c).unwrap_or_default();
+    rec.metadata("config", meta(&[("toml", config)]))?;
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let run = meta(&[
+        ("cfmmr", env!("CARGO_PKG_VERSION").to_owned()),
+        ("run_id", args.run_id.clone()),
+        ("mode", format!("{:?}", args.mode).to_lowercase()),
+        ("n_axles", c.robot.n_axles.to_string()),
+        ("epoch_ns", args.epoch_ns.to_string()),
+        ("steps", args.steps.to_string()),
+        ("host", host.trim().to_owned()),
+        ("kernel", kernel.trim().to_owned()),
+        (
+            "cpus",
+            std::thread::available_parallelism()
+                .map_or(0, |n| n.get())
+                .to_string(),
+        ),
+    ]);
+    rec.metadata("run", run)
+}
+
+/// The writer thread: every queued record into the file, then the summary and indexes.
+fn write_records(
+    mut rec: Recorder,
+    rx: &crossbeam_channel::Receiver<Rec>,
+    path: String,
+) -> RecordingReport {
+    let mut messages = 0u64;
+    let mut error = None;
+    for r in rx {
+        let written = match &r.payload {
+            Payload::Json(json) => rec.write_json(r.channel, r.log_time_ns, json),
+            p => rec.write(r.channel, r.log_time_ns, r.log_time_ns, p.bytes()),
+        };
+        match written {
+            Ok(()) => messages += 1,
+            Err(e) => {
+                error.get_or_insert(e.to_string());
+            }
+        }
+    }
+    if let Err(e) = rec.finish() {
+        error.get_or_insert(e.to_string());
+    }
+    let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+    RecordingReport {
+        path,
+        messages,
+        bytes,
+        error,
+    }
 }

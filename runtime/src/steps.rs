@@ -341,6 +341,13 @@ impl PlantStep {
             n_axles: self.plant.n_axles() as u64,
             centre: plant_xyh(self.plant.truth_centre()),
             odometry_centre: plant_xyh(self.plant.odometry_centre()),
+            safe_stop_mask: self
+                .safe_stop
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| **s)
+                .fold(0, |m, (i, _)| m | (1u64 << (i as u64 % 64))),
+            safe_stops: self.watchdog.safe_stops,
             ..TruthSample::default()
         };
         for (age, s) in t.data_age_ns.iter_mut().zip(&self.torque_stamp_ns) {

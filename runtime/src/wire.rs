@@ -35,6 +35,19 @@ pub unsafe trait WireMessage: Copy {
         // of the struct is initialised and the slice covers exactly the struct.
         unsafe { std::slice::from_raw_parts((self as *const Self).cast::<u8>(), size_of::<Self>()) }
     }
+
+    /// The message from a recorded CDR payload (the 4-byte little-endian CDR header, then the
+    /// struct's bytes); `None` when the header or the length is not that of this type.
+    fn from_cdr(data: &[u8]) -> Option<Self> {
+        let body = data.strip_prefix(&CDR_HEADER[..])?;
+        if body.len() != size_of::<Self>() {
+            return None;
+        }
+        // SAFETY: `body` holds exactly size_of::<Self>() bytes; every bit pattern is a valid
+        // value of a struct made only of u64, i64 and f64 fields (the trait's contract), and
+        // read_unaligned makes no alignment demand on the slice.
+        Some(unsafe { std::ptr::read_unaligned(body.as_ptr().cast::<Self>()) })
+    }
 }
 
 /// The CDR encapsulation header for little-endian plain CDR.
@@ -109,6 +122,10 @@ pub struct TruthSample {
     /// Per axle, the data age at actuation of the torque this step applies: publish time minus
     /// the stamp of the plant sample the torque descends from (ns); 0 before a first command.
     pub data_age_ns: [u64; MAX_AXLES],
+    /// Bit i set: axle i is in safe stop (the watchdog found its command stale).
+    pub safe_stop_mask: u64,
+    /// Times any axle went into safe stop so far.
+    pub safe_stops: u64,
 }
 
 /// One axle's reference from the kinematic layer (topic `reference/<i>`).
@@ -233,14 +250,32 @@ pub struct LoopTiming {
     pub skipped: u64,
 }
 
+/// A node of the run ended, as its supervisor saw it (topic `supervisor/exits`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::NodeExit")]
+pub struct NodeExit {
+    /// When the supervisor noticed (CLOCK_MONOTONIC ns).
+    pub stamp_ns: u64,
+    /// The node: 0 plant, 1 kinematic, 2 + i axle i.
+    pub node: u64,
+    /// Its process id.
+    pub pid: u64,
+    /// Its exit code, or -1 when a signal ended it.
+    pub exit_code: i64,
+    /// The signal that ended it, or 0.
+    pub signal: i64,
+}
+
 // Layout: no padding, sizes fixed (field order and size are part of the protocol).
 const _: () = assert!(size_of::<SensorSample>() == 12 * 8);
 const _: () = assert!(size_of::<AxleTruthWire>() == 11 * 8);
-const _: () = assert!(size_of::<TruthSample>() == 10 * 8 + MAX_AXLES * 12 * 8);
+const _: () = assert!(size_of::<TruthSample>() == 12 * 8 + MAX_AXLES * 12 * 8);
 const _: () = assert!(size_of::<AxleReferenceMsg>() == 10 * 8);
 const _: () = assert!(size_of::<KinematicStatus>() == 35 * 8);
 const _: () = assert!(size_of::<TorqueCommand>() == 19 * 8);
 const _: () = assert!(size_of::<LoopTiming>() == 7 * 8);
+const _: () = assert!(size_of::<NodeExit>() == 5 * 8);
 const _: () = assert!(align_of::<TruthSample>() == 8 && align_of::<KinematicStatus>() == 8);
 
 /// Encodes a pose.
@@ -262,7 +297,7 @@ unsafe impl WireMessage for SensorSample {
 
 unsafe impl WireMessage for TruthSample {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/TruthSample";
-    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 n_axles\nfloat64[3] centre\nfloat64[3] odometry_centre\nAxleTruth[16] axles\nuint64[16] data_age_ns\n================================================================================\nMSG: cfmmr/AxleTruth\nfloat64[3] pose\nfloat64 speed_mps\nfloat64 yaw_rate_radps\nfloat64[3] frame_force\nfloat64 lateral_slip_mps\nfloat64[2] applied_torque_nm\n";
+    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 n_axles\nfloat64[3] centre\nfloat64[3] odometry_centre\nAxleTruth[16] axles\nuint64[16] data_age_ns\nuint64 safe_stop_mask\nuint64 safe_stops\n================================================================================\nMSG: cfmmr/AxleTruth\nfloat64[3] pose\nfloat64 speed_mps\nfloat64 yaw_rate_radps\nfloat64[3] frame_force\nfloat64 lateral_slip_mps\nfloat64[2] applied_torque_nm\n";
 }
 
 unsafe impl WireMessage for AxleReferenceMsg {
@@ -283,4 +318,10 @@ unsafe impl WireMessage for TorqueCommand {
 unsafe impl WireMessage for LoopTiming {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/LoopTiming";
     const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\n";
+}
+
+unsafe impl WireMessage for NodeExit {
+    const SCHEMA_NAME: &'static str = "cfmmr/msg/NodeExit";
+    const SCHEMA: &'static str =
+        "uint64 stamp_ns\nuint64 node\nuint64 pid\nint64 exit_code\nint64 signal\n";
 }

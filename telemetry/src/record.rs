@@ -92,19 +92,67 @@ impl Recorder {
         schema_name: &str,
         schema: &str,
     ) -> Result<u16, RecordError> {
+        self.add(topic, schema_name, "ros2msg", schema, "cdr")
+    }
+
+    /// Adds a JSON channel on `topic` with a jsonschema; returns its id (write with
+    /// [`Self::write_json`]).
+    pub fn add_json_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        jsonschema: &str,
+    ) -> Result<u16, RecordError> {
+        self.add(topic, schema_name, "jsonschema", jsonschema, "json")
+    }
+
+    fn add(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema_encoding: &str,
+        schema: &str,
+        message_encoding: &str,
+    ) -> Result<u16, RecordError> {
         let schema_id = self
             .writer
-            .add_schema(schema_name, "ros2msg", schema.as_bytes())
+            .add_schema(schema_name, schema_encoding, schema.as_bytes())
             .map_err(|e| self.fail(e))?;
         let id = self
             .writer
-            .add_channel(schema_id, topic, "cdr", &BTreeMap::new())
+            .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())
             .map_err(|e| self.fail(e))?;
         let slot = usize::from(id);
         if self.sequence.len() <= slot {
             self.sequence.resize(slot + 1, 0);
         }
         Ok(id)
+    }
+
+    fn next_sequence(&mut self, channel: u16) -> u32 {
+        let slot = usize::from(channel);
+        let sequence = self.sequence.get(slot).copied().unwrap_or(0);
+        if let Some(s) = self.sequence.get_mut(slot) {
+            *s = s.wrapping_add(1);
+        }
+        sequence
+    }
+
+    /// Writes one JSON message (the text as is) on a channel of [`Self::add_json_channel`].
+    pub fn write_json(
+        &mut self,
+        channel: u16,
+        log_time_ns: u64,
+        json: &str,
+    ) -> Result<(), RecordError> {
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: self.next_sequence(channel),
+            log_time: log_time_ns,
+            publish_time: log_time_ns,
+        };
+        let result = self.writer.write_to_known_channel(&header, json.as_bytes());
+        result.map_err(|e| self.fail(e))
     }
 
     /// Writes one message: the CDR header, then `payload`.
@@ -115,11 +163,7 @@ impl Recorder {
         publish_time_ns: u64,
         payload: &[u8],
     ) -> Result<(), RecordError> {
-        let slot = usize::from(channel);
-        let sequence = self.sequence.get(slot).copied().unwrap_or(0);
-        if let Some(s) = self.sequence.get_mut(slot) {
-            *s = s.wrapping_add(1);
-        }
+        let sequence = self.next_sequence(channel);
         self.buf.clear();
         self.buf.extend_from_slice(&CDR_HEADER);
         self.buf.extend_from_slice(payload);

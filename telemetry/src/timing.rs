@@ -48,6 +48,50 @@ impl LatencyHistogram {
         }
     }
 
+    /// Records `count` durations of `ns` each.
+    pub fn record_n_ns(&mut self, ns: u64, count: u64) {
+        if let Some(h) = self.h.as_mut() {
+            h.saturating_record_n(ns.max(1), count);
+        }
+    }
+
+    /// Values recorded.
+    pub fn len(&self) -> u64 {
+        self.h.as_ref().map_or(0, Histogram::len)
+    }
+
+    /// Nothing recorded yet.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The value at percentile `p` (0-100], in microseconds (0 when empty).
+    pub fn at_percentile_us(&self, p: f64) -> f64 {
+        self.h
+            .as_ref()
+            .filter(|h| !h.is_empty())
+            .map_or(0.0, |h| h.value_at_percentile(p) as f64 / 1e3)
+    }
+
+    /// The histogram as (value ns, count) pairs, one per recorded bucket (the bucket's highest
+    /// equivalent value): [`Self::from_buckets`] rebuilds an identical histogram from them.
+    pub fn buckets(&self) -> Vec<[u64; 2]> {
+        self.h.as_ref().map_or_else(Vec::new, |h| {
+            h.iter_recorded()
+                .map(|v| [v.value_iterated_to(), v.count_at_value()])
+                .collect()
+        })
+    }
+
+    /// A histogram holding `buckets` (from [`Self::buckets`]).
+    pub fn from_buckets(buckets: &[[u64; 2]]) -> Self {
+        let mut h = Self::new();
+        for [v, c] in buckets {
+            h.record_n_ns(*v, *c);
+        }
+        h
+    }
+
     /// The percentiles so far.
     pub fn percentiles(&self) -> Percentiles {
         let Some(h) = self.h.as_ref().filter(|h| !h.is_empty()) else {
@@ -84,5 +128,18 @@ mod tests {
             LatencyHistogram::new().percentiles(),
             Percentiles::default()
         );
+        assert!((h.at_percentile_us(99.0) - 990.0).abs() <= 1.0);
+    }
+
+    #[test]
+    fn buckets_rebuild_the_same_histogram() {
+        let mut h = LatencyHistogram::new();
+        for v in [1u64, 7, 7, 1_000, 1_234_567, 99_999_999, 5_000_000_000] {
+            h.record_ns(v);
+        }
+        let b = LatencyHistogram::from_buckets(&h.buckets());
+        assert_eq!(b.percentiles(), h.percentiles());
+        assert_eq!(b.buckets(), h.buckets());
+        assert_eq!(b.len(), 7);
     }
 }

@@ -9,12 +9,12 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// Runs the binary with `args`, killing it (and failing the test) after `limit`.
-fn run_with_timeout(args: &[String], limit: Duration) -> Output {
+pub(crate) fn run_with_timeout(args: &[String], limit: Duration) -> Output {
     let child = spawn(args);
     wait_with_timeout(child, limit)
 }
 
-fn spawn(args: &[String]) -> Child {
+pub(crate) fn spawn(args: &[String]) -> Child {
     match Command::new(env!("CARGO_BIN_EXE_cfmmr"))
         .args(args)
         .stdout(Stdio::piped())
@@ -26,7 +26,7 @@ fn spawn(args: &[String]) -> Child {
     }
 }
 
-fn wait_with_timeout(mut child: Child, limit: Duration) -> Output {
+pub(crate) fn wait_with_timeout(mut child: Child, limit: Duration) -> Output {
     let began = Instant::now();
     loop {
         match child.try_wait() {
@@ -46,11 +46,11 @@ fn wait_with_timeout(mut child: Child, limit: Duration) -> Output {
     }
 }
 
-fn args(list: &[&str]) -> Vec<String> {
+pub(crate) fn args(list: &[&str]) -> Vec<String> {
     list.iter().map(|s| (*s).to_owned()).collect()
 }
 
-fn with_sets(mut base: Vec<String>, sets: &[&str]) -> Vec<String> {
+pub(crate) fn with_sets(mut base: Vec<String>, sets: &[&str]) -> Vec<String> {
     for s in sets {
         base.push("--set".into());
         base.push((*s).to_owned());
@@ -58,7 +58,7 @@ fn with_sets(mut base: Vec<String>, sets: &[&str]) -> Vec<String> {
     base
 }
 
-fn json(out: &Output) -> Value {
+pub(crate) fn json(out: &Output) -> Value {
     match serde_json::from_str(stdout(out).trim()) {
         Ok(v) => v,
         Err(e) => panic!(
@@ -70,12 +70,12 @@ fn json(out: &Output) -> Value {
     }
 }
 
-fn scout_arg() -> String {
+pub(crate) fn scout_arg() -> String {
     scout().display().to_string()
 }
 
 /// The pids of the processes whose command line contains every one of `needles`.
-fn pids_with(needles: &[&str]) -> Vec<u32> {
+pub(crate) fn pids_with(needles: &[&str]) -> Vec<u32> {
     let mut pids = Vec::new();
     let Ok(entries) = std::fs::read_dir("/proc") else {
         return pids;
@@ -95,7 +95,7 @@ fn pids_with(needles: &[&str]) -> Vec<u32> {
     pids
 }
 
-fn kill(pid: u32, sig: &str) {
+pub(crate) fn kill(pid: u32, sig: &str) {
     let _ = Command::new("kill")
         .arg(format!("-{sig}"))
         .arg(pid.to_string())
@@ -103,7 +103,7 @@ fn kill(pid: u32, sig: &str) {
 }
 
 /// Waits until `count` node processes of `run_id` are up.
-fn wait_for_nodes(run_id: &str, count: usize, limit: Duration) {
+pub(crate) fn wait_for_nodes(run_id: &str, count: usize, limit: Duration) {
     let began = Instant::now();
     while pids_with(&["node", run_id]).len() < count {
         assert!(
@@ -114,7 +114,7 @@ fn wait_for_nodes(run_id: &str, count: usize, limit: Duration) {
     }
 }
 
-fn unique(name: &str) -> String {
+pub(crate) fn unique(name: &str) -> String {
     format!("t{}-{name}", std::process::id())
 }
 
@@ -189,7 +189,9 @@ fn lockstep_launch_equals_simulate_bit_for_bit() {
             .as_array()
             .cloned()
             .unwrap_or_default();
-        assert_eq!(topics.len(), 4 * n + 4, "{launched}");
+        // Sensors, references, torques and timing per axle; truth, kinematic, the plant's and
+        // the kinematic node's timing, and the supervisor's node exits.
+        assert_eq!(topics.len(), 4 * n + 5, "{launched}");
         for t in &topics {
             assert_eq!(t["dropped"], 0, "{sets:?}: {t}");
             assert!(t["received"].as_u64().unwrap_or(0) > 0, "{sets:?}: {t}");
@@ -251,7 +253,15 @@ fn realtime_launch_converges_with_the_bounds_held() {
             .is_some_and(|c| c > 1000),
         "{t}"
     );
-    assert_eq!(t["nodes"].as_array().map(Vec::len), Some(4), "{t}");
+    // Plant, kinematic, two axles, and the OS baseline probe beside them.
+    assert_eq!(t["nodes"].as_array().map(Vec::len), Some(5), "{t}");
+    assert_eq!(t["nodes"][4]["node"], "os_baseline", "{t}");
+    assert!(
+        t["nodes"][4]["wake_latency"]["count"]
+            .as_u64()
+            .is_some_and(|c| c > 1000),
+        "{t}"
+    );
     for node in v["nodes"].as_array().cloned().unwrap_or_default() {
         // Overruns are counted and reported, whatever this machine gives.
         assert!(
@@ -307,7 +317,7 @@ fn ctrl_c_stops_every_node_cleanly() {
 }
 
 /// Decodes a recording with the official `mcap` reader and ROS 2 decoder (Python).
-fn decode_mcap(path: &std::path::Path) -> Value {
+pub(crate) fn decode_mcap(path: &std::path::Path) -> Value {
     let script = crate::root().join("tests/integration/py/decode_mcap.py");
     let decoded = match Command::new("python3").arg(&script).arg(path).output() {
         Ok(o) => o,
@@ -448,78 +458,4 @@ fn two_runs_at_once_do_not_interfere() {
             "{case}"
         );
     }
-}
-
-#[test]
-fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
-    let dir = crate::scratch("record");
-    let path = dir.join("run.mcap");
-    let run_id = unique("rec");
-    let out = run_with_timeout(
-        &args(&[
-            "launch",
-            &scout_arg(),
-            "--json",
-            "--mode",
-            "lockstep",
-            "--duration-s",
-            "3",
-            "--run-id",
-            &run_id,
-            "--record",
-            &path.display().to_string(),
-        ]),
-        Duration::from_secs(60),
-    );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let v = json(&out);
-    let recording = &v["telemetry"]["recording"];
-    assert_eq!(
-        recording["messages"].as_u64(),
-        Some(12 * 3000),
-        "{recording}"
-    );
-    assert!(recording["error"].is_null(), "{recording}");
-    let d = decode_mcap(&path);
-    assert_eq!(d["summary_channels"], 12, "{d}");
-    for topic in [
-        "sensors/0",
-        "sensors/1",
-        "truth",
-        "reference/0",
-        "reference/1",
-        "kinematic",
-        "torque/0",
-        "torque/1",
-    ] {
-        let t = &d["topics"][topic];
-        assert_eq!(
-            (t["count"].as_u64(), t["first"].as_u64(), t["last"].as_u64()),
-            (Some(3000), Some(0), Some(2999)),
-            "{topic}: {t}"
-        );
-    }
-    for node in ["plant", "kinematic", "axle1", "axle2"] {
-        let t = &d["topics"][format!("timing/{node}")];
-        assert_eq!(
-            (t["count"].as_u64(), t["first"].as_u64(), t["last"].as_u64()),
-            (Some(3000), Some(1), Some(3000)),
-            "{node}: {t}"
-        );
-    }
-    assert_eq!(d["schemas"]["truth"], "cfmmr/msg/TruthSample");
-    // The scout starts straight at the origin: the front axle is L/2 ahead of O.
-    assert_eq!(d["truth_first"]["n_axles"], 2);
-    assert_eq!(
-        d["truth_first"]["axle0_pose"],
-        serde_json::json!([0.175, 0.0, 0.0])
-    );
-    assert_eq!(d["torque0_last"]["step"], 2999);
-    assert!(
-        d["metadata"]["config"]
-            .as_array()
-            .is_some_and(|k| k.iter().any(|x| x == "toml")),
-        "{d}"
-    );
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,6 +3,7 @@
 mod alloc;
 mod cli;
 mod launch;
+mod record;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,25 +1,46 @@
-"""Reads an MCAP file with the official `mcap` reader and decodes every message with the official
-ROS 2 CDR decoder (`mcap-ros2-support`), independently of cfmmr's own code. Prints one JSON object:
-per topic the message count, the first and last step (or cycle), and a few decoded fields."""
+"""Reads an MCAP file with the official `mcap` reader and decodes every message independently of
+cfmmr's own code: CDR with the official ROS 2 decoder (`mcap-ros2-support`), JSON with Python's
+`json`. Prints one JSON object: per topic the message count, the first and last step (or cycle),
+a few decoded fields, the events, and the final histogram snapshot."""
 import json
 import sys
 
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-out = {"topics": {}, "metadata": {}, "schemas": {}}
+out = {"topics": {}, "metadata": {}, "schemas": {}, "events": [], "snapshots": 0, "final_snapshot": None}
+cdr = DecoderFactory()
+decoders = {}
 with open(sys.argv[1], "rb") as f:
-    reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    reader = make_reader(f)
     summary = reader.get_summary()
     out["summary_channels"] = len(summary.channels) if summary else 0
-    for schema, channel, message, decoded in reader.iter_decoded_messages():
+    for schema, channel, message in reader.iter_messages():
+        if channel.message_encoding == "json":
+            assert schema.encoding == "jsonschema", schema
+            decoded = json.loads(message.data)
+        else:
+            if channel.id not in decoders:
+                decoders[channel.id] = cdr.decoder_for(channel.message_encoding, schema)
+            decoded = decoders[channel.id](message.data)
         t = out["topics"].setdefault(channel.topic, {"count": 0, "first": None, "last": None})
         t["count"] += 1
-        seq = getattr(decoded, "step", None) if not channel.topic.startswith("timing/") else decoded.cycle
+        out["schemas"][channel.topic] = schema.name
+        if channel.topic == "events":
+            out["events"].append({"kind": decoded["kind"], "node": decoded["node"], "detail": decoded["detail"]})
+            continue
+        if channel.topic == "telemetry/histograms":
+            out["snapshots"] += 1
+            if decoded["final"]:
+                out["final_snapshot"] = decoded
+            continue
+        if channel.topic.startswith("timing/"):
+            seq = decoded.cycle
+        else:
+            seq = getattr(decoded, "step", None)
         if t["first"] is None:
             t["first"] = seq
         t["last"] = seq
-        out["schemas"][channel.topic] = schema.name
         if channel.topic == "truth" and t["count"] == 1:
             out["truth_first"] = {"n_axles": decoded.n_axles, "axle0_pose": list(decoded.axles[0].pose), "centre": list(decoded.centre)}
         if channel.topic == "torque/0":

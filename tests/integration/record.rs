@@ -1,0 +1,326 @@
+//! Recordings: `launch --record` read back by the official Python `mcap` reader and decoders
+//! (not our code), the per-node histograms in the file against the summary printed at the end,
+//! `cfmmr jitter FILE` and `cfmmr check FILE`, and damaged files: truncated, corrupted, empty,
+//! foreign, and the file of a telemetry process killed with SIGKILL.
+
+use crate::launch::{
+    args, decode_mcap, json, kill, pids_with, run_with_timeout, scout_arg, spawn, unique,
+    wait_with_timeout,
+};
+use crate::{cfmmr, stderr, stdout};
+use serde_json::Value;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// A 3 s lockstep run of the scout recorded to `path`; returns `launch --json`'s object.
+fn record_lockstep(path: &Path, name: &str) -> Value {
+    let out = run_with_timeout(
+        &args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--mode",
+            "lockstep",
+            "--duration-s",
+            "3",
+            "--run-id",
+            &unique(name),
+            "--record",
+            &path.display().to_string(),
+        ]),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    json(&out)
+}
+
+fn cfmmr_json(list: &[&str]) -> (Option<i32>, Value) {
+    let out = cfmmr(list);
+    let v = serde_json::from_str(stdout(&out).trim()).unwrap_or(Value::Null);
+    (out.status.code(), v)
+}
+
+#[test]
+fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
+    let dir = crate::scratch("record");
+    let path = dir.join("run.mcap");
+    let v = record_lockstep(&path, "rec");
+    let recording = &v["telemetry"]["recording"];
+    let messages = recording["messages"].as_u64().unwrap_or(0);
+    // 12 topics x 3000 steps, 4 node exits, their 4 events, and at least the final snapshot.
+    assert!(
+        (12 * 3000 + 4 + 4 + 1..12 * 3000 + 4 + 4 + 10).contains(&messages),
+        "{recording}"
+    );
+    assert!(recording["error"].is_null(), "{recording}");
+    let d = decode_mcap(&path);
+    // 12 CDR topics, the supervisor's exits, events and histogram snapshots.
+    assert_eq!(d["summary_channels"], 15, "{d}");
+    for topic in [
+        "sensors/0",
+        "sensors/1",
+        "truth",
+        "reference/0",
+        "reference/1",
+        "kinematic",
+        "torque/0",
+        "torque/1",
+    ] {
+        let t = &d["topics"][topic];
+        assert_eq!(
+            (t["count"].as_u64(), t["first"].as_u64(), t["last"].as_u64()),
+            (Some(3000), Some(0), Some(2999)),
+            "{topic}: {t}"
+        );
+    }
+    for node in ["plant", "kinematic", "axle1", "axle2"] {
+        let t = &d["topics"][format!("timing/{node}")];
+        assert_eq!(
+            (t["count"].as_u64(), t["first"].as_u64(), t["last"].as_u64()),
+            (Some(3000), Some(1), Some(3000)),
+            "{node}: {t}"
+        );
+    }
+    assert_eq!(d["schemas"]["truth"], "cfmmr/msg/TruthSample");
+    assert_eq!(d["schemas"]["events"], "cfmmr.Event");
+    // The scout starts straight at the origin: the front axle is L/2 ahead of O.
+    assert_eq!(d["truth_first"]["n_axles"], 2);
+    assert_eq!(
+        d["truth_first"]["axle0_pose"],
+        serde_json::json!([0.175, 0.0, 0.0])
+    );
+    assert_eq!(d["torque0_last"]["step"], 2999);
+    for (name, key) in [("config", "toml"), ("run", "cfmmr"), ("run", "host")] {
+        assert!(
+            d["metadata"][name]
+                .as_array()
+                .is_some_and(|k| k.iter().any(|x| x == key)),
+            "{name}.{key}: {d}"
+        );
+    }
+    // Every node's exit is an event, named, with how it ended.
+    let mut exits: Vec<String> = d["events"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|e| e["kind"] == "node_exit")
+        .map(|e| {
+            assert!(
+                e["detail"].as_str().is_some_and(|d| d.contains("exited 0")),
+                "{e}"
+            );
+            e["node"].as_str().unwrap_or_default().to_owned()
+        })
+        .collect();
+    exits.sort();
+    assert_eq!(exits, ["axle1", "axle2", "kinematic", "plant"], "{d}");
+    // The per-node histograms in the file, as the independent decoder reads them, are the
+    // summary `launch` printed at the end.
+    let snapshot = &d["final_snapshot"];
+    let printed = &v["telemetry"];
+    for key in ["nodes", "data_age", "actuation_skew"] {
+        assert_eq!(snapshot[key], printed[key], "{key}");
+    }
+    assert!(
+        snapshot["histograms"]
+            .as_array()
+            .is_some_and(|h| h.len() == 2 * 4 + 2 + 2),
+        "{snapshot}"
+    );
+    // `cfmmr jitter FILE` rebuilds the same figures from the recorded timing messages.
+    let (code, j) = cfmmr_json(&["jitter", &path.display().to_string(), "--json"]);
+    assert_eq!(code, Some(0), "{j}");
+    assert_eq!(j["nodes"], printed["nodes"], "{j}");
+    assert_eq!(j["data_age"], printed["data_age"], "{j}");
+    assert_eq!(j["snapshot_agrees"], true, "{j}");
+    assert_eq!(j["damage"], Value::Null, "{j}");
+    assert_eq!(j["mode"], "lockstep", "{j}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn check_passes_a_kept_contract_and_fails_a_broken_one() {
+    let dir = crate::scratch("check");
+    let path = dir.join("run.mcap");
+    record_lockstep(&path, "check");
+    let file = path.display().to_string();
+    // Lockstep has no deadlines to miss; a generous data-age budget holds.
+    let (code, v) = cfmmr_json(&["check", &file, "--max-data-age-us", "1e7", "--json"]);
+    assert_eq!(code, Some(0), "{v}");
+    assert_eq!(v["pass"], true, "{v}");
+    let verdicts: Vec<_> = v["nodes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|n| {
+            (
+                n["node"].as_str().unwrap_or("").to_owned(),
+                n["verdict"].clone(),
+            )
+        })
+        .collect();
+    assert_eq!(verdicts.len(), 5, "{v}");
+    assert!(verdicts.iter().all(|(_, verdict)| verdict == "pass"), "{v}");
+    // A data age no real run can meet (1 ns at p50) breaks the axles' contract.
+    let out = cfmmr([
+        "check",
+        &file,
+        "--max-data-age-us",
+        "0.001",
+        "--percentile",
+        "50",
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{}", stdout(&out));
+    let text = stdout(&out);
+    assert!(
+        text.contains("axle1        FAIL") && text.contains("data age p50"),
+        "{text}"
+    );
+    assert!(text.contains("plant        PASS"), "{text}");
+    // Bad options name the flag.
+    for (flag, value) in [
+        ("--percentile", "0"),
+        ("--percentile", "101"),
+        ("--max-data-age-us", "-1"),
+    ] {
+        let out = cfmmr(["check", &file, flag, value]);
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}");
+        assert!(stderr(&out).contains(flag), "{}", stderr(&out));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn damaged_empty_and_foreign_files_give_clear_errors() {
+    let dir = crate::scratch("damaged");
+    let path = dir.join("run.mcap");
+    record_lockstep(&path, "damaged");
+    let bytes = match std::fs::read(&path) {
+        Ok(b) => b,
+        Err(e) => panic!("{e}"),
+    };
+    let write = |name: &str, b: &[u8]| {
+        let p = dir.join(name);
+        if let Err(e) = std::fs::write(&p, b) {
+            panic!("{e}");
+        }
+        p.display().to_string()
+    };
+    // Cut short: read up to the cut, said so, never a panic; `check` fails it.
+    let cut = write("cut.mcap", &bytes[..bytes.len() * 2 / 3]);
+    let (code, j) = cfmmr_json(&["jitter", &cut, "--json"]);
+    assert_eq!(code, Some(0), "{j}");
+    assert!(
+        j["damage"]
+            .as_str()
+            .is_some_and(|d| d.contains("cut short")),
+        "{j}"
+    );
+    let recovered = j["nodes"][0]["execution"]["count"].as_u64().unwrap_or(0);
+    assert!((1..3000).contains(&recovered), "{j}");
+    assert_eq!(j["snapshot_agrees"], Value::Null, "{j}");
+    let out = cfmmr(["check", &cut, "--max-data-age-us", "1e7"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stdout(&out));
+    assert!(
+        stdout(&out).contains("recording    FAIL"),
+        "{}",
+        stdout(&out)
+    );
+    // A flipped byte in the middle: a chunk fails its CRC; the chunks before it are read.
+    let mut flipped = bytes.clone();
+    let mid = flipped.len() / 2;
+    flipped[mid] ^= 0x5a;
+    let flipped = write("flipped.mcap", &flipped);
+    let (code, j) = cfmmr_json(&["jitter", &flipped, "--json"]);
+    assert_eq!(code, Some(0), "{j}");
+    assert!(j["damage"].is_string(), "{j}");
+    // Not MCAP at all, or MCAP from another tool: exit 2, the file named.
+    let mut noise = Vec::with_capacity(4096);
+    let mut x = 0x2545_f491_4f6c_dd1du64;
+    for _ in 0..512 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        noise.extend_from_slice(&x.to_le_bytes());
+    }
+    let foreign = dir.join("foreign.mcap");
+    let made = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(
+            "import sys\nfrom mcap.writer import Writer\nw = Writer(open(sys.argv[1], 'wb'))\n\
+             w.start()\ns = w.register_schema(name='other/Thing', encoding='jsonschema', data=b'{}')\n\
+             c = w.register_channel(topic='/thing', message_encoding='json', schema_id=s)\n\
+             w.add_message(channel_id=c, log_time=1, publish_time=1, data=b'{\"a\": 1}')\nw.finish()\n",
+        )
+        .arg(&foreign)
+        .status();
+    assert!(made.is_ok_and(|s| s.success()), "python mcap writer");
+    for (file, why) in [
+        (write("empty.mcap", b""), "empty"),
+        (write("noise.mcap", &noise), "MCAP magic"),
+        (
+            dir.join("missing.mcap").display().to_string(),
+            "cannot read",
+        ),
+        (foreign.display().to_string(), "not a cfmmr recording"),
+    ] {
+        for cmd in ["jitter", "check"] {
+            let out = cfmmr([cmd, file.as_str()]);
+            assert_eq!(out.status.code(), Some(2), "{cmd} {file}");
+            let err = stderr(&out);
+            assert!(err.contains(&file) && err.contains(why), "{cmd}: {err}");
+            assert!(!err.contains("panicked"), "{err}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_killed_telemetry_process_leaves_a_readable_file() {
+    let dir = crate::scratch("killtelemetry");
+    let path = dir.join("run.mcap");
+    let run_id = unique("killtel");
+    let child = spawn(&args(&[
+        "launch",
+        &scout_arg(),
+        "--json",
+        "--mode",
+        "lockstep",
+        "--duration-s",
+        "600",
+        "--run-id",
+        &run_id,
+        "--record",
+        &path.display().to_string(),
+    ]));
+    // Let it write a few chunks, then SIGKILL the telemetry process: no summary, no footer.
+    let began = Instant::now();
+    while std::fs::metadata(&path).map_or(0, |m| m.len()) < 4_000_000 {
+        assert!(began.elapsed() < Duration::from_secs(60), "no recording");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pids = pids_with(&["node telemetry", &run_id]);
+    assert_eq!(pids.len(), 1, "{pids:?}");
+    kill(pids[0], "KILL");
+    let out = wait_with_timeout(child, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("telemetry") && stderr(&out).contains("SIGKILL"),
+        "{}",
+        stderr(&out)
+    );
+    // What the whole chunks hold is recovered, for every node.
+    let (code, j) = cfmmr_json(&["jitter", &path.display().to_string(), "--json"]);
+    assert_eq!(code, Some(0), "{j}");
+    assert!(j["damage"].is_string(), "{j}");
+    assert_eq!(j["snapshot_agrees"], Value::Null, "{j}");
+    let counts: Vec<u64> = j["nodes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|n| n["execution"]["count"].as_u64().unwrap_or(0))
+        .collect();
+    assert_eq!(counts.len(), 4, "{j}");
+    assert!(counts.iter().all(|c| *c > 1000), "{j}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
