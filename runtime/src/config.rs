@@ -278,6 +278,9 @@ pub struct RealtimeConfig {
     /// Run the OS baseline probe (a cyclictest-style thread in the telemetry process at the
     /// plant's rate and priority) beside the nodes in real-time mode.
     pub os_baseline: bool,
+    /// Nice value of the telemetry process and its writer thread, 0-19: under SCHED_OTHER the
+    /// control loops then win the CPU over recording.
+    pub telemetry_nice: i32,
 }
 
 impl Default for RealtimeConfig {
@@ -292,6 +295,7 @@ impl Default for RealtimeConfig {
             startup_ms: 500,
             lockstep_timeout_s: 10.0,
             os_baseline: true,
+            telemetry_nice: 10,
         }
     }
 }
@@ -312,6 +316,47 @@ pub struct ScanConfig {
     pub duration_s: f64,
     /// Worker threads (0: one per core).
     pub threads: u32,
+}
+
+/// The compression of a recording's chunks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordCompression {
+    /// zstd (smaller files).
+    Zstd,
+    /// lz4 (less CPU).
+    Lz4,
+    /// None.
+    None,
+}
+
+/// `[record]`: how `launch --record` writes its MCAP file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecordConfig {
+    /// `zstd`, `lz4` or `none`.
+    pub compression: RecordCompression,
+    /// zstd level, 1-19 (ignored by the others).
+    pub zstd_level: u32,
+    /// Uncompressed size at which a chunk is closed (KiB); what a killed recorder loses at most.
+    pub chunk_kib: u32,
+    /// Samples the queue to the writer thread holds (each slot holds the largest message).
+    pub queue_len: u32,
+    /// Write a message index after every chunk (16 bytes a message; readers seek by time within
+    /// a chunk with it; the chunk indexes in the summary are written in any case).
+    pub message_indexes: bool,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            compression: RecordCompression::Zstd,
+            zstd_level: 1,
+            chunk_kib: 768,
+            queue_len: 4096,
+            message_indexes: true,
+        }
+    }
 }
 
 /// A whole scenario config.
@@ -340,6 +385,8 @@ pub struct Config {
     pub scan: ScanConfig,
     /// `[realtime]`.
     pub realtime: RealtimeConfig,
+    /// `[record]`.
+    pub record: RecordConfig,
 }
 
 impl Default for RobotConfig {
@@ -674,6 +721,35 @@ impl Config {
                 "realtime.lockstep_timeout_s",
                 rt.lockstep_timeout_s,
                 "must be in (0, 3600]",
+            ));
+        }
+        if !(0..=19).contains(&rt.telemetry_nice) {
+            return Err(invalid(
+                "realtime.telemetry_nice",
+                rt.telemetry_nice,
+                "must be in [0, 19]",
+            ));
+        }
+        let rec = &self.record;
+        if !(1..=19).contains(&rec.zstd_level) {
+            return Err(invalid(
+                "record.zstd_level",
+                rec.zstd_level,
+                "must be in [1, 19]",
+            ));
+        }
+        if !(16..=65_536).contains(&rec.chunk_kib) {
+            return Err(invalid(
+                "record.chunk_kib",
+                rec.chunk_kib,
+                "must be in [16, 65536]",
+            ));
+        }
+        if !(64..=1_048_576).contains(&rec.queue_len) {
+            return Err(invalid(
+                "record.queue_len",
+                rec.queue_len,
+                "must be in [64, 1048576]",
             ));
         }
         let sc = &self.scan;

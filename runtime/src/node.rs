@@ -15,7 +15,7 @@
 //! standard output; the plant's carries the run summary.
 
 use crate::closed_loop::SimulationReport;
-use crate::config::{Config, ConfigLoadError, OverrunPolicy};
+use crate::config::{Config, ConfigLoadError, OverrunPolicy, RecordCompression};
 use crate::observe::{
     EVENT_JSONSCHEMA, Event, EventDetector, NodeTiming, OS_BASELINE, RunTiming, SNAPSHOT_JSONSCHEMA,
 };
@@ -26,7 +26,7 @@ use crate::wire::{
     AxleReferenceMsg, KinematicStatus, LoopTiming, NodeExit, SensorSample, TorqueCommand,
     TruthSample, WireMessage,
 };
-use cfmmr_telemetry::record::Recorder;
+use cfmmr_telemetry::record::{Compression, RecordOptions, Recorder};
 use cfmmr_telemetry::timing::Percentiles;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -119,9 +119,8 @@ pub enum NodeError {
     Record(String),
 }
 
-/// Samples the recorder's queue holds: a third of a second of every topic of a two-axle run at
-/// 1 kHz. Slots are fixed-size (the largest message), so this bounds the queue at ~7 MiB.
-const RECORD_QUEUE: usize = 4096;
+/// Samples the OS baseline probe's queue to the telemetry loop holds (4 s at 1 kHz).
+const BASELINE_QUEUE: usize = 4096;
 
 /// How many plant steps a lockstep plant may run ahead of telemetry (well inside QUEUE_DEPTH).
 const TELEMETRY_LAG: u64 = 256;
@@ -145,6 +144,8 @@ pub struct LoopStats {
     pub mean_exec_ns: f64,
     /// Sends that failed.
     pub send_failures: u64,
+    /// CPU time the process used, user plus system (s).
+    pub cpu_s: f64,
 }
 
 /// The JSON line a node prints when it stops.
@@ -428,6 +429,7 @@ pub fn run(args: &NodeArgs) -> Result<NodeReport, NodeError> {
         NodeKind::Axle(i) => run_axle(args, i, &ports, timer, &stop, &mut report)?,
         NodeKind::Telemetry => run_telemetry(args, &ports, &stop, &mut report)?,
     }
+    report.stats.cpu_s = rt::process_cpu_s();
     Ok(report)
 }
 
@@ -867,6 +869,9 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Foll
 /// deadline: where no node wakes with the default phases (kinematic 0.3, axles 0.6).
 const BASELINE_PHASE: f64 = 0.9;
 
+/// How often the telemetry loop drains its subscribers in real-time mode.
+const TELEMETRY_POLL: Duration = Duration::from_millis(5);
+
 /// How often a recording gets a histogram snapshot.
 const SNAPSHOT_PERIOD_NS: u64 = 1_000_000_000;
 
@@ -887,7 +892,7 @@ fn start_baseline(
     };
     let period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
     let first_ns = args.epoch_ns + (BASELINE_PHASE * period_ns as f64) as u64;
-    let (tx, rx) = crossbeam_channel::bounded::<LoopTiming>(RECORD_QUEUE);
+    let (tx, rx) = crossbeam_channel::bounded::<LoopTiming>(BASELINE_QUEUE);
     let stop = Arc::clone(stop);
     let thread = std::thread::spawn(move || {
         let granted = rt::apply(&request);
@@ -943,6 +948,11 @@ fn run_telemetry(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut exits = Followed::<NodeExit>::new(ports, "supervisor/exits")?;
+    // The probe first, at the nodes' scheduling; then this thread, and the writer thread it
+    // spawns, step back (nice), so that under SCHED_OTHER the control loops win the CPU.
+    let probe_stop = Arc::new(AtomicBool::new(false));
+    let probe = with_baseline.then(|| start_baseline(args, &probe_stop));
+    let nice = rt::set_nice(c.realtime.telemetry_nice);
     // Recording: channels added here, then the recorder moves to its writer thread, fed through
     // a bounded queue so that a slow disk never slows this loop (a full queue counts a drop).
     let mut writer = None;
@@ -951,7 +961,18 @@ fn run_telemetry(
     let mut events_channel = None;
     let mut snapshot_channel = None;
     if let Some(path) = &args.record {
-        let mut rec = Recorder::create(path).map_err(|e| NodeError::Record(e.to_string()))?;
+        let options = RecordOptions {
+            compression: match c.record.compression {
+                RecordCompression::Zstd => Some(Compression::Zstd),
+                RecordCompression::Lz4 => Some(Compression::Lz4),
+                RecordCompression::None => None,
+            },
+            zstd_level: c.record.zstd_level,
+            chunk_bytes: u64::from(c.record.chunk_kib) * 1024,
+            message_indexes: c.record.message_indexes,
+        };
+        let mut rec =
+            Recorder::create_with(path, &options).map_err(|e| NodeError::Record(e.to_string()))?;
         let channels = add_channels(
             &mut rec,
             with_baseline,
@@ -967,7 +988,7 @@ fn run_telemetry(
         (baseline_channel, events_channel, snapshot_channel) =
             (channels.0, Some(channels.1), Some(channels.2));
         write_metadata(&mut rec, args).map_err(|e| NodeError::Record(e.to_string()))?;
-        let (tx, rx) = crossbeam_channel::bounded::<Rec>(RECORD_QUEUE);
+        let (tx, rx) = crossbeam_channel::bounded::<Rec>(c.record.queue_len as usize);
         sink = Some(Sink {
             tx,
             wait: args.mode == DriveMode::Lockstep,
@@ -976,8 +997,6 @@ fn run_telemetry(
         writer = Some(std::thread::spawn(move || write_records(rec, &rx, path)));
     }
     let sink_ref = sink.as_ref();
-    let probe_stop = Arc::new(AtomicBool::new(false));
-    let probe = with_baseline.then(|| start_baseline(args, &probe_stop));
     // Every subscriber is up: tell the plant it may start (it waits for this, so nothing of the
     // run's first steps is missed).
     let mut ready = ports.publisher::<LoopTiming>("telemetry/ready")?;
@@ -1002,6 +1021,12 @@ fn run_telemetry(
         received: 0,
         dropped: 0,
         record_dropped: 0,
+    };
+    // Lockstep runs faster than real time and the plant waits on telemetry's progress: poll
+    // often. In real time, waking less often costs the machine less (queues hold 512 samples).
+    let poll = match args.mode {
+        DriveMode::Lockstep => Duration::from_millis(1),
+        DriveMode::Realtime => TELEMETRY_POLL,
     };
     let mut cycles = 0u64;
     let mut last_snapshot_ns = rt::now_ns();
@@ -1071,7 +1096,7 @@ fn run_telemetry(
             step: truth.last.unwrap_or(0),
             ..LoopTiming::default()
         });
-        std::thread::sleep(Duration::from_millis(1));
+        std::thread::sleep(poll);
     }
     probe_stop.store(true, Ordering::Relaxed);
     let baseline_rt = probe.and_then(|(rx, thread)| {
@@ -1117,6 +1142,9 @@ fn run_telemetry(
     let recording = writer.and_then(|w| w.join().ok());
     report.stats.loops = cycles;
     report.completed = true;
+    if let Err(w) = nice {
+        report.rt.warnings.push(w);
+    }
     report.telemetry = Some(TelemetryReport {
         nodes: timing.nodes(),
         data_age: timing.data_age(),

@@ -126,6 +126,34 @@ pub fn apply(req: &RtRequest) -> RtGranted {
     granted
 }
 
+/// Sets the calling thread's nice value (threads it spawns afterwards inherit it).
+pub fn set_nice(nice: i32) -> Result<(), String> {
+    // SAFETY: setpriority takes plain integers; who = 0 is the calling thread on Linux.
+    let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "nice {nice} refused: {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
+/// CPU time this process has used so far, user plus system (s).
+pub fn process_cpu_s() -> f64 {
+    // SAFETY: getrusage writes one rusage struct into the zeroed value it is given.
+    let usage = unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        if libc::getrusage(libc::RUSAGE_SELF, &mut u) != 0 {
+            return 0.0;
+        }
+        u
+    };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+    s(usage.ru_utime) + s(usage.ru_stime)
+}
+
 /// Sends signal `sig` to process `pid`; false if it could not be sent (e.g. the process is gone).
 pub fn send_signal(pid: u32, sig: i32) -> bool {
     let Ok(pid) = libc::pid_t::try_from(pid) else {

@@ -5,8 +5,9 @@
 //! The recorder writes what it is given; it knows nothing of the wire types (the runtime passes
 //! each channel's schema text and each message's bytes).
 
+pub use mcap::Compression;
 use mcap::records::{MessageHeader, Metadata};
-use mcap::{Compression, WriteOptions, Writer};
+use mcap::{WriteOptions, Writer};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -37,6 +38,30 @@ pub enum RecordError {
     },
 }
 
+/// How a file is written.
+#[derive(Debug, Clone)]
+pub struct RecordOptions {
+    /// Chunk compression (`None`: uncompressed chunks).
+    pub compression: Option<Compression>,
+    /// zstd level.
+    pub zstd_level: u32,
+    /// Uncompressed chunk size (bytes).
+    pub chunk_bytes: u64,
+    /// Write message indexes.
+    pub message_indexes: bool,
+}
+
+impl Default for RecordOptions {
+    fn default() -> Self {
+        Self {
+            compression: Some(Compression::Zstd),
+            zstd_level: 1,
+            chunk_bytes: 768 * 1024,
+            message_indexes: true,
+        }
+    }
+}
+
 /// An MCAP file being written.
 pub struct Recorder {
     writer: Writer<BufWriter<File>>,
@@ -54,16 +79,25 @@ impl std::fmt::Debug for Recorder {
 }
 
 impl Recorder {
-    /// Creates `path` (zstd chunks, one compression thread: faster than the default on 2 cores).
+    /// Creates `path` with the default options (zstd chunks).
     pub fn create(path: &Path) -> Result<Self, RecordError> {
+        Self::create_with(path, &RecordOptions::default())
+    }
+
+    /// Creates `path` with `options`.
+    pub fn create_with(path: &Path, options: &RecordOptions) -> Result<Self, RecordError> {
         let shown = path.display().to_string();
         let file = File::create(path).map_err(|source| RecordError::Create {
             path: shown.clone(),
             source,
         })?;
         let writer = WriteOptions::new()
-            .compression(Some(Compression::Zstd))
+            .compression(options.compression)
+            .compression_level(options.zstd_level)
+            // The caller's writer thread compresses: no extra threads on 2 cores.
             .compression_threads(0)
+            .chunk_size(Some(options.chunk_bytes))
+            .emit_message_indexes(options.message_indexes)
             .profile("cfmmr")
             .create(BufWriter::new(file))
             .map_err(|e| RecordError::Write {

@@ -1,0 +1,180 @@
+//! The cost of recording: real-time runs at 1 kHz with and without `--record`, for 2 and 8
+//! axles, interleaved (off, on, on, off, ...) so that a drift of the host hits both sides alike.
+//! For every node it prints the median over the repetitions of its p99 execution time and of
+//! its p99 wake-up latency, the ratio with / without, its deadline misses, and for the recorded
+//! runs every sample dropped or not recorded (the budget: p99 execution within 5 %, zero drops).
+//!
+//! `cargo bench --bench recording` (about 3 minutes). Environment: `CFMMR_BENCH_QUICK=1` for a
+//! short run; `CFMMR_BENCH_REPS` (default 3) and `CFMMR_BENCH_DURATION_S` (default 10);
+//! `CFMMR_BENCH_PRIORITY` (default 80: SCHED_FIFO with mlockall; 0 keeps SCHED_OTHER).
+
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::process::Command;
+
+fn env_or<T: std::str::FromStr>(key: &str, default: T) -> T {
+    std::env::var(key)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// One run's per-node (p99 exec, p99 wake, misses) and its drops, or why it failed.
+struct Run {
+    nodes: BTreeMap<String, (f64, f64, u64)>,
+    drops: u64,
+    bytes: u64,
+    /// CPU time of the telemetry process (s).
+    telemetry_cpu_s: f64,
+}
+
+fn run(
+    n: usize,
+    duration_s: f64,
+    priority: u8,
+    record: Option<&std::path::Path>,
+) -> Result<Run, String> {
+    let config = format!("{}/configs/scout.toml", env!("CARGO_MANIFEST_DIR"));
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_cfmmr"));
+    cmd.args([
+        "launch",
+        &config,
+        "--json",
+        "--duration-s",
+        &duration_s.to_string(),
+    ])
+    .args(["--set", &format!("robot.n_axles={n}")])
+    .args(["--set", &format!("realtime.priority={priority}")])
+    .args(["--set", &format!("realtime.mlockall={}", priority > 0)]);
+    if let Some(path) = record {
+        cmd.arg("--record").arg(path);
+    }
+    let out = cmd.output().map_err(|e| e.to_string())?;
+    let v: Value = serde_json::from_slice(&out.stdout)
+        .map_err(|e| format!("{e}: {}", String::from_utf8_lossy(&out.stderr)))?;
+    let t = &v["telemetry"];
+    let mut nodes = BTreeMap::new();
+    for node in t["nodes"].as_array().into_iter().flatten() {
+        let name = node["node"].as_str().unwrap_or("?").to_owned();
+        nodes.insert(
+            name,
+            (
+                node["execution"]["p99_us"].as_f64().unwrap_or(0.0),
+                node["wake_latency"]["p99_us"].as_f64().unwrap_or(0.0),
+                node["deadline_misses"].as_u64().unwrap_or(0),
+            ),
+        );
+    }
+    let drops = t["topics"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|x| x["dropped"].as_u64().unwrap_or(0) + x["record_dropped"].as_u64().unwrap_or(0))
+        .sum::<u64>()
+        + t["events_dropped"].as_u64().unwrap_or(0);
+    let bytes = t["recording"]["bytes"].as_u64().unwrap_or(0);
+    let telemetry_cpu_s = v["nodes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|n| n["node"] == "telemetry")
+        .and_then(|n| n["report"]["stats"]["cpu_s"].as_f64())
+        .unwrap_or(f64::NAN);
+    Ok(Run {
+        nodes,
+        drops,
+        bytes,
+        telemetry_cpu_s,
+    })
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
+}
+
+fn main() {
+    let quick = std::env::var_os("CFMMR_BENCH_QUICK").is_some();
+    let reps: usize = env_or("CFMMR_BENCH_REPS", if quick { 1 } else { 3 });
+    let duration_s: f64 = env_or("CFMMR_BENCH_DURATION_S", if quick { 3.0 } else { 10.0 });
+    let priority: u8 = env_or("CFMMR_BENCH_PRIORITY", 80);
+    let dir = std::env::temp_dir().join(format!("cfmmr-bench-recording-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&dir);
+    println!(
+        "recording cost: real time at 1 kHz, {reps} x {duration_s} s per side, interleaved, \
+         SCHED_{} priority {priority}",
+        if priority > 0 { "FIFO" } else { "OTHER" }
+    );
+    for n in [2usize, 8] {
+        let (mut off, mut on) = (Vec::new(), Vec::new());
+        for rep in 0..reps {
+            // Alternate which side goes first.
+            for recorded in [rep % 2 == 1, rep % 2 == 0] {
+                let path = dir.join(format!("n{n}-{rep}.mcap"));
+                match run(n, duration_s, priority, recorded.then_some(path.as_path())) {
+                    Ok(r) if recorded => on.push(r),
+                    Ok(r) => off.push(r),
+                    Err(e) => println!("  {n} axles, run failed: {e}"),
+                }
+                let _ = std::fs::remove_file(&path);
+            }
+        }
+        println!();
+        println!("{n} axles: median over runs of p99 (us)");
+        println!(
+            "  {:<12} {:>10} {:>10} {:>7}   {:>10} {:>10} {:>7}   {:>8} {:>8}",
+            "node",
+            "exec off",
+            "exec on",
+            "ratio",
+            "wake off",
+            "wake on",
+            "ratio",
+            "miss off",
+            "miss on"
+        );
+        let names: Vec<String> = off
+            .first()
+            .map(|r| r.nodes.keys().cloned().collect())
+            .unwrap_or_default();
+        for name in names {
+            let pick = |runs: &[Run], f: fn(&(f64, f64, u64)) -> f64| {
+                median(
+                    runs.iter()
+                        .filter_map(|r| r.nodes.get(&name).map(f))
+                        .collect(),
+                )
+            };
+            let (e0, e1) = (pick(&off, |x| x.0), pick(&on, |x| x.0));
+            let (w0, w1) = (pick(&off, |x| x.1), pick(&on, |x| x.1));
+            let (m0, m1) = (pick(&off, |x| x.2 as f64), pick(&on, |x| x.2 as f64));
+            println!(
+                "  {name:<12} {e0:>10.1} {e1:>10.1} {:>7.3}   {w0:>10.1} {w1:>10.1} {:>7.3}   {m0:>8.0} {m1:>8.0}",
+                e1 / e0,
+                w1 / w0
+            );
+        }
+        let drops: Vec<u64> = on.iter().map(|r| r.drops).collect();
+        let mb_per_min: Vec<f64> = on
+            .iter()
+            .map(|r| r.bytes as f64 / 1e6 * 60.0 / duration_s)
+            .collect();
+        println!(
+            "  recorded runs: samples dropped or not recorded {drops:?}; file size {:.1} MB per minute",
+            median(mb_per_min)
+        );
+        let cpu = |runs: &[Run]| {
+            100.0 * median(runs.iter().map(|r| r.telemetry_cpu_s).collect()) / duration_s
+        };
+        println!(
+            "  telemetry process CPU: {:.1} % of one core without recording, {:.1} % with",
+            cpu(&off),
+            cpu(&on)
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
