@@ -5,6 +5,7 @@ use anyhow::Context;
 use cfmmr_runtime::config::{Config, ConfigLoadError};
 use cfmmr_runtime::launch::{LaunchReport, Outcome, current_exe, launch};
 use cfmmr_runtime::node::{self, DriveMode, NodeArgs, NodeKind};
+use cfmmr_runtime::replay::{self, RecordedRun, ResimulateReport, VerifyReport};
 use cfmmr_runtime::runlog::{CheckOptions, CheckReport, RecordedJitter, RunLog, check};
 use cfmmr_runtime::scan::{ScanReport, scan};
 use cfmmr_runtime::{SimulationReport, simulate};
@@ -135,6 +136,23 @@ enum Command {
         #[arg(long, default_value_t = 99.0, allow_negative_numbers = true)]
         percentile: f64,
         /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay a recording. `--verify` re-runs the recorded controllers against the recorded
+    /// inputs and compares their outputs with the recorded ones (a lockstep run must match bit
+    /// for bit); `--resimulate` re-runs the loop from the recorded start with ideal timing and
+    /// reports how far the recorded run ended from it.
+    Replay {
+        /// A recording of `launch --record`.
+        file: PathBuf,
+        /// Re-run the recorded controllers and compare (exit 1 when a lockstep run differs).
+        #[arg(long, conflicts_with = "resimulate")]
+        verify: bool,
+        /// Re-run plant and controllers with ideal timing and compare the outcome.
+        #[arg(long)]
+        resimulate: bool,
+        /// Print one JSON object instead of the summary.
         #[arg(long)]
         json: bool,
     },
@@ -315,6 +333,34 @@ fn main() -> ExitCode {
                     eprintln!("cfmmr check: {e}");
                     return ExitCode::from(2);
                 }
+            }
+        }
+        Command::Replay {
+            file,
+            verify,
+            resimulate,
+            json,
+        } => {
+            let run = match RecordedRun::read(&file) {
+                Ok(run) => run,
+                Err(e) => {
+                    eprintln!("cfmmr replay: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            if verify {
+                replay::verify(&run)
+                    .context("re-running the controllers")
+                    .and_then(|r| print_verify(&r, json))
+            } else if resimulate {
+                replay::resimulate(&run)
+                    .context("re-running the loop")
+                    .and_then(|r| print_resimulate(&r, json))
+            } else {
+                eprintln!(
+                    "cfmmr replay: republishing over iceoryx2 is not built yet; use --verify or --resimulate"
+                );
+                return ExitCode::from(2);
             }
         }
         Command::Scan { config, set, json } => match load(&config, &set) {
@@ -653,6 +699,92 @@ fn print_check(r: &CheckReport, json: bool) -> anyhow::Result<ExitCode> {
         println!("  {}", if r.pass { "PASS" } else { "FAIL" });
     }
     Ok(ExitCode::from(if r.pass { 0 } else { 1 }))
+}
+
+fn print_verify(r: &VerifyReport, json: bool) -> anyhow::Result<ExitCode> {
+    let lockstep = r.mode == "lockstep";
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(r).context("encoding the report")?
+        );
+    } else {
+        println!(
+            "cfmmr replay --verify: {} ({} run): {} recorded outputs re-computed, {} without their inputs",
+            r.file, r.mode, r.compared, r.unverifiable
+        );
+        if let Some(d) = &r.damage {
+            println!("  warning: {d}");
+        }
+        match &r.first_difference {
+            None => println!("  identical: every output matches its replay bit for bit"),
+            Some(f) => {
+                println!(
+                    "  first difference: step {}, {} {}: recorded {:e}, replayed {:e}",
+                    f.step, f.topic, f.field, f.recorded, f.replayed
+                );
+                println!("  fields that differ (largest absolute difference):");
+                for d in &r.fields {
+                    println!(
+                        "    {:<12} {:<20} {:>8} times from step {:>6}  max {:.3e}",
+                        d.topic, d.field, d.count, d.first_step, d.max_abs_difference
+                    );
+                }
+            }
+        }
+    }
+    // A lockstep run must replay exactly; a real-time one reports its differences.
+    Ok(ExitCode::from(if lockstep && !r.identical { 1 } else { 0 }))
+}
+
+fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode> {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(r).context("encoding the report")?
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "cfmmr replay --resimulate: {} ({} run, {} steps) against ideal timing",
+        r.file, r.mode, r.steps
+    );
+    println!(
+        "  final O recorded ({:.4}, {:.4}, {:.4}), ideal ({:.4}, {:.4}, {:.4}): {:.4} m and {:.4} rad apart",
+        r.recorded_final[0],
+        r.recorded_final[1],
+        r.recorded_final[2],
+        r.ideal_final[0],
+        r.ideal_final[1],
+        r.ideal_final[2],
+        r.final_position_difference_m,
+        r.final_heading_difference_rad
+    );
+    println!(
+        "  largest path difference {:.4} m, largest tracking-error (e) difference {:.4} m",
+        r.max_path_difference_m, r.max_tracking_error_difference_m
+    );
+    println!(
+        "  final error to the target: recorded {:.4} m ({}), ideal {:.4} m ({}); jitter {} the outcome",
+        r.recorded_final_error_m,
+        if r.recorded_converged {
+            "converged"
+        } else {
+            "not converged"
+        },
+        r.ideal_final_error_m,
+        if r.ideal_converged {
+            "converged"
+        } else {
+            "not converged"
+        },
+        if r.outcome_changed {
+            "changed"
+        } else {
+            "did not change"
+        }
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {

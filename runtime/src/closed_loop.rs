@@ -222,6 +222,11 @@ impl ClosedLoop {
         self.plant.plant()
     }
 
+    /// The newest kinematic status the plant has taken (that of the last kinematic step).
+    pub fn status(&self) -> Option<&KinematicStatus> {
+        self.plant.kinematic()
+    }
+
     /// The kinematic layer.
     pub fn kinematic(&self) -> &KinematicStep {
         &self.kinematic

@@ -9,6 +9,7 @@ pub mod launch;
 pub mod node;
 pub mod observe;
 pub mod ports;
+pub mod replay;
 pub mod rt;
 pub mod runlog;
 pub mod scan;

@@ -17,13 +17,14 @@
 use crate::closed_loop::SimulationReport;
 use crate::config::{Config, ConfigLoadError, OverrunPolicy, RecordCompression};
 use crate::observe::{
-    EVENT_JSONSCHEMA, Event, EventDetector, NodeTiming, OS_BASELINE, RunTiming, SNAPSHOT_JSONSCHEMA,
+    EVENT_JSONSCHEMA, Event, EventDetector, NodeTiming, OS_BASELINE, RunTiming,
+    SNAPSHOT_JSONSCHEMA, SUMMARY_JSONSCHEMA,
 };
 use crate::ports::{PortCreateError, Ports, Pub, Sub, WaitError};
 use crate::rt::{self, RtGranted, RtRequest};
 use crate::steps::{AxleStep, KinematicStep, PlantStep};
 use crate::wire::{
-    AxleReferenceMsg, KinematicStatus, LoopTiming, NodeExit, SensorSample, TorqueCommand,
+    AxleReferenceMsg, KinematicStatus, LoopTiming, NodeExit, SensorSample, TextBlob, TorqueCommand,
     TruthSample, WireMessage,
 };
 use cfmmr_telemetry::record::{Compression, RecordOptions, Recorder};
@@ -530,6 +531,14 @@ fn run_plant(
     } else {
         None
     };
+    let mut summary_ports = if args.with_telemetry {
+        Some((
+            ports.publisher::<TextBlob>("summary")?,
+            ports.subscriber::<LoopTiming>("summary/ack")?,
+        ))
+    } else {
+        None
+    };
     let mut telemetry_step = 0u64;
     let mut schedule = Schedule::new(args, 0.0, 1);
     let mut completed = true;
@@ -621,7 +630,19 @@ fn run_plant(
         sensor_pubs.iter().map(Pub::send_failures).sum::<u64>() + truth_pub.send_failures();
     report.stats = timer.finish(send_failures);
     report.completed = completed;
-    report.summary = Some(SimulationReport::from_plant(&plant, c.scenario.case));
+    let summary = SimulationReport::from_plant(&plant, c.scenario.case);
+    // Telemetry records the summary with the run (`cfmmr report` reads it back). A sample lives
+    // in its publisher's memory: wait (1 s at most, even when stopping) until telemetry says it
+    // has it, before this process and its memory go.
+    if let Some((summary_pub, ack)) = summary_ports.as_mut() {
+        let json = serde_json::to_string(&summary).unwrap_or_default();
+        summary_pub.refresh();
+        summary_pub.send(&TextBlob::new(rt::now_ns(), &json));
+        let never = AtomicBool::new(false);
+        let refresh = || summary_pub.refresh();
+        let _ = ack.wait_for_step(|a| a.cycle >= 1, &never, Duration::from_secs(1), refresh);
+    }
+    report.summary = Some(summary);
     Ok(())
 }
 
@@ -948,6 +969,10 @@ fn run_telemetry(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut exits = Followed::<NodeExit>::new(ports, "supervisor/exits")?;
+    let mut summary_sub = ports.queue_subscriber::<TextBlob>("summary")?;
+    // The acknowledgement of the plant's summary: `cycle` counts the summaries received.
+    let mut summary_ack = ports.publisher::<LoopTiming>("summary/ack")?;
+    let mut summaries = 0u64;
     // The probe first, at the nodes' scheduling; then this thread, and the writer thread it
     // spawns, step back (nice), so that under SCHED_OTHER the control loops win the CPU.
     let probe_stop = Arc::new(AtomicBool::new(false));
@@ -960,6 +985,7 @@ fn run_telemetry(
     let mut baseline_channel = None;
     let mut events_channel = None;
     let mut snapshot_channel = None;
+    let mut summary_channel = None;
     if let Some(path) = &args.record {
         let options = RecordOptions {
             compression: match c.record.compression {
@@ -985,8 +1011,17 @@ fn run_telemetry(
             &mut exits,
         );
         let channels = channels.map_err(|e| NodeError::Record(e.to_string()))?;
-        (baseline_channel, events_channel, snapshot_channel) =
-            (channels.0, Some(channels.1), Some(channels.2));
+        (
+            baseline_channel,
+            events_channel,
+            snapshot_channel,
+            summary_channel,
+        ) = (
+            channels.0,
+            Some(channels.1),
+            Some(channels.2),
+            Some(channels.3),
+        );
         write_metadata(&mut rec, args).map_err(|e| NodeError::Record(e.to_string()))?;
         let (tx, rx) = crossbeam_channel::bounded::<Rec>(c.record.queue_len as usize);
         sink = Some(Sink {
@@ -1073,6 +1108,21 @@ fn run_telemetry(
             }
         }
         exits.drain(|_| None, |e| detector.on_exit(e, &mut emit), sink_ref);
+        summary_sub.drain(|b| {
+            summaries += 1;
+            summary_ack.send(&LoopTiming {
+                cycle: summaries,
+                ..LoopTiming::default()
+            });
+            if let (Some(sink), Some(channel)) = (sink_ref, summary_channel) {
+                // The run is ending: wait for room rather than lose the summary.
+                let _ = sink.tx.send(Rec {
+                    channel,
+                    log_time_ns: b.stamp_ns,
+                    payload: Payload::Json(b.as_str().to_owned()),
+                });
+            }
+        });
         cycles += 1;
         if stopping {
             break;
@@ -1193,7 +1243,7 @@ fn add_channels(
     torques: &mut [Followed<TorqueCommand>],
     timings: &mut [Followed<LoopTiming>],
     exits: &mut Followed<NodeExit>,
-) -> Result<(Option<u16>, u16, u16), cfmmr_telemetry::record::RecordError> {
+) -> Result<(Option<u16>, u16, u16, u16), cfmmr_telemetry::record::RecordError> {
     fn follow<T: WireMessage + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
         rec: &mut Recorder,
         f: &mut Followed<T>,
@@ -1233,6 +1283,7 @@ fn add_channels(
             "cfmmr.TimingSnapshot",
             SNAPSHOT_JSONSCHEMA,
         )?,
+        rec.add_json_channel("summary", "cfmmr.SimulationReport", SUMMARY_JSONSCHEMA)?,
     ))
 }
 

@@ -423,6 +423,9 @@ pub const EVENT_JSONSCHEMA: &str = r#"{"title":"cfmmr.Event","type":"object","pr
 /// The jsonschema of [`TimingSnapshot`] (topic `telemetry/histograms`).
 pub const SNAPSHOT_JSONSCHEMA: &str = r##"{"title":"cfmmr.TimingSnapshot","type":"object","$defs":{"p":{"type":"object","properties":{"count":{"type":"integer"},"p50_us":{"type":"number"},"p90_us":{"type":"number"},"p99_us":{"type":"number"},"p99_9_us":{"type":"number"},"max_us":{"type":"number"}}}},"properties":{"time_ns":{"type":"integer"},"final":{"type":"boolean"},"nodes":{"type":"array","items":{"type":"object","properties":{"node":{"type":"string"},"wake_latency":{"$ref":"#/$defs/p"},"execution":{"$ref":"#/$defs/p"},"deadline_misses":{"type":"integer"},"skipped":{"type":"integer"},"data_age":{"$ref":"#/$defs/p"}}}},"data_age":{"$ref":"#/$defs/p"},"actuation_skew":{"$ref":"#/$defs/p"},"histograms":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"buckets":{"type":"array","items":{"type":"array","items":{"type":"integer"}}}}}},"topics":{"type":"array"}},"required":["time_ns","final","nodes","data_age","actuation_skew"]}"##;
 
+/// The jsonschema of the run summary (topic `summary`): the object `simulate --json` prints.
+pub const SUMMARY_JSONSCHEMA: &str = r#"{"title":"cfmmr.SimulationReport","type":"object","properties":{"final":{"type":"object"},"converged":{"type":"boolean"},"time_to_5cm_s":{"type":["number","null"]},"max_speed_mps":{"type":"number"},"max_abs_curvature_per_m":{"type":"number"},"bound_violations":{"type":"integer"},"manoeuvres":{"type":"integer"},"manoeuvre_log":{"type":"array"},"steps":{"type":"integer"},"case":{"type":"integer"},"n_axles":{"type":"integer"},"duration_s":{"type":"number"},"counters":{"type":"object"}}}"#;
+
 #[cfg(test)]
 mod tests {
     use super::*;

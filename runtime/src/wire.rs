@@ -267,6 +267,60 @@ pub struct NodeExit {
     pub signal: i64,
 }
 
+/// Bytes a [`TextBlob`] holds.
+pub const TEXT_BLOB_BYTES: usize = 32 * 1024;
+
+/// A low-rate text message (UTF-8, e.g. JSON) in a fixed-size sample: the plant's run summary at
+/// its end (topic `summary`). Longer texts are cut, and `truncated` says so.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("cfmmr::TextBlob")]
+pub struct TextBlob {
+    /// CLOCK_MONOTONIC ns when it was sent.
+    pub stamp_ns: u64,
+    /// Bytes of `text` in use.
+    pub len: u64,
+    /// 1 when the text did not fit.
+    pub truncated: u64,
+    /// The text, `len` bytes of it.
+    pub text: [u8; TEXT_BLOB_BYTES],
+}
+
+impl Default for TextBlob {
+    fn default() -> Self {
+        Self {
+            stamp_ns: 0,
+            len: 0,
+            truncated: 0,
+            text: [0; TEXT_BLOB_BYTES],
+        }
+    }
+}
+
+impl TextBlob {
+    /// `text` in a blob, cut at a character boundary if it is too long.
+    pub fn new(stamp_ns: u64, text: &str) -> Self {
+        let mut end = text.len().min(TEXT_BLOB_BYTES);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut b = Self {
+            stamp_ns,
+            len: end as u64,
+            truncated: u64::from(end < text.len()),
+            ..Self::default()
+        };
+        b.text[..end].copy_from_slice(&text.as_bytes()[..end]);
+        b
+    }
+
+    /// The text it holds (empty if it is not UTF-8).
+    pub fn as_str(&self) -> &str {
+        let len = (self.len as usize).min(TEXT_BLOB_BYTES);
+        std::str::from_utf8(&self.text[..len]).unwrap_or_default()
+    }
+}
+
 // Layout: no padding, sizes fixed (field order and size are part of the protocol).
 const _: () = assert!(size_of::<SensorSample>() == 12 * 8);
 const _: () = assert!(size_of::<AxleTruthWire>() == 11 * 8);

@@ -47,15 +47,20 @@ fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
     let v = record_lockstep(&path, "rec");
     let recording = &v["telemetry"]["recording"];
     let messages = recording["messages"].as_u64().unwrap_or(0);
-    // 12 topics x 3000 steps, 4 node exits, their 4 events, and at least the final snapshot.
+    // 12 topics x 3000 steps, 4 node exits, their 4 events, the plant's summary, and at least
+    // the final snapshot.
     assert!(
-        (12 * 3000 + 4 + 4 + 1..12 * 3000 + 4 + 4 + 10).contains(&messages),
+        (12 * 3000 + 4 + 4 + 1 + 1..12 * 3000 + 4 + 4 + 1 + 10).contains(&messages),
         "{recording}"
     );
     assert!(recording["error"].is_null(), "{recording}");
     let d = decode_mcap(&path);
-    // 12 CDR topics, the supervisor's exits, events and histogram snapshots.
-    assert_eq!(d["summary_channels"], 15, "{d}");
+    // 12 CDR topics, the supervisor's exits, events, histogram snapshots and the summary.
+    assert_eq!(d["summary_channels"], 16, "{d}");
+    // The plant's summary is the one `launch` printed.
+    for key in ["final", "converged", "counters", "steps", "manoeuvres"] {
+        assert_eq!(d["summary"][key], v[key], "{key}");
+    }
     for topic in [
         "sensors/0",
         "sensors/1",
@@ -322,5 +327,60 @@ fn a_killed_telemetry_process_leaves_a_readable_file() {
         .collect();
     assert_eq!(counts.len(), 4, "{j}");
     assert!(counts.iter().all(|c| *c > 1000), "{j}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn replay_verify_is_identical_for_lockstep_and_names_a_changed_byte() {
+    let dir = crate::scratch("verify");
+    let path = dir.join("run.mcap");
+    record_lockstep(&path, "verify");
+    let file = path.display().to_string();
+    let (code, v) = cfmmr_json(&["replay", "--verify", &file, "--json"]);
+    assert_eq!(code, Some(0), "{v}");
+    assert_eq!(v["identical"], true, "{v}");
+    // 3000 kinematic statuses, 2 x 3000 references and 2 x 3000 torques.
+    assert_eq!(v["compared"], 15000, "{v}");
+    assert_eq!(v["unverifiable"], 0, "{v}");
+    // One bit of one recorded torque (axle 2, step 1500, left_nm), changed by the official
+    // Python writer: the replay names that step, topic and field.
+    let altered = dir.join("altered.mcap");
+    let script = crate::root().join("tests/integration/py/alter_mcap.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&path)
+        .arg(&altered)
+        .args(["torque/1", "1500", "32"])
+        .output();
+    assert!(
+        out.as_ref()
+            .is_ok_and(|o| o.status.success() && o.stdout.starts_with(b"1")),
+        "{out:?}"
+    );
+    let (code, v) = cfmmr_json(&[
+        "replay",
+        "--verify",
+        &altered.display().to_string(),
+        "--json",
+    ]);
+    assert_eq!(code, Some(1), "{v}");
+    let first = &v["first_difference"];
+    assert_eq!(
+        (&first["step"], &first["topic"], &first["field"]),
+        (
+            &Value::from(1500),
+            &Value::from("torque/1"),
+            &Value::from("left_nm")
+        ),
+        "{v}"
+    );
+    assert_eq!(v["fields"].as_array().map(Vec::len), Some(1), "{v}");
+    // With ideal timing the lockstep run is the run itself.
+    let (code, r) = cfmmr_json(&["replay", "--resimulate", &file, "--json"]);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["final_position_difference_m"], 0.0, "{r}");
+    assert_eq!(r["max_path_difference_m"], 0.0, "{r}");
+    assert_eq!(r["max_tracking_error_difference_m"], 0.0, "{r}");
+    assert_eq!(r["outcome_changed"], false, "{r}");
     let _ = std::fs::remove_dir_all(&dir);
 }

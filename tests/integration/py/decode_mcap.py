@@ -29,6 +29,9 @@ with open(sys.argv[1], "rb") as f:
         if channel.topic == "events":
             out["events"].append({"kind": decoded["kind"], "node": decoded["node"], "detail": decoded["detail"]})
             continue
+        if channel.topic == "summary":
+            out["summary"] = decoded
+            continue
         if channel.topic == "telemetry/histograms":
             out["snapshots"] += 1
             if decoded["final"]:
