@@ -156,6 +156,19 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Report a recorded run: the paper's Table 1 columns, per-node timing, and plots (PNG and
+    /// SVG: the paths (Fig. 6), the rear axle's angular velocity (Fig. 5), speed and curvature
+    /// with their bounds, latency histograms).
+    Report {
+        /// A recording of `launch --record`.
+        file: PathBuf,
+        /// Where the plots go (default: `<file stem>-report` beside the file).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print one JSON object (the summary `launch --json` printed, plus timing and plots).
+        #[arg(long)]
+        json: bool,
+    },
     /// Sweep start poses (distances x bearings x headings) and report how many converge.
     Scan {
         /// Scenario config (TOML); its [scan] table sets the grid.
@@ -362,6 +375,24 @@ fn main() -> ExitCode {
                 );
                 return ExitCode::from(2);
             }
+        }
+        Command::Report { file, out, json } => {
+            let read = || {
+                let log = RunLog::read_with_progress(&file, progress("reading", &file))?;
+                let run = RecordedRun::read_with_progress(&file, progress("decoding", &file))?;
+                Ok::<_, cfmmr_runtime::runlog::RunLogError>((log, run))
+            };
+            let (log, run) = match read() {
+                Ok(x) => x,
+                Err(e) => {
+                    eprintln!("cfmmr report: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let out = out.unwrap_or_else(|| cfmmr_runtime::report::default_out_dir(&file));
+            cfmmr_runtime::report::report(&log, &run, &out)
+                .context("drawing the plots")
+                .and_then(|r| print_report(&r, &run.config, json))
         }
         Command::Scan { config, set, json } => match load(&config, &set) {
             Ok(cfg) => run_scan(&cfg, json),
@@ -784,6 +815,55 @@ fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode
             "did not change"
         }
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A progress reporter for reading a log: a percentage on standard error when it is a terminal
+/// and the file is large enough for the wait to be noticed.
+fn progress(what: &'static str, file: &Path) -> impl FnMut(u64, u64) {
+    use std::io::{IsTerminal, Write};
+    let show = std::io::stderr().is_terminal();
+    let name = file.display().to_string();
+    move |done, total| {
+        if show && total > 8 << 20 {
+            let mut err = std::io::stderr();
+            let _ = write!(err, "\r{what} {name}: {:>3} %", done * 100 / total.max(1));
+            if done >= total {
+                let _ = writeln!(err);
+            }
+        }
+    }
+}
+
+fn print_report(
+    r: &cfmmr_runtime::report::RunReport,
+    cfg: &Config,
+    json: bool,
+) -> anyhow::Result<ExitCode> {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(r).context("encoding the report")?
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    match &r.summary {
+        Some(s) => print_simulation("report", cfg, s),
+        None => println!(
+            "cfmmr report: {}: no run summary recorded (the run did not end cleanly)",
+            r.file
+        ),
+    }
+    println!("  run {} ({}), from {}", r.run_id, r.mode, r.file);
+    if let Some(d) = &r.damage {
+        println!("  warning: {d}");
+    }
+    println!("  timing (us), from the recorded messages:");
+    print_timing_table(&serde_json::to_value(&r.telemetry).context("encoding the timing")?);
+    println!("  plots:");
+    for p in &r.plots {
+        println!("    {p}");
+    }
     Ok(ExitCode::SUCCESS)
 }
 

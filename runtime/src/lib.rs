@@ -10,6 +10,7 @@ pub mod node;
 pub mod observe;
 pub mod ports;
 pub mod replay;
+pub mod report;
 pub mod rt;
 pub mod runlog;
 pub mod scan;

@@ -22,7 +22,7 @@ use crate::steps::{AxleStep, KinematicStep};
 use crate::wire::{
     AxleReferenceMsg, KinematicStatus, SensorSample, TorqueCommand, TruthSample, WireMessage,
 };
-use cfmmr_telemetry::read::{LogMessage, read_log};
+use cfmmr_telemetry::read::{LogMessage, read_log_with_progress};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::Path;
@@ -74,6 +74,14 @@ fn axle_of(topic: &str, prefix: &str, n: usize) -> Option<usize> {
 impl RecordedRun {
     /// Reads the control streams of `path`.
     pub fn read(path: &Path) -> Result<Self, RunLogError> {
+        Self::read_with_progress(path, |_, _| {})
+    }
+
+    /// [`Self::read`], calling `progress(bytes_read, bytes_total)` as it goes.
+    pub fn read_with_progress(
+        path: &Path,
+        progress: impl FnMut(u64, u64),
+    ) -> Result<Self, RunLogError> {
         let shown = path.display().to_string();
         let foreign = |reason: &str| RunLogError::Foreign {
             path: shown.clone(),
@@ -90,20 +98,24 @@ impl RecordedRun {
             ..Self::default()
         };
         let mut bad = 0;
-        let scan = read_log(path, |m| {
-            let topic = m.channel.topic.as_str();
-            if let Some(i) = axle_of(topic, "sensors/", n) {
-                decode_into(m, &mut run.sensors[i], &mut bad);
-            } else if let Some(i) = axle_of(topic, "reference/", n) {
-                decode_into(m, &mut run.references[i], &mut bad);
-            } else if let Some(i) = axle_of(topic, "torque/", n) {
-                decode_into(m, &mut run.torques[i], &mut bad);
-            } else if topic == "kinematic" {
-                decode_into(m, &mut run.kinematic, &mut bad);
-            } else if topic == "truth" {
-                decode_into(m, &mut run.truth, &mut bad);
-            }
-        })?;
+        let scan = read_log_with_progress(
+            path,
+            |m| {
+                let topic = m.channel.topic.as_str();
+                if let Some(i) = axle_of(topic, "sensors/", n) {
+                    decode_into(m, &mut run.sensors[i], &mut bad);
+                } else if let Some(i) = axle_of(topic, "reference/", n) {
+                    decode_into(m, &mut run.references[i], &mut bad);
+                } else if let Some(i) = axle_of(topic, "torque/", n) {
+                    decode_into(m, &mut run.torques[i], &mut bad);
+                } else if topic == "kinematic" {
+                    decode_into(m, &mut run.kinematic, &mut bad);
+                } else if topic == "truth" {
+                    decode_into(m, &mut run.truth, &mut bad);
+                }
+            },
+            progress,
+        )?;
         let toml = scan
             .metadata
             .get("config")

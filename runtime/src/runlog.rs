@@ -6,11 +6,12 @@
 //! A damaged file (telemetry killed, disk full, a bad chunk) is read up to the damage and says so;
 //! a file that is not MCAP, or an MCAP file without cfmmr's topics, is an error naming it.
 
+use crate::closed_loop::SimulationReport;
 use crate::config::Config;
 use crate::node::TopicStats;
 use crate::observe::{Event, NodeTiming, OS_BASELINE, RunTiming, TimingSnapshot};
 use crate::wire::{LoopTiming, TorqueCommand, TruthSample, WireMessage};
-use cfmmr_telemetry::read::{LogError, LogMessage, LogScan, read_log};
+use cfmmr_telemetry::read::{LogError, LogMessage, LogScan, read_log_with_progress};
 use cfmmr_telemetry::timing::Percentiles;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -54,6 +55,8 @@ pub struct RunLog {
     pub topics: BTreeMap<String, u64>,
     /// Messages on cfmmr topics whose payload did not decode (wrong size or header).
     pub undecodable: u64,
+    /// The plant's summary of the run (topic `summary`), if it was recorded.
+    pub summary: Option<SimulationReport>,
 }
 
 impl std::fmt::Debug for RunLog {
@@ -76,6 +79,14 @@ fn decode<T: WireMessage>(m: &LogMessage<'_>) -> Option<T> {
 impl RunLog {
     /// Reads `path`.
     pub fn read(path: &Path) -> Result<Self, RunLogError> {
+        Self::read_with_progress(path, |_, _| {})
+    }
+
+    /// [`Self::read`], calling `progress(bytes_read, bytes_total)` as it goes.
+    pub fn read_with_progress(
+        path: &Path,
+        progress: impl FnMut(u64, u64),
+    ) -> Result<Self, RunLogError> {
         let shown = path.display().to_string();
         let mut timing = RunTiming::new(0, false);
         let mut events = Vec::new();
@@ -84,46 +95,55 @@ impl RunLog {
         let mut topics: BTreeMap<String, u64> = BTreeMap::new();
         let mut undecodable = 0;
         let mut cfmmr_messages = 0u64;
-        let scan = read_log(path, |m| {
-            let topic = m.channel.topic.as_str();
-            match topics.get_mut(topic) {
-                Some(c) => *c += 1,
-                None => {
-                    topics.insert(topic.to_owned(), 1);
+        let mut summary = None;
+        let scan = read_log_with_progress(
+            path,
+            |m| {
+                let topic = m.channel.topic.as_str();
+                match topics.get_mut(topic) {
+                    Some(c) => *c += 1,
+                    None => {
+                        topics.insert(topic.to_owned(), 1);
+                    }
                 }
-            }
-            let ok = if let Some(node) = topic.strip_prefix("timing/") {
-                decode::<LoopTiming>(m).map(|t| {
-                    let i = timing.node_index(node);
-                    timing.on_timing(i, &t);
-                })
-            } else if topic == "truth" {
-                decode::<TruthSample>(m).map(|t| timing.on_truth(&t))
-            } else if topic.starts_with("torque/") {
-                decode::<TorqueCommand>(m).map(|t| timing.on_torque(&t))
-            } else if topic == "events" {
-                serde_json::from_slice::<Event>(m.data)
-                    .ok()
-                    .map(|e| events.push(e))
-            } else if topic == "telemetry/histograms" {
-                serde_json::from_slice::<TimingSnapshot>(m.data)
-                    .ok()
-                    .map(|s| {
-                        snapshots += 1;
-                        if s.is_final {
-                            final_snapshot = Some(s);
-                        }
+                let ok = if let Some(node) = topic.strip_prefix("timing/") {
+                    decode::<LoopTiming>(m).map(|t| {
+                        let i = timing.node_index(node);
+                        timing.on_timing(i, &t);
                     })
-            } else if m.channel.schema_name.starts_with("cfmmr/") {
-                Some(())
-            } else {
-                return;
-            };
-            cfmmr_messages += 1;
-            if ok.is_none() {
-                undecodable += 1;
-            }
-        })?;
+                } else if topic == "truth" {
+                    decode::<TruthSample>(m).map(|t| timing.on_truth(&t))
+                } else if topic.starts_with("torque/") {
+                    decode::<TorqueCommand>(m).map(|t| timing.on_torque(&t))
+                } else if topic == "events" {
+                    serde_json::from_slice::<Event>(m.data)
+                        .ok()
+                        .map(|e| events.push(e))
+                } else if topic == "telemetry/histograms" {
+                    serde_json::from_slice::<TimingSnapshot>(m.data)
+                        .ok()
+                        .map(|s| {
+                            snapshots += 1;
+                            if s.is_final {
+                                final_snapshot = Some(s);
+                            }
+                        })
+                } else if topic == "summary" {
+                    serde_json::from_slice::<SimulationReport>(m.data)
+                        .ok()
+                        .map(|s| summary = Some(s))
+                } else if m.channel.schema_name.starts_with("cfmmr/") {
+                    Some(())
+                } else {
+                    return;
+                };
+                cfmmr_messages += 1;
+                if ok.is_none() {
+                    undecodable += 1;
+                }
+            },
+            progress,
+        )?;
         if cfmmr_messages == 0 && !scan.metadata.contains_key("run") {
             return Err(RunLogError::Foreign {
                 path: shown,
@@ -148,6 +168,7 @@ impl RunLog {
             snapshots,
             topics,
             undecodable,
+            summary,
         })
     }
 
@@ -198,7 +219,7 @@ impl RunLog {
 }
 
 /// Report order of a node name.
-fn node_order(name: &str) -> (u8, usize, String) {
+pub(crate) fn node_order(name: &str) -> (u8, usize, String) {
     let axle = name
         .strip_prefix("axle")
         .and_then(|n| n.parse::<usize>().ok());

@@ -2,6 +2,7 @@
 //!
 //! Telemetry observes: it knows nothing of the controllers' or the plant's internals.
 
+pub mod plot;
 pub mod read;
 pub mod record;
 pub mod summary;

@@ -83,19 +83,40 @@ pub struct LogScan {
 
 /// Reads `path` and calls `visit` for each message in the order they were written.
 pub fn read_log(path: &Path, visit: impl FnMut(&LogMessage<'_>)) -> Result<LogScan, LogError> {
+    read_log_with_progress(path, visit, |_, _| {})
+}
+
+/// [`read_log`], calling `progress(bytes_read, bytes_total)` every few megabytes.
+pub fn read_log_with_progress(
+    path: &Path,
+    visit: impl FnMut(&LogMessage<'_>),
+    progress: impl FnMut(u64, u64),
+) -> Result<LogScan, LogError> {
     let shown = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| LogError::Open {
         path: shown.clone(),
         source,
     })?;
-    read_log_bytes(&bytes, &shown, visit)
+    read_bytes(&bytes, &shown, visit, progress)
 }
 
 /// [`read_log`] over bytes already in memory; `name` names them in errors.
 pub fn read_log_bytes(
     bytes: &[u8],
     name: &str,
+    visit: impl FnMut(&LogMessage<'_>),
+) -> Result<LogScan, LogError> {
+    read_bytes(bytes, name, visit, |_, _| {})
+}
+
+/// How often progress is reported (bytes).
+const PROGRESS_STEP: u64 = 4 << 20;
+
+fn read_bytes(
+    bytes: &[u8],
+    name: &str,
     mut visit: impl FnMut(&LogMessage<'_>),
+    mut progress: impl FnMut(u64, u64),
 ) -> Result<LogScan, LogError> {
     let not_mcap = |reason: &str| LogError::NotMcap {
         path: name.to_owned(),
@@ -155,6 +176,10 @@ pub fn read_log_bytes(
         reader.insert(n).copy_from_slice(&rest[..n]);
         reader.notify_read(n);
         rest = &rest[n..];
+        let done = (bytes.len() - rest.len()) as u64;
+        if done / PROGRESS_STEP != (done - n as u64) / PROGRESS_STEP || rest.is_empty() {
+            progress(done, bytes.len() as u64);
+        }
     }
     if let Some(e) = failure {
         scan.damage = Some(if past_data_end {

@@ -384,3 +384,90 @@ fn replay_verify_is_identical_for_lockstep_and_names_a_changed_byte() {
     assert_eq!(r["outcome_changed"], false, "{r}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn report_json_is_the_launch_summary_and_the_plots_are_written() {
+    let dir = crate::scratch("report");
+    let path = dir.join("run.mcap");
+    let launched = record_lockstep(&path, "report");
+    let out = dir.join("plots");
+    let (code, r) = cfmmr_json(&[
+        "report",
+        &path.display().to_string(),
+        "--json",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert_eq!(code, Some(0), "{r}");
+    // Every field of the summary `launch --json` printed, and the run's identity.
+    let summary_keys = [
+        "final",
+        "converged",
+        "time_to_5cm_s",
+        "max_speed_mps",
+        "max_abs_curvature_per_m",
+        "bound_violations",
+        "manoeuvres",
+        "manoeuvre_log",
+        "steps",
+        "case",
+        "n_axles",
+        "duration_s",
+        "counters",
+        "watchdog",
+        "mode",
+        "run_id",
+    ];
+    for key in summary_keys {
+        // A 3 s run does not converge: its time_to_5cm_s is null in both.
+        assert!(
+            key == "time_to_5cm_s" || !launched[key].is_null(),
+            "launch --json lacks {key}"
+        );
+        assert_eq!(r[key], launched[key], "{key}");
+    }
+    assert_eq!(
+        r["telemetry"]["nodes"], launched["telemetry"]["nodes"],
+        "{r}"
+    );
+    // Paths, rear-axle angular velocity, speed, curvature, execution time, data age; no wake-up
+    // latency in lockstep. Each as PNG and SVG.
+    let plots: Vec<String> = r["plots"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|p| p.as_str().map(str::to_owned))
+        .collect();
+    assert_eq!(plots.len(), 12, "{plots:?}");
+    for p in &plots {
+        let bytes = std::fs::read(p).unwrap_or_default();
+        if p.ends_with(".png") {
+            assert_eq!(bytes.get(1..4), Some(&b"PNG"[..]), "{p}");
+        } else {
+            let text = String::from_utf8_lossy(&bytes);
+            assert!(text.contains("<svg") && text.contains("</svg>"), "{p}");
+        }
+    }
+    let path_svg = std::fs::read_to_string(out.join("path.svg")).unwrap_or_default();
+    for label in [
+        "x (m)",
+        "y (m)",
+        "centre point O",
+        "target",
+        "axle 2 right wheel",
+    ] {
+        assert!(path_svg.contains(label), "path.svg lacks {label}");
+    }
+    // Human output names Table 1's columns.
+    let text = stdout(&cfmmr([
+        "report",
+        &path.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+    ]));
+    assert!(
+        text.contains("Table 1") && text.contains("|XA,YA|"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
