@@ -139,10 +139,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Replay a recording. `--verify` re-runs the recorded controllers against the recorded
-    /// inputs and compares their outputs with the recorded ones (a lockstep run must match bit
-    /// for bit); `--resimulate` re-runs the loop from the recorded start with ideal timing and
-    /// reports how far the recorded run ended from it.
+    /// Replay a recording: republish its samples over iceoryx2 with their recorded timing, under
+    /// a run id of its own, for live nodes and viewers. `--verify` instead re-runs the recorded
+    /// controllers against the recorded inputs and compares their outputs with the recorded ones
+    /// (a lockstep run must match bit for bit); `--resimulate` re-runs the loop from the
+    /// recorded start with ideal timing and reports how far the recorded run ended from it.
     Replay {
         /// A recording of `launch --record`.
         file: PathBuf,
@@ -152,6 +153,28 @@ enum Command {
         /// Re-run plant and controllers with ideal timing and compare the outcome.
         #[arg(long)]
         resimulate: bool,
+        /// Speed factor: 1 the recorded pace, 0 as fast as possible.
+        #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+        rate: f64,
+        /// Start over at the end, until Ctrl-C.
+        #[arg(long = "loop")]
+        looped: bool,
+        /// Only topics matching PATTERN (`*` matches anything; repeatable), e.g. 'sensors/*'.
+        #[arg(long = "topics", value_name = "PATTERN")]
+        topics: Vec<String>,
+        /// Skip this much of the recording first (s).
+        #[arg(
+            long = "start-offset-s",
+            default_value_t = 0.0,
+            allow_negative_numbers = true
+        )]
+        start_offset_s: f64,
+        /// Replay at most this much of it (s).
+        #[arg(long = "duration-s", allow_negative_numbers = true)]
+        duration_s: Option<f64>,
+        /// Publish under `cfmmr/<ID>/...` (default: `replay-<pid>`).
+        #[arg(long = "run-id")]
+        run_id: Option<String>,
         /// Print one JSON object instead of the summary.
         #[arg(long)]
         json: bool,
@@ -350,9 +373,32 @@ fn main() -> ExitCode {
         }
         Command::Replay {
             file,
+            verify: false,
+            resimulate: false,
+            rate,
+            looped,
+            topics,
+            start_offset_s,
+            duration_s,
+            run_id,
+            json,
+        } => {
+            let opts = cfmmr_runtime::republish::ReplayOptions {
+                rate,
+                looped,
+                topics,
+                start_offset_s,
+                duration_s,
+                run_id: run_id.unwrap_or_else(|| format!("replay-{}", std::process::id())),
+            };
+            return run_republish(&file, &opts, json);
+        }
+        Command::Replay {
+            file,
             verify,
             resimulate,
             json,
+            ..
         } => {
             let run = match RecordedRun::read(&file) {
                 Ok(run) => run,
@@ -370,10 +416,7 @@ fn main() -> ExitCode {
                     .context("re-running the loop")
                     .and_then(|r| print_resimulate(&r, json))
             } else {
-                eprintln!(
-                    "cfmmr replay: republishing over iceoryx2 is not built yet; use --verify or --resimulate"
-                );
-                return ExitCode::from(2);
+                unreachable!("republishing is matched above")
             }
         }
         Command::Report { file, out, json } => {
@@ -816,6 +859,79 @@ fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode
         }
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// `cfmmr replay FILE`: republishes, with a progress bar on a terminal; Ctrl-C stops it cleanly.
+fn run_republish(
+    file: &Path,
+    opts: &cfmmr_runtime::republish::ReplayOptions,
+    json: bool,
+) -> ExitCode {
+    use std::io::{IsTerminal, Write};
+    let stop = match cfmmr_runtime::rt::stop_on_signals() {
+        Ok(stop) => stop,
+        Err(e) => {
+            eprintln!("cfmmr replay: cannot install signal handlers: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let terminal = std::io::stderr().is_terminal();
+    let bar = |done: f64, span: f64| {
+        if terminal {
+            let width = 40;
+            let filled = ((done / span.max(1e-9)) * width as f64).clamp(0.0, width as f64) as usize;
+            let _ = write!(
+                std::io::stderr(),
+                "\r[{}{}] {done:7.1} s / {span:.1} s",
+                "=".repeat(filled),
+                " ".repeat(width - filled)
+            );
+        }
+    };
+    let result = cfmmr_runtime::republish::replay(file, opts, &stop, bar);
+    if terminal {
+        eprintln!();
+    }
+    let r = match result {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("cfmmr replay: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if json {
+        match serde_json::to_string(&r) {
+            Ok(text) => println!("{text}"),
+            Err(e) => {
+                eprintln!("cfmmr replay: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    } else {
+        println!(
+            "cfmmr replay: {} -> cfmmr/{}/..., {} messages on {} topics, {} pass(es) of {:.3} s of log in {:.3} s (rate {})",
+            r.file,
+            r.run_id,
+            r.messages,
+            r.topics.len(),
+            r.passes,
+            r.log_span_s,
+            r.wall_s,
+            r.rate
+        );
+        if r.rate > 0.0 {
+            let l = &r.lateness;
+            println!(
+                "  send lateness (us): p50 {:.1}  p90 {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1}",
+                l.p50_us, l.p90_us, l.p99_us, l.p99_9_us, l.max_us
+            );
+        }
+    }
+    if r.interrupted {
+        eprintln!("cfmmr replay: interrupted");
+        return ExitCode::from(130);
+    }
+    ExitCode::SUCCESS
 }
 
 /// A progress reporter for reading a log: a percentage on standard error when it is a terminal

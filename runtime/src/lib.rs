@@ -11,6 +11,7 @@ pub mod observe;
 pub mod ports;
 pub mod replay;
 pub mod report;
+pub mod republish;
 pub mod rt;
 pub mod runlog;
 pub mod scan;

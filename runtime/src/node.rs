@@ -378,11 +378,7 @@ impl Schedule {
 }
 
 fn stop_flag() -> Result<Arc<AtomicBool>, NodeError> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(NodeError::Signals)?;
-    }
-    Ok(stop)
+    rt::stop_on_signals().map_err(NodeError::Signals)
 }
 
 fn rt_request(config: &Config, kind: NodeKind, mode: DriveMode) -> RtRequest {

@@ -126,6 +126,15 @@ pub fn apply(req: &RtRequest) -> RtGranted {
     granted
 }
 
+/// A flag that SIGINT or SIGTERM sets (the process then stops cleanly at its next check).
+pub fn stop_on_signals() -> std::io::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))?;
+    }
+    Ok(stop)
+}
+
 /// Sets the calling thread's nice value (threads it spawns afterwards inherit it).
 pub fn set_nice(nice: i32) -> Result<(), String> {
     // SAFETY: setpriority takes plain integers; who = 0 is the calling thread on Linux.

@@ -471,3 +471,106 @@ fn report_json_is_the_launch_summary_and_the_plots_are_written() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_live_axle_node_runs_from_a_replay() {
+    let dir = crate::scratch("replaylive");
+    let path = dir.join("run.mcap");
+    // A real-time recording, so that its samples are spaced as a live run's.
+    let out = run_with_timeout(
+        &args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--duration-s",
+            "3",
+            "--run-id",
+            &unique("rtrec"),
+            "--record",
+            &path.display().to_string(),
+        ]),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let file = path.display().to_string();
+    // As fast as possible, every wire topic: the counts are the file's.
+    let (code, r) = cfmmr_json(&["replay", &file, "--rate", "0", "--json"]);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["topics"]["sensors/0"], 3000, "{r}");
+    assert_eq!(r["passes"], 1, "{r}");
+    // A live axle-1 controller against the replay's run id, fed only the replayed sensors and
+    // references: it computes torques from them.
+    let replay_id = unique("replayed");
+    let ports = match cfmmr_runtime::ports::Ports::new(&replay_id, &format!("{replay_id}-test")) {
+        Ok(p) => p,
+        Err(e) => panic!("{e}"),
+    };
+    let mut torques = match ports.queue_subscriber::<cfmmr_runtime::wire::TorqueCommand>("torque/0")
+    {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
+    };
+    let epoch = cfmmr_runtime::rt::now_ns() + 300_000_000;
+    let node = spawn(&args(&[
+        "node",
+        "axle",
+        "--index",
+        "0",
+        "--config",
+        &scout_arg(),
+        "--run-id",
+        &replay_id,
+        "--mode",
+        "realtime",
+        "--epoch-ns",
+        &epoch.to_string(),
+        "--steps",
+        "1000000",
+    ]));
+    std::thread::sleep(Duration::from_millis(300));
+    let replay = spawn(&args(&[
+        "replay",
+        &file,
+        "--run-id",
+        &replay_id,
+        "--topics",
+        "sensors/*",
+        "--topics",
+        "reference/*",
+        "--json",
+    ]));
+    let began = Instant::now();
+    let (mut received, mut steps) = (0u64, std::collections::BTreeSet::new());
+    let mut replay = Some(replay);
+    while let Some(mut child) = replay.take() {
+        torques.drain(|t| {
+            received += 1;
+            steps.insert(t.step);
+        });
+        match child.try_wait() {
+            Ok(Some(_)) => {
+                let out = child.wait_with_output();
+                assert!(out.as_ref().is_ok_and(|o| o.status.success()), "{out:?}");
+            }
+            _ if began.elapsed() > Duration::from_secs(30) => {
+                let _ = child.kill();
+                panic!("the replay did not end");
+            }
+            _ => {
+                replay = Some(child);
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+    }
+    torques.drain(|t| {
+        received += 1;
+        steps.insert(t.step);
+    });
+    kill(node.id(), "TERM");
+    let out = wait_with_timeout(node, Duration::from_secs(10));
+    assert!(out.status.success(), "{}", stderr(&out));
+    // The node ran from the replayed samples: torques for most of the recorded steps.
+    assert!(received > 1000, "{received} torques");
+    assert!(steps.len() > 1000, "{} distinct steps", steps.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
