@@ -205,6 +205,8 @@ pub fn replay(
     mut progress: impl FnMut(f64, f64),
 ) -> Result<ReplayReport, ReplayError> {
     check(opts)?;
+    // A 1 ns timer slack (SCHED_OTHER sleepers otherwise wake ~50 us late).
+    let _ = rt::apply(&rt::RtRequest::default());
     let ports = Ports::new(&opts.run_id, &format!("cfmmr-{}-replay", opts.run_id))?;
     let mut outs: Vec<Out> = Vec::new();
     let mut names: Vec<String> = Vec::new();

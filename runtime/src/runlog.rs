@@ -357,6 +357,8 @@ pub fn check(log: &RunLog, opts: &CheckOptions) -> Result<CheckReport, CheckOpti
             reasons.push("no timing recorded".into());
         }
         let verdict = if n.node == OS_BASELINE {
+            // Reported beside the nodes, never judged.
+            reasons.clear();
             "info"
         } else if reasons.is_empty() {
             "pass"
