@@ -278,8 +278,8 @@ pub struct RealtimeConfig {
     /// Run the OS baseline probe (a cyclictest-style thread in the telemetry process at the
     /// plant's rate and priority) beside the nodes in real-time mode.
     pub os_baseline: bool,
-    /// Nice value of the telemetry process and its writer thread, 0-19: under SCHED_OTHER the
-    /// control loops then win the CPU over recording.
+    /// Nice value of the telemetry process and its writer thread in real-time mode, 0-19: under
+    /// SCHED_OTHER the control loops then win the CPU over recording.
     pub telemetry_nice: i32,
 }
 

@@ -969,11 +969,15 @@ fn run_telemetry(
     // The acknowledgement of the plant's summary: `cycle` counts the summaries received.
     let mut summary_ack = ports.publisher::<LoopTiming>("summary/ack")?;
     let mut summaries = 0u64;
-    // The probe first, at the nodes' scheduling; then this thread, and the writer thread it
-    // spawns, step back (nice), so that under SCHED_OTHER the control loops win the CPU.
+    // The probe first, at the nodes' scheduling; then, in real time, this thread and the writer
+    // thread it spawns step back (nice), so that under SCHED_OTHER the control loops win the
+    // CPU. (In lockstep the plant waits on telemetry's progress: no stepping back there.)
     let probe_stop = Arc::new(AtomicBool::new(false));
     let probe = with_baseline.then(|| start_baseline(args, &probe_stop));
-    let nice = rt::set_nice(c.realtime.telemetry_nice);
+    let nice = match args.mode {
+        DriveMode::Realtime => rt::set_nice(c.realtime.telemetry_nice),
+        DriveMode::Lockstep => Ok(()),
+    };
     // Recording: channels added here, then the recorder moves to its writer thread, fed through
     // a bounded queue so that a slow disk never slows this loop (a full queue counts a drop).
     let mut writer = None;

@@ -259,6 +259,16 @@ pub fn replay(
         .duration_s
         .map_or(u64::MAX, |d| from.saturating_add((d * 1e9) as u64));
     samples.retain(|s| (from..=to).contains(&s.log_time_ns));
+    if outs.is_empty() && opts.topics.is_empty() && scan.damage.is_none() {
+        return Err(RunLogError::Foreign {
+            path: shown,
+            reason: format!(
+                "none of its {} messages is on a cfmmr wire topic",
+                scan.messages
+            ),
+        }
+        .into());
+    }
     let Some(window_start) = samples.first().map(|s| s.log_time_ns) else {
         return Err(ReplayError::Empty(format!(
             "{shown}: no recorded samples to replay{} ({} messages in the file{})",

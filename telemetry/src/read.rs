@@ -136,8 +136,11 @@ fn read_bytes(
     // decompressed chunk may exceed 32 times the file (16 MiB at least, 256 MiB at most).
     let limit = bytes.len().saturating_mul(32).clamp(16 << 20, 256 << 20);
     let mut reader = LinearReader::new_with_options(
+        // Check a chunk's CRC before yielding any of its records: a corrupted chunk that still
+        // decompresses must not hand out altered messages.
         LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
+            .with_prevalidate_chunk_crcs(true)
             .with_record_length_limit(limit),
     );
     let mut rest = bytes;
@@ -360,7 +363,26 @@ mod tests {
             if do_cut {
                 bytes.truncate(cut.index(bytes.len()));
             }
-            if let Ok(scan) = count(&bytes) {
+            // Whatever is delivered is the file's messages as written, in order, unaltered.
+            static ORIGINAL: std::sync::OnceLock<Vec<(u64, Vec<u8>)>> = std::sync::OnceLock::new();
+            let original = ORIGINAL.get_or_init(|| {
+                let mut v = Vec::new();
+                read_log_bytes(FILE.get_or_init(sample_file), "t", |m| {
+                    v.push((m.log_time_ns, m.data.to_vec()));
+                })
+                .unwrap();
+                v
+            });
+            let mut i = 0;
+            let mut altered = None;
+            let result = read_log_bytes(&bytes, "t", |m| {
+                if original.get(i).is_none_or(|(t, d)| *t != m.log_time_ns || d[..] != m.data[..]) {
+                    altered.get_or_insert(i);
+                }
+                i += 1;
+            });
+            prop_assert_eq!(altered, None);
+            if let Ok(scan) = result {
                 prop_assert!(scan.messages <= 3000);
             }
         }

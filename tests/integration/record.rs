@@ -239,6 +239,18 @@ fn damaged_empty_and_foreign_files_give_clear_errors() {
     let (code, j) = cfmmr_json(&["jitter", &flipped, "--json"]);
     assert_eq!(code, Some(0), "{j}");
     assert!(j["damage"].is_string(), "{j}");
+    // Every other reader takes what the damaged files hold, and says so.
+    let out_dir = dir.join("partial").display().to_string();
+    for file in [&cut, &flipped] {
+        let (code, r) = cfmmr_json(&["report", file, "--json", "--out", &out_dir]);
+        assert_eq!(code, Some(0), "report {file}: {r}");
+        assert!(r["damage"].is_string(), "{r}");
+        let (code, v) = cfmmr_json(&["replay", "--verify", file, "--json"]);
+        assert_eq!(code, Some(0), "verify {file}: {v}");
+        assert_eq!(v["identical"], true, "what was read replays exactly: {v}");
+        let (code, v) = cfmmr_json(&["replay", file, "--rate", "0", "--json"]);
+        assert_eq!(code, Some(0), "replay {file}: {v}");
+    }
     // Not MCAP at all, or MCAP from another tool: exit 2, the file named.
     let mut noise = Vec::with_capacity(4096);
     let mut x = 0x2545_f491_4f6c_dd1du64;
@@ -269,11 +281,19 @@ fn damaged_empty_and_foreign_files_give_clear_errors() {
         ),
         (foreign.display().to_string(), "not a cfmmr recording"),
     ] {
-        for cmd in ["jitter", "check"] {
-            let out = cfmmr([cmd, file.as_str()]);
-            assert_eq!(out.status.code(), Some(2), "{cmd} {file}");
+        let out_dir = dir.join("report").display().to_string();
+        for cmd in [
+            &["jitter"][..],
+            &["check"],
+            &["report", "--out", &out_dir],
+            &["replay", "--verify"],
+            &["replay", "--resimulate"],
+            &["replay", "--rate", "0"],
+        ] {
+            let out = cfmmr(cmd.iter().copied().chain([file.as_str()]));
+            assert_eq!(out.status.code(), Some(2), "{cmd:?} {file}");
             let err = stderr(&out);
-            assert!(err.contains(&file) && err.contains(why), "{cmd}: {err}");
+            assert!(err.contains(&file) && err.contains(why), "{cmd:?}: {err}");
             assert!(!err.contains("panicked"), "{err}");
         }
     }
