@@ -34,6 +34,12 @@ pub enum ConfigLoadError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// The file holds no table and no key.
+    #[error("{path} is empty (no table, no key): say at least which scenario to run")]
+    Empty {
+        /// The path as given.
+        path: String,
+    },
     /// The file is not valid TOML.
     #[error("{path} is not valid TOML: {message}")]
     Syntax {
@@ -536,6 +542,11 @@ impl Config {
             path: shown.clone(),
             source,
         })?;
+        // Every table may be left out, but a file that says nothing at all is taken for a
+        // mistake (a truncated copy, the wrong path), not for "all defaults".
+        if text.parse::<toml::Table>().is_ok_and(|t| t.is_empty()) {
+            return Err(ConfigLoadError::Empty { path: shown });
+        }
         Self::from_toml_str(&text, &shown, overrides)
     }
 
@@ -578,7 +589,7 @@ impl Config {
             return Err(invalid(
                 "robot.n_axles",
                 r.n_axles,
-                format!("must be in [2, {MAX_AXLES}]"),
+                format!("must be in [2, {MAX_AXLES}] (the wire messages hold {MAX_AXLES} axles)"),
             ));
         }
         let rates = &self.rates;

@@ -253,3 +253,111 @@ fn jitter_reports_percentiles_and_refuses_bad_flags() {
         stderr(&out)
     );
 }
+
+/// A matrix of bad configs (files and `--set` values): each is refused with exit status 2 and
+/// one line naming the key (or the file), and none panics.
+#[test]
+fn a_matrix_of_bad_configs_is_refused_naming_the_key() {
+    let dir = scratch("config-matrix");
+    let file = |name: &str, bytes: &[u8]| {
+        let path = dir.join(name);
+        if let Err(e) = std::fs::write(&path, bytes) {
+            panic!("{e}");
+        }
+        path.display().to_string()
+    };
+    let mut cases: Vec<(Vec<String>, String)> = vec![
+        (vec![file("empty.toml", b"")], "is empty".into()),
+        (
+            vec![file("comment.toml", b"# nothing\n\n")],
+            "is empty".into(),
+        ),
+        (
+            vec![dir.display().to_string()],
+            "cannot read config file".into(),
+        ),
+        (
+            vec![dir.join("missing.toml").display().to_string()],
+            "cannot read config file".into(),
+        ),
+        (
+            vec![file("utf8.toml", b"\xff\xfe[robot]\n")],
+            "valid UTF-8".into(),
+        ),
+        (
+            vec![file("syntax.toml", b"[robot\n")],
+            "is not valid TOML".into(),
+        ),
+        (
+            vec![file("table.toml", b"[robots]\nn = 1\n")],
+            "unknown field `robots`".into(),
+        ),
+        (
+            vec![file("key.toml", b"[robot]\nwheels = 4\n")],
+            "robot.wheels".into(),
+        ),
+        (
+            vec![file("dup.toml", b"[robot]\nn_axles = 2\nn_axles = 3\n")],
+            "is not valid TOML".into(),
+        ),
+    ];
+    let scout = scout().display().to_string();
+    for (set, key) in [
+        ("scenario.case=\"two\"", "scenario.case"),
+        ("scenario.case=7", "scenario.case"),
+        ("scenario.start=[0.0, 1.0]", "scenario.start"),
+        ("scenario.target=[1.0]", "scenario.target"),
+        ("scenario.duration_s=-1", "scenario.duration_s"),
+        ("robot.n_axles=1", "robot.n_axles"),
+        ("robot.n_axles=17", "the wire messages hold 16 axles"),
+        ("robot.n_axles=-3", "robot.n_axles"),
+        ("robot.mass_kg=-2.0", "robot.mass_kg"),
+        ("robot.mass_kg=nan", "robot.mass_kg"),
+        ("robot=3", "robot"),
+        ("rates.plant_hz=0", "rates.plant_hz"),
+        ("rates.kinematic_hz=7", "rates.kinematic_hz"),
+        ("rates.axle_hz=333", "rates.axle_hz"),
+        ("kinematic.radius_m=0.3", "kinematic.radius_m"),
+        ("kinematic.v_max_mps=inf", "kinematic.v_max_mps"),
+        ("disturbance.force_max_n=-1", "disturbance.force_max_n"),
+        ("plant.substeps=0", "plant.substeps"),
+        ("plant.watchdog_periods=0", "plant.watchdog_periods"),
+        ("realtime.priority=100", "realtime.priority"),
+        ("realtime.priority=300", "realtime.priority"),
+        ("realtime.priority=-1", "realtime.priority"),
+        ("realtime.overrun=\"later\"", "realtime.overrun"),
+        ("realtime.kinematic_phase=1.5", "realtime.kinematic_phase"),
+        ("realtime.axle_phase=-0.1", "realtime.axle_phase"),
+        ("realtime.cpus=[5000]", "realtime.cpus"),
+        ("realtime.startup_ms=99999999", "realtime.startup_ms"),
+        (
+            "realtime.lockstep_timeout_s=0",
+            "realtime.lockstep_timeout_s",
+        ),
+        ("realtime.telemetry_nice=25", "realtime.telemetry_nice"),
+        ("record.compression=\"brotli\"", "record.compression"),
+        ("record.zstd_level=0", "record.zstd_level"),
+        ("record.chunk_kib=1", "record.chunk_kib"),
+        ("record.queue_len=1", "record.queue_len"),
+        ("noequals", "--set noequals"),
+        ("robot.n_axles=", "--set robot.n_axles="),
+    ] {
+        cases.push((vec![scout.clone(), "--set".into(), set.into()], key.into()));
+    }
+    assert!(cases.len() >= 30, "{} cases", cases.len());
+    for (args, key) in &cases {
+        for command in ["simulate", "launch"] {
+            let out = cfmmr(std::iter::once(command.to_owned()).chain(args.iter().cloned()));
+            let err = stderr(&out);
+            assert_eq!(out.status.code(), Some(2), "{command} {args:?}: {err}");
+            assert_eq!(
+                err.trim_end().lines().count(),
+                1,
+                "{command} {args:?}: {err}"
+            );
+            assert!(err.contains(key.as_str()), "{command} {args:?}: {err}");
+            assert!(!err.contains("panicked"), "{err}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
