@@ -394,11 +394,7 @@ fn main() -> ExitCode {
             return run_republish(&file, &opts, json);
         }
         Command::Replay {
-            file,
-            verify,
-            resimulate,
-            json,
-            ..
+            file, verify, json, ..
         } => {
             let run = match RecordedRun::read(&file) {
                 Ok(run) => run,
@@ -407,16 +403,15 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
+            // Without either flag the arm above republishes; --resimulate is the other one.
             if verify {
                 replay::verify(&run)
                     .context("re-running the controllers")
                     .and_then(|r| print_verify(&r, json))
-            } else if resimulate {
+            } else {
                 replay::resimulate(&run)
                     .context("re-running the loop")
                     .and_then(|r| print_resimulate(&r, json))
-            } else {
-                unreachable!("republishing is matched above")
             }
         }
         Command::Report { file, out, json } => {
