@@ -459,3 +459,78 @@ fn two_runs_at_once_do_not_interfere() {
         );
     }
 }
+
+/// The shared memory a run creates is not writable by other users, and a port under another
+/// run's prefix hears nothing of it.
+#[test]
+fn a_runs_shared_memory_is_private_and_other_prefixes_hear_nothing() {
+    let run_id = unique("private");
+    let child = spawn(&args(&[
+        "launch",
+        &scout_arg(),
+        "--json",
+        "--duration-s",
+        "4",
+        "--run-id",
+        &run_id,
+    ]));
+    wait_for_nodes(&run_id, 5, Duration::from_secs(20));
+    let wrong = unique("wrongprefix");
+    let ports = match cfmmr_runtime::ports::Ports::new(&wrong, &format!("{wrong}-test")) {
+        Ok(p) => p,
+        Err(e) => panic!("{e}"),
+    };
+    let mut sensors = match ports.queue_subscriber::<cfmmr_runtime::wire::SensorSample>("sensors/0")
+    {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
+    };
+    let mut heard = 0;
+    let mut checked = 0;
+    let began = Instant::now();
+    while began.elapsed() < Duration::from_millis(1500) {
+        heard += sensors.drain(|_| {});
+        // Every segment and every management file of the runs now alive: no write bit for
+        // group or others. (iceoryx2's one global `*.global_mgmt` file, shared by every
+        // process on the machine, is its own and is left out.)
+        for dir in ["/dev/shm", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"] {
+            for entry in walk(std::path::Path::new(dir)) {
+                let name = entry.display().to_string();
+                let foreign = dir == "/dev/shm" && !name.contains("iox2");
+                if foreign || name.ends_with(".global_mgmt") {
+                    continue;
+                }
+                use std::os::unix::fs::PermissionsExt;
+                if let Ok(meta) = std::fs::metadata(&entry)
+                    && meta.is_file()
+                {
+                    let mode = meta.permissions().mode() & 0o777;
+                    assert_eq!(mode & 0o022, 0, "{name} has mode {mode:o}");
+                    checked += 1;
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(checked > 10, "only {checked} files seen");
+    assert_eq!(heard, 0, "a port under another prefix received samples");
+    let out = wait_with_timeout(child, Duration::from_secs(30));
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+/// Every file under `dir`, recursively (files that vanish meanwhile are skipped).
+fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
