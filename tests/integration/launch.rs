@@ -534,3 +534,77 @@ fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     }
     out
 }
+
+/// SIGINT and SIGTERM to `launch` at moments from start-up to mid-run: a clean stop every time
+/// (exit 130 or 143, no node left), and a recording, if telemetry had begun one, finalised.
+#[test]
+fn signals_at_any_moment_stop_the_run_cleanly() {
+    let dir = crate::scratch("signals");
+    for (i, (delay_ms, sig, code)) in [
+        (0u64, "INT", 130),
+        (30, "TERM", 143),
+        (120, "INT", 130),
+        (350, "TERM", 143),
+        (700, "INT", 130),
+        (1500, "TERM", 143),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let run_id = unique(&format!("sig{i}"));
+        let path = dir.join(format!("{i}.mcap"));
+        let child = spawn(&args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--duration-s",
+            "600",
+            "--run-id",
+            &run_id,
+            "--record",
+            &path.display().to_string(),
+        ]));
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        kill(child.id(), sig);
+        let out = wait_with_timeout(child, Duration::from_secs(30));
+        let what = format!("SIG{sig} after {delay_ms} ms");
+        // A signal that lands before `launch` has installed its handlers (the process is still
+        // starting, no node exists yet) ends it by the default action: the shell still sees
+        // 128 + the signal, and nothing is left behind (checked below).
+        use std::os::unix::process::ExitStatusExt;
+        let by_signal = out.status.signal() == Some(code - 128);
+        assert!(
+            out.status.code() == Some(code) || by_signal,
+            "{what}: {:?} {}",
+            out.status,
+            stderr(&out)
+        );
+        assert!(
+            !stderr(&out).contains("panicked"),
+            "{what}: {}",
+            stderr(&out)
+        );
+        let began = Instant::now();
+        while !pids_with(&["node", &run_id]).is_empty() {
+            assert!(
+                began.elapsed() < Duration::from_secs(3),
+                "{what}: nodes left behind"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        if path.exists() {
+            let (status, v) = {
+                let o = crate::cfmmr(["jitter", &path.display().to_string(), "--json"]);
+                let v: Value = serde_json::from_slice(&o.stdout).unwrap_or(Value::Null);
+                (o.status.code(), v)
+            };
+            assert_eq!(status, Some(0), "{what}: {v}");
+            assert_eq!(
+                v["damage"],
+                Value::Null,
+                "{what}: the file is not finalised: {v}"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
