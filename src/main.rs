@@ -449,10 +449,7 @@ fn main() -> ExitCode {
 fn run_simulate(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
     let report = simulate(cfg).context("building the closed loop")?;
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).context("encoding the report")?
-        );
+        print_json(&report)?;
     } else {
         print_simulation("simulate", cfg, &report);
     }
@@ -623,10 +620,7 @@ fn run_launch(
     let (report, signal): (LaunchReport, Option<i32>) =
         launch(cfg, mode, &current_exe(), run_id, record).context("launching the run")?;
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).context("encoding the report")?
-        );
+        print_json(&report)?;
     } else {
         if let Some(s) = &report.summary {
             print_simulation("launch", cfg, s);
@@ -675,10 +669,7 @@ fn run_launch(
 
 fn print_jitter(r: &cfmmr_runtime::jitter::JitterReport, json: bool) -> anyhow::Result<ExitCode> {
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(r).context("encoding the report")?
-        );
+        print_json(r)?;
         return Ok(ExitCode::SUCCESS);
     }
     println!(
@@ -704,6 +695,15 @@ fn print_jitter(r: &cfmmr_runtime::jitter::JitterReport, json: bool) -> anyhow::
         r.over_period
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Prints `report` as one line of JSON (what every `--json` gives).
+fn print_json(report: &impl serde::Serialize) -> anyhow::Result<()> {
+    println!(
+        "{}",
+        serde_json::to_string(report).context("encoding the report")?
+    );
+    Ok(())
 }
 
 fn print_recorded_jitter(r: &RecordedJitter, json: bool) -> anyhow::Result<ExitCode> {
@@ -740,10 +740,7 @@ fn print_recorded_jitter(r: &RecordedJitter, json: bool) -> anyhow::Result<ExitC
 
 fn print_check(r: &CheckReport, json: bool) -> anyhow::Result<ExitCode> {
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(r).context("encoding the report")?
-        );
+        print_json(r)?;
     } else {
         println!(
             "cfmmr check: {} (at most {} deadline misses per node, data age p{} <= {:.1} us)",
@@ -773,10 +770,7 @@ fn print_check(r: &CheckReport, json: bool) -> anyhow::Result<ExitCode> {
 fn print_verify(r: &VerifyReport, json: bool) -> anyhow::Result<ExitCode> {
     let lockstep = r.mode == "lockstep";
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(r).context("encoding the report")?
-        );
+        print_json(r)?;
     } else {
         println!(
             "cfmmr replay --verify: {} ({} run): {} recorded outputs re-computed, {} without their inputs",
@@ -808,10 +802,7 @@ fn print_verify(r: &VerifyReport, json: bool) -> anyhow::Result<ExitCode> {
 
 fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode> {
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(r).context("encoding the report")?
-        );
+        print_json(r)?;
         return Ok(ExitCode::SUCCESS);
     }
     println!(
@@ -895,12 +886,9 @@ fn run_republish(
         }
     };
     if json {
-        match serde_json::to_string(&r) {
-            Ok(text) => println!("{text}"),
-            Err(e) => {
-                eprintln!("cfmmr replay: {e}");
-                return ExitCode::FAILURE;
-            }
+        if let Err(e) = print_json(&r) {
+            eprintln!("cfmmr replay: {e:#}");
+            return ExitCode::FAILURE;
         }
     } else {
         println!(
@@ -952,10 +940,7 @@ fn print_report(
     json: bool,
 ) -> anyhow::Result<ExitCode> {
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(r).context("encoding the report")?
-        );
+        print_json(r)?;
         return Ok(ExitCode::SUCCESS);
     }
     match &r.summary {
@@ -981,10 +966,7 @@ fn print_report(
 fn run_scan(cfg: &Config, json: bool) -> anyhow::Result<ExitCode> {
     let report: ScanReport = scan(cfg).context("scanning start poses")?;
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).context("encoding the report")?
-        );
+        print_json(&report)?;
     } else {
         println!(
             "cfmmr scan: {} poses ({} distances in [{}, {}] m x {} bearings x {} headings), {:.0} s each, supervisor {}",

@@ -1096,16 +1096,14 @@ fn run_telemetry(
             );
         }
         if let (Some((rx, _)), Some(i)) = (probe.as_ref(), baseline_index) {
-            for v in rx.try_iter() {
-                take_baseline(
-                    &v,
-                    &mut timing,
-                    i,
-                    &mut baseline_stats,
-                    sink_ref,
-                    baseline_channel,
-                );
-            }
+            drain_baseline(
+                rx,
+                &mut timing,
+                i,
+                &mut baseline_stats,
+                sink_ref,
+                baseline_channel,
+            );
         }
         exits.drain(|_| None, |e| detector.on_exit(e, &mut emit), sink_ref);
         summary_sub.drain(|b| {
@@ -1153,16 +1151,14 @@ fn run_telemetry(
         let granted = thread.join().ok();
         // Samples of the probe's last cycles.
         if let Some(i) = baseline_index {
-            for v in rx.try_iter() {
-                take_baseline(
-                    &v,
-                    &mut timing,
-                    i,
-                    &mut baseline_stats,
-                    sink_ref,
-                    baseline_channel,
-                );
-            }
+            drain_baseline(
+                &rx,
+                &mut timing,
+                i,
+                &mut baseline_stats,
+                sink_ref,
+                baseline_channel,
+            );
         }
         granted
     });
@@ -1208,25 +1204,27 @@ fn run_telemetry(
     Ok(())
 }
 
-/// One cycle of the OS baseline probe: into its histograms, and into the recording.
-fn take_baseline(
-    v: &LoopTiming,
+/// The OS baseline probe's waiting cycles: into its histograms, and into the recording.
+fn drain_baseline(
+    rx: &crossbeam_channel::Receiver<LoopTiming>,
     timing: &mut RunTiming,
     index: usize,
     stats: &mut TopicStats,
     sink: Option<&Sink>,
     channel: Option<u16>,
 ) {
-    stats.received += 1;
-    timing.on_timing(index, v);
-    if let (Some(sink), Some(channel)) = (sink, channel)
-        && !sink.push(Rec {
-            channel,
-            log_time_ns: v.stamp_ns,
-            payload: Payload::Timing(*v),
-        })
-    {
-        stats.record_dropped += 1;
+    for v in rx.try_iter() {
+        stats.received += 1;
+        timing.on_timing(index, &v);
+        if let (Some(sink), Some(channel)) = (sink, channel)
+            && !sink.push(Rec {
+                channel,
+                log_time_ns: v.stamp_ns,
+                payload: Payload::Timing(v),
+            })
+        {
+            stats.record_dropped += 1;
+        }
     }
 }
 

@@ -17,7 +17,7 @@
 
 use crate::closed_loop::ClosedLoop;
 use crate::config::Config;
-use crate::runlog::RunLogError;
+use crate::runlog::{RunLogError, decode, recorded_config, run_metadata};
 use crate::steps::{AxleStep, KinematicStep};
 use crate::wire::{
     AxleReferenceMsg, KinematicStatus, SensorSample, TorqueCommand, TruthSample, WireMessage,
@@ -53,10 +53,7 @@ pub struct RecordedRun {
 }
 
 fn decode_into<T: WireMessage>(m: &LogMessage<'_>, out: &mut Vec<T>, bad: &mut u64) {
-    match (m.channel.schema_name == T::SCHEMA_NAME)
-        .then(|| T::from_cdr(m.data))
-        .flatten()
-    {
+    match decode::<T>(m) {
         Some(v) => out.push(v),
         None => *bad += 1,
     }
@@ -116,21 +113,10 @@ impl RecordedRun {
             },
             progress,
         )?;
-        let toml = scan
-            .metadata
-            .get("config")
-            .and_then(|m| m.get("toml"))
-            .ok_or_else(|| {
-                foreign("it has no `config` metadata (the resolved config of the run)")
-            })?;
-        run.config = Config::from_toml_str(toml, "the recorded config", &[])
+        run.config = recorded_config(&scan)
+            .ok_or_else(|| foreign("it has no `config` metadata (the resolved config of the run)"))?
             .map_err(|e| foreign(&format!("its recorded config does not load: {e}")))?;
-        run.mode = scan
-            .metadata
-            .get("run")
-            .and_then(|m| m.get("mode"))
-            .cloned()
-            .unwrap_or_default();
+        run.mode = run_metadata(&scan, "mode").unwrap_or_default().to_owned();
         let axles = run.config.robot.n_axles;
         run.sensors.truncate(axles);
         run.references.truncate(axles);

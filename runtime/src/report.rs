@@ -8,7 +8,7 @@
 use crate::closed_loop::SimulationReport;
 use crate::observe::NodeTiming;
 use crate::replay::RecordedRun;
-use crate::runlog::RunLog;
+use crate::runlog::{RunLog, run_metadata};
 use cfmmr_telemetry::plot::{PlotError, Series, XyPlot, histogram_points};
 use cfmmr_telemetry::timing::Percentiles;
 use serde::Serialize;
@@ -54,14 +54,7 @@ pub fn report(log: &RunLog, run: &RecordedRun, out: &Path) -> Result<RunReport, 
         path: out.display().to_string(),
         message: e.to_string(),
     })?;
-    let meta = |k: &str| {
-        log.scan
-            .metadata
-            .get("run")
-            .and_then(|m| m.get(k))
-            .cloned()
-            .unwrap_or_default()
-    };
+    let meta = |k: &str| run_metadata(&log.scan, k).unwrap_or_default().to_owned();
     let mut plots = Vec::new();
     for plot in plots_of(log, run) {
         let (stem, p) = plot;

@@ -7,7 +7,7 @@
 //! a file that is not MCAP, or an MCAP file without cfmmr's topics, is an error naming it.
 
 use crate::closed_loop::SimulationReport;
-use crate::config::Config;
+use crate::config::{Config, ConfigLoadError};
 use crate::node::TopicStats;
 use crate::observe::{Event, NodeTiming, OS_BASELINE, RunTiming, TimingSnapshot};
 use crate::wire::{LoopTiming, TorqueCommand, TruthSample, WireMessage};
@@ -70,10 +70,24 @@ impl std::fmt::Debug for RunLog {
 }
 
 /// Decodes a cfmmr message of the schema `T` (`None` for another schema or a bad payload).
-fn decode<T: WireMessage>(m: &LogMessage<'_>) -> Option<T> {
+pub(crate) fn decode<T: WireMessage>(m: &LogMessage<'_>) -> Option<T> {
     (m.channel.schema_name == T::SCHEMA_NAME)
         .then(|| T::from_cdr(m.data))
         .flatten()
+}
+
+/// A value of a recording's `run` metadata (`mode`, `run_id`, `n_axles`, ...).
+pub fn run_metadata<'a>(scan: &'a LogScan, key: &str) -> Option<&'a str> {
+    scan.metadata
+        .get("run")
+        .and_then(|m| m.get(key))
+        .map(String::as_str)
+}
+
+/// The resolved config a recording holds (`config` metadata): `None` when it has none.
+pub fn recorded_config(scan: &LogScan) -> Option<Result<Config, ConfigLoadError>> {
+    let toml = scan.metadata.get("config")?.get("toml")?;
+    Some(Config::from_toml_str(toml, "the recorded config", &[]))
 }
 
 impl RunLog {
@@ -153,11 +167,7 @@ impl RunLog {
                 ),
             });
         }
-        let config = scan
-            .metadata
-            .get("config")
-            .and_then(|m| m.get("toml"))
-            .and_then(|t| Config::from_toml_str(t, "the recorded config", &[]).ok());
+        let config = recorded_config(&scan).and_then(Result::ok);
         Ok(Self {
             path: shown,
             scan,
@@ -182,11 +192,7 @@ impl RunLog {
 
     /// The run's mode (`realtime` or `lockstep`), from the `run` metadata.
     pub fn mode(&self) -> Option<&str> {
-        self.scan
-            .metadata
-            .get("run")
-            .and_then(|m| m.get("mode"))
-            .map(String::as_str)
+        run_metadata(&self.scan, "mode")
     }
 
     /// Per-topic drops, from the final snapshot (absent when the run did not end cleanly).

@@ -190,39 +190,35 @@ impl XyPlot {
             let mut chart = builder
                 .build_cartesian_2d((x.0..x.1).log_scale(), (y.0..y.1).log_scale())
                 .map_err(|e| e.to_string())?;
-            chart
-                .configure_mesh()
-                .x_desc(&self.x_label)
-                .y_desc(&self.y_label)
-                .label_style((FONT, 16))
-                .draw()
-                .map_err(|e| e.to_string())?;
-            self.draw_series(&mut chart)?;
+            self.draw_contents(&mut chart)?;
         } else {
             let mut chart = builder
                 .build_cartesian_2d(x.0..x.1, y.0..y.1)
                 .map_err(|e| e.to_string())?;
-            chart
-                .configure_mesh()
-                .x_desc(&self.x_label)
-                .y_desc(&self.y_label)
-                .label_style((FONT, 16))
-                .draw()
-                .map_err(|e| e.to_string())?;
-            self.draw_series(&mut chart)?;
+            self.draw_contents(&mut chart)?;
         }
         Ok(())
     }
 
-    fn draw_series<'a, DB: DrawingBackend + 'a, X, Y>(
+    /// The mesh with the axis labels, the series, and the legend, on either kind of axes.
+    fn draw_contents<'a, DB: DrawingBackend + 'a, X, Y>(
         &self,
         chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
     ) -> Result<(), String>
     where
-        X: plotters::coord::ranged1d::Ranged<ValueType = f64>,
-        Y: plotters::coord::ranged1d::Ranged<ValueType = f64>,
+        X: plotters::coord::ranged1d::Ranged<ValueType = f64>
+            + plotters::coord::ranged1d::ValueFormatter<f64>,
+        Y: plotters::coord::ranged1d::Ranged<ValueType = f64>
+            + plotters::coord::ranged1d::ValueFormatter<f64>,
         DB::ErrorType: 'static,
     {
+        chart
+            .configure_mesh()
+            .x_desc(&self.x_label)
+            .y_desc(&self.y_label)
+            .label_style((FONT, 16))
+            .draw()
+            .map_err(|e| e.to_string())?;
         for (i, s) in self.series.iter().enumerate() {
             let colour = palette(i);
             let style = ShapeStyle::from(&colour).stroke_width(2);
