@@ -476,15 +476,8 @@ fn a_runs_shared_memory_is_private_and_other_prefixes_hear_nothing() {
     ]));
     wait_for_nodes(&run_id, 5, Duration::from_secs(20));
     let wrong = unique("wrongprefix");
-    let ports = match cfmmr_runtime::ports::Ports::new(&wrong, &format!("{wrong}-test")) {
-        Ok(p) => p,
-        Err(e) => panic!("{e}"),
-    };
-    let mut sensors = match ports.queue_subscriber::<cfmmr_runtime::wire::SensorSample>("sensors/0")
-    {
-        Ok(s) => s,
-        Err(e) => panic!("{e}"),
-    };
+    let (_ports, mut sensors) =
+        crate::listen::<cfmmr_runtime::wire::SensorSample>(&wrong, "sensors/0");
     let mut heard = 0;
     let mut checked = 0;
     let began = Instant::now();
@@ -593,11 +586,7 @@ fn signals_at_any_moment_stop_the_run_cleanly() {
             std::thread::sleep(Duration::from_millis(20));
         }
         if path.exists() {
-            let (status, v) = {
-                let o = crate::cfmmr(["jitter", &path.display().to_string(), "--json"]);
-                let v: Value = serde_json::from_slice(&o.stdout).unwrap_or(Value::Null);
-                (o.status.code(), v)
-            };
+            let (status, v) = crate::cfmmr_json(&["jitter", &path.display().to_string(), "--json"]);
             assert_eq!(status, Some(0), "{what}: {v}");
             assert_eq!(
                 v["damage"],

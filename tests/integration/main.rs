@@ -33,6 +33,33 @@ where
     }
 }
 
+/// Runs the binary with `args`: its exit code and its standard output as JSON (`Null` if it
+/// is not JSON).
+pub fn cfmmr_json(args: &[&str]) -> (Option<i32>, serde_json::Value) {
+    let out = cfmmr(args);
+    let v = serde_json::from_str(stdout(&out).trim()).unwrap_or(serde_json::Value::Null);
+    (out.status.code(), v)
+}
+
+/// A queue subscriber on `topic` of the run `run_id`, for a test to listen in; keep the ports
+/// alive while it is used.
+pub fn listen<T>(
+    run_id: &str,
+    topic: &str,
+) -> (cfmmr_runtime::ports::Ports, cfmmr_runtime::ports::Sub<T>)
+where
+    T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static,
+{
+    let ports = match cfmmr_runtime::ports::Ports::new(run_id, &format!("{run_id}-test")) {
+        Ok(p) => p,
+        Err(e) => panic!("{e}"),
+    };
+    match ports.queue_subscriber::<T>(topic) {
+        Ok(s) => (ports, s),
+        Err(e) => panic!("{e}"),
+    }
+}
+
 /// Standard output as text.
 pub fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()

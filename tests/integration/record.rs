@@ -7,7 +7,7 @@ use crate::launch::{
     args, decode_mcap, json, kill, pids_with, run_with_timeout, scout_arg, spawn, unique,
     wait_with_timeout,
 };
-use crate::{cfmmr, stderr, stdout};
+use crate::{cfmmr, cfmmr_json, stderr, stdout};
 use serde_json::Value;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -32,12 +32,6 @@ fn record_lockstep(path: &Path, name: &str) -> Value {
     );
     assert!(out.status.success(), "{}", stderr(&out));
     json(&out)
-}
-
-fn cfmmr_json(list: &[&str]) -> (Option<i32>, Value) {
-    let out = cfmmr(list);
-    let v = serde_json::from_str(stdout(&out).trim()).unwrap_or(Value::Null);
-    (out.status.code(), v)
 }
 
 #[test]
@@ -521,15 +515,8 @@ fn a_live_axle_node_runs_from_a_replay() {
     // A live axle-1 controller against the replay's run id, fed only the replayed sensors and
     // references: it computes torques from them.
     let replay_id = unique("replayed");
-    let ports = match cfmmr_runtime::ports::Ports::new(&replay_id, &format!("{replay_id}-test")) {
-        Ok(p) => p,
-        Err(e) => panic!("{e}"),
-    };
-    let mut torques = match ports.queue_subscriber::<cfmmr_runtime::wire::TorqueCommand>("torque/0")
-    {
-        Ok(s) => s,
-        Err(e) => panic!("{e}"),
-    };
+    let (_ports, mut torques) =
+        crate::listen::<cfmmr_runtime::wire::TorqueCommand>(&replay_id, "torque/0");
     let epoch = cfmmr_runtime::rt::now_ns() + 300_000_000;
     let node = spawn(&args(&[
         "node",
