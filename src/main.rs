@@ -653,6 +653,16 @@ fn run_launch(
     if !json && let Some(t) = &report.telemetry {
         print_telemetry(t);
     }
+    if let Some(r) = &report.recording_recovered {
+        eprintln!(
+            "cfmmr launch: the recorder died; its file was recovered whole with {} messages \
+             ({} -> {} bytes; {})",
+            r.messages,
+            r.bytes_before,
+            r.bytes_after,
+            r.damage.as_deref().unwrap_or("it was whole")
+        );
+    }
     match report.outcome {
         Outcome::Completed => {}
         Outcome::Interrupted => eprintln!(

@@ -344,8 +344,12 @@ pub struct RecordConfig {
     pub compression: RecordCompression,
     /// zstd level, 1-19 (ignored by the others).
     pub zstd_level: u32,
-    /// Uncompressed size at which a chunk is closed (KiB); what a killed recorder loses at most.
+    /// Uncompressed size at which a chunk is closed (KiB).
     pub chunk_kib: u32,
+    /// A chunk is also closed and written out this often (ms; 0: only at `chunk_kib`): what a
+    /// recorder killed by SIGKILL loses at most, since `launch` recovers the file up to its last
+    /// whole chunk.
+    pub flush_ms: u32,
     /// Samples the queue to the writer thread holds (each slot holds the largest message).
     pub queue_len: u32,
     /// Write a message index after every chunk (16 bytes a message; readers seek by time within
@@ -359,6 +363,7 @@ impl Default for RecordConfig {
             compression: RecordCompression::Zstd,
             zstd_level: 1,
             chunk_kib: 768,
+            flush_ms: 50,
             queue_len: 4096,
             message_indexes: true,
         }
@@ -754,6 +759,13 @@ impl Config {
                 "record.chunk_kib",
                 rec.chunk_kib,
                 "must be in [16, 65536]",
+            ));
+        }
+        if rec.flush_ms > 60_000 {
+            return Err(invalid(
+                "record.flush_ms",
+                rec.flush_ms,
+                "must be in [0, 60000] (0: only when a chunk is full)",
             ));
         }
         if !(64..=1_048_576).contains(&rec.queue_len) {

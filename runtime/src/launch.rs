@@ -9,6 +9,7 @@ use crate::node::{DriveMode, NodeKind};
 use crate::ports::{Ports, Pub, clean_stale_resources};
 use crate::rt;
 use crate::wire::NodeExit;
+use cfmmr_telemetry::recover::{Recovered, recover};
 use serde::Serialize;
 use serde_json::Value;
 use std::io::Read;
@@ -98,6 +99,14 @@ pub struct LaunchReport {
     pub outcome: Outcome,
     /// The node that failed first, and how.
     pub failure: Option<String>,
+    /// When the supervisor saw that failure (CLOCK_MONOTONIC ns): its detection latency is this
+    /// minus the moment the node died. It polls its children every 2 ms.
+    pub failure_detected_ns: Option<u64>,
+    /// The recording, when its writer (telemetry) died before it finished the file: it was
+    /// rewritten whole up to its last flushed chunk (`record.flush_ms`).
+    pub recording_recovered: Option<Recovered>,
+    /// Dead iceoryx2 nodes removed after the run (a node that was killed leaves its resources).
+    pub stale_nodes_cleaned_at_exit: u64,
     /// The driver.
     pub mode: DriveMode,
     /// The run id (service-name prefix `cfmmr/<run_id>/`).
@@ -231,7 +240,7 @@ pub fn launch(
         match spawn(&run, kind, record) {
             Ok(r) => running.push(r),
             Err(e) => {
-                stop_all(&mut running, &mut None);
+                stop_all(&mut running, &mut None, None);
                 let _ = std::fs::remove_dir_all(&dir);
                 return Err(e);
             }
@@ -245,11 +254,19 @@ pub fn launch(
         .and_then(|p| p.publisher::<NodeExit>("supervisor/exits").ok());
     let mut outcome = None;
     let mut failure = None;
+    let mut failure_detected_ns = None;
+    // When a controller dies in real time, the plant runs on until its watchdog has put the
+    // axles into safe stop (zero torque), and only then is stopped.
+    let plant_hold = match mode {
+        DriveMode::Realtime => Some(watchdog_window(config)),
+        DriveMode::Lockstep => None,
+    };
+    let mut failed_kind = None;
     while running.iter().any(|r| r.status.is_none()) {
         let sig = signal.load(Ordering::Relaxed);
         if sig != 0 && outcome.is_none() {
             outcome = Some(Outcome::Interrupted);
-            stop_all(&mut running, &mut exits);
+            stop_all(&mut running, &mut exits, None);
             break;
         }
         for r in running.iter_mut().filter(|r| r.status.is_none()) {
@@ -257,6 +274,8 @@ pub fn launch(
                 r.status = Some(status);
                 let plant_done = r.kind == NodeKind::Plant && status.success();
                 if outcome.is_none() && !plant_done && !status.success() {
+                    failure_detected_ns = Some(rt::now_ns());
+                    failed_kind = Some(r.kind);
                     outcome = Some(Outcome::NodeFailed);
                     failure = Some(format!(
                         "{} (pid {}) {}",
@@ -272,7 +291,9 @@ pub fn launch(
         announce_exits(&mut running, &mut exits);
         match outcome {
             Some(Outcome::NodeFailed) => {
-                stop_all(&mut running, &mut exits);
+                let controller =
+                    matches!(failed_kind, Some(NodeKind::Kinematic | NodeKind::Axle(_)));
+                stop_all(&mut running, &mut exits, plant_hold.filter(|_| controller));
                 break;
             }
             Some(Outcome::Completed) => {
@@ -288,7 +309,7 @@ pub fn launch(
                     announce_exits(&mut running, &mut exits);
                     std::thread::sleep(POLL);
                 }
-                stop_all(&mut running, &mut exits);
+                stop_all(&mut running, &mut exits, None);
                 break;
             }
             _ => std::thread::sleep(POLL),
@@ -357,11 +378,31 @@ pub fn launch(
         });
     }
     let _ = std::fs::remove_dir_all(&dir);
+    // A recorder that died left its file without summary and indexes: rewrite it whole.
+    let telemetry_failed = running
+        .iter()
+        .any(|r| r.kind == NodeKind::Telemetry && r.status.is_some_and(|s| !s.success()));
+    let recording_recovered = match &record {
+        Some(path) if telemetry_failed && path.exists() => match recover(path) {
+            Ok(r) => Some(r),
+            Err(e) => {
+                eprintln!("cfmmr launch: cannot recover the recording: {e}");
+                None
+            }
+        },
+        _ => None,
+    };
+    drop(exits);
+    drop(supervisor_ports);
+    let (stale_nodes_cleaned_at_exit, _) = clean_stale_resources();
     let sig = (sig != 0).then_some(sig as i32);
     let report = LaunchReport {
         summary,
         outcome: outcome.unwrap_or(Outcome::NodeFailed),
         failure,
+        failure_detected_ns,
+        recording_recovered,
+        stale_nodes_cleaned_at_exit,
         mode,
         run_id,
         stale_nodes_cleaned,
@@ -447,13 +488,35 @@ fn reap(running: &mut [Running]) {
     }
 }
 
-/// Stops every live child: the plant and the controllers first, then, once their exits are
-/// announced, telemetry (so it records them and finalises its file). Each gets SIGTERM, then
-/// SIGKILL if it is still alive after the grace period.
-fn stop_all(running: &mut [Running], exits: &mut ExitPub) {
-    for telemetry in [false, true] {
-        let group =
-            |r: &Running| r.status.is_none() && (r.kind == NodeKind::Telemetry) == telemetry;
+/// How long the plant's watchdog takes to find a dead controller's commands stale, with margin:
+/// `plant.watchdog_periods` axle periods, twice over, plus 20 ms.
+fn watchdog_window(config: &Config) -> Duration {
+    let axle_period_s = 1.0 / f64::from(config.rates.axle_hz);
+    Duration::from_secs_f64(2.0 * f64::from(config.plant.watchdog_periods) * axle_period_s + 0.02)
+}
+
+/// Stops every live child in three groups: the controllers, the plant, then, once their exits
+/// are announced, telemetry (so it records them and finalises its file). With `plant_hold`, the
+/// plant runs that long after the controllers are gone (its watchdog puts the axles into safe
+/// stop). Each gets SIGTERM, then SIGKILL if it is still alive after the grace period.
+fn stop_all(running: &mut [Running], exits: &mut ExitPub, plant_hold: Option<Duration>) {
+    let groups: [fn(NodeKind) -> bool; 3] = [
+        |k| matches!(k, NodeKind::Kinematic | NodeKind::Axle(_)),
+        |k| k == NodeKind::Plant,
+        |k| k == NodeKind::Telemetry,
+    ];
+    for (g, in_group) in groups.into_iter().enumerate() {
+        if g == 1
+            && let Some(hold) = plant_hold
+        {
+            let began = Instant::now();
+            while began.elapsed() < hold {
+                reap(running);
+                announce_exits(running, exits);
+                std::thread::sleep(POLL);
+            }
+        }
+        let group = |r: &Running| r.status.is_none() && in_group(r.kind);
         for r in running.iter().filter(|r| group(r)) {
             rt::send_signal(r.child.id(), libc::SIGTERM);
         }

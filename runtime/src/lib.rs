@@ -4,6 +4,7 @@
 
 pub mod closed_loop;
 pub mod config;
+pub mod guard;
 pub mod jitter;
 pub mod launch;
 pub mod node;

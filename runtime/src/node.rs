@@ -16,6 +16,7 @@
 
 use crate::closed_loop::SimulationReport;
 use crate::config::{Config, ConfigLoadError, OverrunPolicy, RecordCompression};
+use crate::guard::{Checked, Guard, Reject, Rejections, newest_step};
 use crate::observe::{
     EVENT_JSONSCHEMA, Event, EventDetector, NodeTiming, OS_BASELINE, RunTiming,
     SNAPSHOT_JSONSCHEMA, SUMMARY_JSONSCHEMA,
@@ -145,6 +146,8 @@ pub struct LoopStats {
     pub mean_exec_ns: f64,
     /// Sends that failed.
     pub send_failures: u64,
+    /// Input samples refused by the node's guard (the last good value was kept), by reason.
+    pub rejected: Rejections,
     /// CPU time the process used, user plus system (s).
     pub cpu_s: f64,
 }
@@ -320,6 +323,7 @@ impl Timer {
             exec_ns,
             overruns: s.overruns,
             skipped: s.skipped,
+            rejected: s.rejected.total(),
         });
     }
 
@@ -344,7 +348,7 @@ impl Schedule {
     /// the common epoch.
     fn new(args: &NodeArgs, phase: f64, every: u64) -> Self {
         let c = &args.config;
-        let plant_period_ns = 1_000_000_000 / u64::from(c.rates.plant_hz);
+        let plant_period_ns = plant_period_ns(c);
         Self {
             next_ns: args.epoch_ns + (phase * plant_period_ns as f64) as u64,
             period_ns: plant_period_ns * every,
@@ -430,6 +434,10 @@ pub fn run(args: &NodeArgs) -> Result<NodeReport, NodeError> {
     Ok(report)
 }
 
+fn plant_period_ns(config: &Config) -> u64 {
+    1_000_000_000 / u64::from(config.rates.plant_hz)
+}
+
 fn every(config: &Config, hz: u32) -> u64 {
     u64::from(config.rates.plant_hz / hz)
 }
@@ -438,47 +446,44 @@ fn timeout(config: &Config) -> Duration {
     Duration::from_secs_f64(config.realtime.lockstep_timeout_s)
 }
 
-/// A wire message's plant step.
-trait Stepped {
-    fn step(&self) -> u64;
+/// What a lockstep wait needs besides the port: the stop flag, the timeout and the node's name.
+struct Lockstep<'a> {
+    stop: &'a AtomicBool,
+    config: &'a Config,
+    node: &'a str,
 }
-
-macro_rules! stepped {
-    ($($t:ty),*) => {
-        $(impl Stepped for $t {
-            fn step(&self) -> u64 {
-                self.step
-            }
-        })*
-    };
-}
-
-stepped!(
-    SensorSample,
-    AxleReferenceMsg,
-    KinematicStatus,
-    TorqueCommand
-);
 
 /// The lockstep wait for the sample of `step`: `Ok(None)` when a stop was requested, an error
-/// naming `what` when the peer stayed silent for `realtime.lockstep_timeout_s`.
-fn await_step<T: Stepped + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static>(
+/// naming `what` when the peer stayed silent for `realtime.lockstep_timeout_s`. A sample that
+/// fails its guard (non-finite, wrong axle, another step) is counted in `rejected` and skipped.
+fn await_step<T: Checked + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static>(
     sub: &mut Sub<T>,
     step: u64,
-    stop: &AtomicBool,
-    config: &Config,
+    ls: &Lockstep<'_>,
+    guard: &mut Guard,
+    rejected: &mut Rejections,
     idle: impl FnMut(),
-    node: &str,
     what: impl FnOnce() -> String,
 ) -> Result<Option<T>, NodeError> {
-    match sub.wait_for_step(|v| v.step() == step, stop, timeout(config), idle) {
+    let is_step = |v: &T| match guard.judge(v, step) {
+        Ok(()) if v.step() == step => true,
+        Ok(()) => {
+            rejected.count(Reject::OutOfOrder);
+            false
+        }
+        Err(why) => {
+            rejected.count(why);
+            false
+        }
+    };
+    match sub.wait_for_step(is_step, ls.stop, timeout(ls.config), idle) {
         Ok(v) => Ok(Some(v)),
         Err(WaitError::Stopped) => Ok(None),
         Err(WaitError::TimedOut) => Err(NodeError::PeerSilent {
-            node: node.into(),
+            node: ls.node.into(),
             what: what(),
             step,
-            timeout_s: config.realtime.lockstep_timeout_s,
+            timeout_s: ls.config.realtime.lockstep_timeout_s,
         }),
     }
 }
@@ -502,6 +507,13 @@ fn run_plant(
         .map(|i| ports.subscriber::<TorqueCommand>(&format!("torque/{i}")))
         .collect::<Result<Vec<_>, _>>()?;
     let mut sensors = vec![SensorSample::default(); n];
+    let mut kinematic_guard = Guard::new();
+    let mut torque_guards: Vec<Guard> = (0..n).map(Guard::for_axle).collect();
+    let ls = Lockstep {
+        stop,
+        config: c,
+        node: "plant",
+    };
     let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
     if args.with_telemetry {
         let mut ready = ports.subscriber::<LoopTiming>("telemetry/ready")?;
@@ -546,11 +558,13 @@ fn run_plant(
         let (woke, latency) = schedule.tick(args.mode);
         if args.mode == DriveMode::Realtime {
             // Inputs computed from earlier samples (latest-value); the watchdog judges their age.
-            if let Some(s) = kinematic_sub.latest() {
+            // None can descend from a step past this one.
+            let rejected = &mut timer.stats.rejected;
+            if let Some(s) = kinematic_sub.newest(|s| kinematic_guard.accept(s, k, rejected)) {
                 plant.on_kinematic(&s);
             }
-            for sub in &mut torque_subs {
-                if let Some(t) = sub.latest() {
+            for (sub, guard) in torque_subs.iter_mut().zip(&mut torque_guards) {
+                if let Some(t) = sub.newest(|t| guard.accept(t, k, rejected)) {
                     plant.on_torque(&t);
                 }
             }
@@ -591,9 +605,11 @@ fn run_plant(
                     sensor_pubs.iter().for_each(Pub::refresh);
                     truth_pub.refresh();
                 };
-                let Some(s) = await_step(&mut kinematic_sub, k, stop, c, refresh, "plant", || {
-                    "kinematic status".into()
-                })?
+                let rejected = &mut timer.stats.rejected;
+                let guard = &mut kinematic_guard;
+                let what = || "kinematic status".into();
+                let Some(s) =
+                    await_step(&mut kinematic_sub, k, &ls, guard, rejected, refresh, what)?
                 else {
                     completed = false;
                     break;
@@ -601,10 +617,12 @@ fn run_plant(
                 plant.on_kinematic(&s);
             }
             if k.is_multiple_of(axle_every) {
-                for (i, sub) in torque_subs.iter_mut().enumerate() {
+                for (i, (sub, guard)) in torque_subs.iter_mut().zip(&mut torque_guards).enumerate()
+                {
                     let refresh = || sensor_pubs.iter().for_each(Pub::refresh);
                     let what = || format!("torque of axle{}", i + 1);
-                    let Some(t) = await_step(sub, k, stop, c, refresh, "plant", what)? else {
+                    let rejected = &mut timer.stats.rejected;
+                    let Some(t) = await_step(sub, k, &ls, guard, rejected, refresh, what)? else {
                         completed = false;
                         break;
                     };
@@ -661,6 +679,12 @@ fn run_kinematic(
     let mut status_pub = ports.publisher::<KinematicStatus>("kinematic")?;
     let mut sensors = vec![SensorSample::default(); n];
     let mut references = vec![AxleReferenceMsg::default(); n];
+    let mut guards: Vec<Guard> = (0..n).map(Guard::for_axle).collect();
+    let ls = Lockstep {
+        stop,
+        config: c,
+        node: "kinematic",
+    };
     let kin_every = every(c, c.rates.kinematic_hz);
     let mut schedule = Schedule::new(args, c.realtime.kinematic_phase, kin_every);
     let mut completed = true;
@@ -675,13 +699,14 @@ fn run_kinematic(
         let mut fresh = true;
         match args.mode {
             DriveMode::Lockstep => {
-                for (i, sub) in sensor_subs.iter_mut().enumerate() {
+                for (i, (sub, guard)) in sensor_subs.iter_mut().zip(&mut guards).enumerate() {
                     let refresh = || {
                         reference_pubs.iter().for_each(Pub::refresh);
                         status_pub.refresh();
                     };
                     let what = || format!("sensors of axle{}", i + 1);
-                    let Some(s) = await_step(sub, k, stop, c, refresh, "kinematic", what)? else {
+                    let rejected = &mut timer.stats.rejected;
+                    let Some(s) = await_step(sub, k, &ls, guard, rejected, refresh, what)? else {
                         completed = false;
                         break;
                     };
@@ -692,8 +717,12 @@ fn run_kinematic(
                 }
             }
             DriveMode::Realtime => {
-                for (slot, sub) in sensors.iter_mut().zip(&mut sensor_subs) {
-                    if let Some(s) = sub.latest() {
+                let newest = newest_step(woke, args.epoch_ns, plant_period_ns(c));
+                let rejected = &mut timer.stats.rejected;
+                for ((slot, sub), guard) in
+                    sensors.iter_mut().zip(&mut sensor_subs).zip(&mut guards)
+                {
+                    if let Some(s) = sub.newest(|s| guard.accept(s, newest, rejected)) {
                         *slot = s;
                     }
                 }
@@ -746,6 +775,12 @@ fn run_axle(
     let mut sensor = SensorSample::default();
     let mut have_reference = false;
     let mut last_reference: Option<u64> = None;
+    let (mut sensor_guard, mut reference_guard) = (Guard::for_axle(index), Guard::for_axle(index));
+    let ls = Lockstep {
+        stop,
+        config: c,
+        node: &name,
+    };
     let mut k = 0;
     while k < args.steps {
         if stop.load(Ordering::Relaxed) {
@@ -759,10 +794,10 @@ fn run_axle(
                 let Some(s) = await_step(
                     &mut sensor_sub,
                     k,
-                    stop,
-                    c,
+                    &ls,
+                    &mut sensor_guard,
+                    &mut timer.stats.rejected,
                     || torque_pub.refresh(),
-                    &name,
                     || "sensors".into(),
                 )?
                 else {
@@ -775,10 +810,10 @@ fn run_axle(
                 let kk = k - k % kin_every;
                 if last_reference.is_none_or(|last| last < kk) {
                     let refresh = || torque_pub.refresh();
+                    let (guard, rejected) = (&mut reference_guard, &mut timer.stats.rejected);
+                    let what = || "reference".into();
                     let Some(r) =
-                        await_step(&mut reference_sub, kk, stop, c, refresh, &name, || {
-                            "reference".into()
-                        })?
+                        await_step(&mut reference_sub, kk, &ls, guard, rejected, refresh, what)?
                     else {
                         completed = false;
                         break;
@@ -788,10 +823,14 @@ fn run_axle(
                 }
             }
             DriveMode::Realtime => {
-                if let Some(s) = sensor_sub.latest() {
+                let newest = newest_step(woke, args.epoch_ns, plant_period_ns(c));
+                let rejected = &mut timer.stats.rejected;
+                if let Some(s) = sensor_sub.newest(|s| sensor_guard.accept(s, newest, rejected)) {
                     sensor = s;
                 }
-                if let Some(r) = reference_sub.latest() {
+                if let Some(r) =
+                    reference_sub.newest(|r| reference_guard.accept(r, newest, rejected))
+                {
                     axle.on_reference(&r);
                     have_reference = true;
                 }
@@ -926,6 +965,7 @@ fn start_baseline(
                 exec_ns: 0,
                 overruns: over_period,
                 skipped: 0,
+                rejected: 0,
             });
         });
         granted
@@ -1029,7 +1069,11 @@ fn run_telemetry(
             wait: args.mode == DriveMode::Lockstep,
         });
         let path = path.display().to_string();
-        writer = Some(std::thread::spawn(move || write_records(rec, &rx, path)));
+        let flush =
+            (c.record.flush_ms > 0).then(|| Duration::from_millis(u64::from(c.record.flush_ms)));
+        writer = Some(std::thread::spawn(move || {
+            write_records(rec, &rx, path, flush)
+        }));
     }
     let sink_ref = sink.as_ref();
     // Every subscriber is up: tell the plant it may start (it waits for this, so nothing of the
@@ -1320,15 +1364,47 @@ fn write_metadata(
     rec.metadata("run", run)
 }
 
-/// The writer thread: every queued record into the file, then the summary and indexes.
+/// The writer thread: every queued record into the file, then the summary and indexes. With
+/// `flush`, the open chunk is closed and written out at least that often, so a SIGKILL loses no
+/// more than that (the supervisor recovers the file).
 fn write_records(
     mut rec: Recorder,
     rx: &crossbeam_channel::Receiver<Rec>,
     path: String,
+    flush: Option<Duration>,
 ) -> RecordingReport {
     let mut messages = 0u64;
     let mut error = None;
-    for r in rx {
+    let mut flushed = std::time::Instant::now();
+    let mut unflushed = false;
+    loop {
+        let next = match flush {
+            Some(every) => rx.recv_timeout(every.saturating_sub(flushed.elapsed())),
+            None => rx
+                .recv()
+                .map_err(|_| crossbeam_channel::RecvTimeoutError::Disconnected),
+        };
+        let r = match next {
+            Ok(r) => r,
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
+                if unflushed && let Err(e) = rec.flush() {
+                    error.get_or_insert(e.to_string());
+                }
+                unflushed = false;
+                flushed = std::time::Instant::now();
+                continue;
+            }
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+        };
+        unflushed = true;
+        if let Some(every) = flush
+            && flushed.elapsed() >= every
+        {
+            if let Err(e) = rec.flush() {
+                error.get_or_insert(e.to_string());
+            }
+            flushed = std::time::Instant::now();
+        }
         let written = match &r.payload {
             Payload::Json(json) => rec.write_json(r.channel, r.log_time_ns, json),
             p => rec.write(r.channel, r.log_time_ns, r.log_time_ns, p.bytes()),

@@ -287,6 +287,10 @@ pub enum EventKind {
     Manoeuvre,
     /// A node process ended.
     NodeExit,
+    /// `node`'s input guard refused a sample (`count`: its rejections so far): a NaN or an
+    /// infinity, a step out of order or from the future, or the wrong axle. It kept its last good
+    /// value.
+    RejectedInput,
 }
 
 /// One event of a run (topic `events`, JSON).
@@ -313,15 +317,35 @@ pub struct Event {
 #[derive(Debug, Clone, Default)]
 pub struct EventDetector {
     overruns: Vec<u64>,
+    rejected: Vec<u64>,
     safe_stop_mask: u64,
     manoeuvres: i64,
 }
 
 impl EventDetector {
-    /// A cycle of node `i` (`name`): an overrun when its count went up.
+    /// A cycle of node `i` (`name`): an overrun, or a rejected input, when its count went up.
     pub fn on_timing(&mut self, i: usize, name: &str, t: &LoopTiming, out: &mut impl FnMut(Event)) {
         if self.overruns.len() <= i {
             self.overruns.resize(i + 1, 0);
+            self.rejected.resize(i + 1, 0);
+        }
+        if t.rejected > self.rejected[i] {
+            out(Event {
+                time_ns: t.stamp_ns,
+                kind: EventKind::RejectedInput,
+                node: name.to_owned(),
+                step: t.step,
+                count: i64::try_from(t.rejected).unwrap_or(i64::MAX),
+                detail: format!(
+                    "refused {} input sample(s) in cycle {} ({} so far: non-finite, out of order, \
+                     from the future or for another axle); kept the last good value",
+                    t.rejected - self.rejected[i],
+                    t.cycle,
+                    t.rejected
+                ),
+                manoeuvre: None,
+            });
+            self.rejected[i] = t.rejected;
         }
         if t.overruns > self.overruns[i] {
             out(Event {
@@ -418,7 +442,7 @@ impl EventDetector {
 }
 
 /// The jsonschema of [`Event`] (topic `events`).
-pub const EVENT_JSONSCHEMA: &str = r#"{"title":"cfmmr.Event","type":"object","properties":{"time_ns":{"type":"integer"},"kind":{"type":"string","enum":["overrun","safe_stop","recovered","manoeuvre","node_exit"]},"node":{"type":"string"},"step":{"type":"integer"},"count":{"type":"integer"},"detail":{"type":"string"},"manoeuvre":{"type":"object"}},"required":["time_ns","kind","node","step","count","detail"]}"#;
+pub const EVENT_JSONSCHEMA: &str = r#"{"title":"cfmmr.Event","type":"object","properties":{"time_ns":{"type":"integer"},"kind":{"type":"string","enum":["overrun","safe_stop","recovered","manoeuvre","node_exit","rejected_input"]},"node":{"type":"string"},"step":{"type":"integer"},"count":{"type":"integer"},"detail":{"type":"string"},"manoeuvre":{"type":"object"}},"required":["time_ns","kind","node","step","count","detail"]}"#;
 
 /// The jsonschema of [`TimingSnapshot`] (topic `telemetry/histograms`).
 pub const SNAPSHOT_JSONSCHEMA: &str = r##"{"title":"cfmmr.TimingSnapshot","type":"object","$defs":{"p":{"type":"object","properties":{"count":{"type":"integer"},"p50_us":{"type":"number"},"p90_us":{"type":"number"},"p99_us":{"type":"number"},"p99_9_us":{"type":"number"},"max_us":{"type":"number"}}}},"properties":{"time_ns":{"type":"integer"},"final":{"type":"boolean"},"nodes":{"type":"array","items":{"type":"object","properties":{"node":{"type":"string"},"wake_latency":{"$ref":"#/$defs/p"},"execution":{"$ref":"#/$defs/p"},"deadline_misses":{"type":"integer"},"skipped":{"type":"integer"},"data_age":{"$ref":"#/$defs/p"}}}},"data_age":{"$ref":"#/$defs/p"},"actuation_skew":{"$ref":"#/$defs/p"},"histograms":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"buckets":{"type":"array","items":{"type":"array","items":{"type":"integer"}}}}}},"topics":{"type":"array"}},"required":["time_ns","final","nodes","data_age","actuation_skew"]}"##;
@@ -503,6 +527,13 @@ mod tests {
         for o in [0, 0, 1, 1, 3] {
             d.on_timing(2, "axle1", &cycle(o), &mut out);
         }
+        let refused = LoopTiming {
+            overruns: 3,
+            rejected: 2,
+            ..LoopTiming::default()
+        };
+        d.on_timing(2, "axle1", &refused, &mut out);
+        d.on_timing(2, "axle1", &refused, &mut out);
         let mut truth = TruthSample::default();
         for mask in [0, 0b10, 0b10, 0] {
             truth.safe_stop_mask = mask;
@@ -533,6 +564,7 @@ mod tests {
             [
                 (EventKind::Overrun, "axle1"),
                 (EventKind::Overrun, "axle1"),
+                (EventKind::RejectedInput, "axle1"),
                 (EventKind::SafeStop, "axle2"),
                 (EventKind::Recovered, "axle2"),
                 (EventKind::Manoeuvre, "kinematic"),

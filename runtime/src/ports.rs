@@ -221,6 +221,28 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
         }
     }
 
+    /// Receives every waiting sample (one per publisher at most: each has a buffer of 1) and
+    /// returns the last for which `accept` holds. A control loop passes its input guard: a
+    /// second publisher on the topic (a forger, a replay) cannot hide behind the genuine one,
+    /// and a refused sample never displaces a good one.
+    pub fn newest(&mut self, mut accept: impl FnMut(&T) -> bool) -> Option<T> {
+        let mut newest = None;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    if accept(&sample) {
+                        newest = Some(*sample);
+                    }
+                }
+                Ok(None) => return newest,
+                Err(_) => {
+                    self.receive_failures += 1;
+                    return newest;
+                }
+            }
+        }
+    }
+
     /// Hands every waiting sample, oldest first, to `f` (a queue subscriber); returns how many.
     pub fn drain(&mut self, mut f: impl FnMut(&T)) -> usize {
         let mut n = 0;
@@ -251,7 +273,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
     /// its own publishers there).
     pub fn wait_for_step(
         &mut self,
-        is_step: impl Fn(&T) -> bool,
+        mut is_step: impl FnMut(&T) -> bool,
         stop: &AtomicBool,
         timeout: Duration,
         mut idle: impl FnMut(),
@@ -286,6 +308,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
 /// Removes the resources of dead iceoryx2 nodes on this machine (a crashed or `kill -9`ed run),
 /// returning how many dead nodes were cleaned and how many could not be.
 pub fn clean_stale_resources() -> (u64, u64) {
+    set_log_level(LogLevel::Error);
     let (mut cleaned, mut failed) = (0, 0);
     let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::<ipc::Service>::Dead(view) = state {
@@ -302,6 +325,7 @@ pub fn clean_stale_resources() -> (u64, u64) {
 /// The names of the iceoryx2 nodes on this machine, alive or dead (a dead one left resources
 /// behind); nodes whose details cannot be read are skipped.
 pub fn list_nodes() -> Vec<(String, bool)> {
+    set_log_level(LogLevel::Error);
     let mut nodes = Vec::new();
     let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
         let entry = match &state {
@@ -319,4 +343,16 @@ pub fn list_nodes() -> Vec<(String, bool)> {
         CallbackProgression::Continue
     });
     nodes
+}
+
+/// The names of the iceoryx2 services on this machine (a run's are `cfmmr/<run_id>/...`); a
+/// service outlives its run only when a node of it died and was not cleaned.
+pub fn list_services() -> Vec<String> {
+    set_log_level(LogLevel::Error);
+    let mut services = Vec::new();
+    let _ = ipc::Service::list(Config::global_config(), |s| {
+        services.push(s.static_details.name().to_string());
+        CallbackProgression::Continue
+    });
+    services
 }

@@ -248,6 +248,8 @@ pub struct LoopTiming {
     pub overruns: u64,
     /// Cycles skipped by the `skip` policy, so far.
     pub skipped: u64,
+    /// Input samples the node's guard refused so far (non-finite, out of order, wrong axle).
+    pub rejected: u64,
 }
 
 /// A node of the run ended, as its supervisor saw it (topic `supervisor/exits`).
@@ -328,7 +330,7 @@ const _: () = assert!(size_of::<TruthSample>() == 12 * 8 + MAX_AXLES * 12 * 8);
 const _: () = assert!(size_of::<AxleReferenceMsg>() == 10 * 8);
 const _: () = assert!(size_of::<KinematicStatus>() == 35 * 8);
 const _: () = assert!(size_of::<TorqueCommand>() == 19 * 8);
-const _: () = assert!(size_of::<LoopTiming>() == 7 * 8);
+const _: () = assert!(size_of::<LoopTiming>() == 8 * 8);
 const _: () = assert!(size_of::<NodeExit>() == 5 * 8);
 const _: () = assert!(align_of::<TruthSample>() == 8 && align_of::<KinematicStatus>() == 8);
 
@@ -371,7 +373,7 @@ unsafe impl WireMessage for TorqueCommand {
 
 unsafe impl WireMessage for LoopTiming {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/LoopTiming";
-    const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\n";
+    const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\nuint64 rejected\n";
 }
 
 unsafe impl WireMessage for NodeExit {

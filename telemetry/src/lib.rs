@@ -5,5 +5,6 @@
 pub mod plot;
 pub mod read;
 pub mod record;
+pub mod recover;
 pub mod summary;
 pub mod timing;

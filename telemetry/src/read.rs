@@ -46,6 +46,8 @@ pub struct LogChannel {
     pub schema_name: String,
     /// The schema's encoding (`ros2msg`, `jsonschema`, ...).
     pub schema_encoding: String,
+    /// The schema itself (its text, for `ros2msg` and `jsonschema`).
+    pub schema_data: Vec<u8>,
 }
 
 /// One message as the visitor sees it.
@@ -145,7 +147,7 @@ fn read_bytes(
     );
     let mut rest = bytes;
     // Schema id -> (name, encoding).
-    let mut schemas: BTreeMap<u16, (String, String)> = BTreeMap::new();
+    let mut schemas: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
     let mut past_data_end = false;
     let mut failure = None;
     loop {
@@ -205,7 +207,7 @@ fn read_bytes(
 fn take(
     record: Record<'_>,
     scan: &mut LogScan,
-    schemas: &mut BTreeMap<u16, (String, String)>,
+    schemas: &mut BTreeMap<u16, (String, String, Vec<u8>)>,
     past_data_end: &mut bool,
     visit: &mut impl FnMut(&LogMessage<'_>),
 ) {
@@ -214,11 +216,11 @@ fn take(
         return;
     }
     match record {
-        Record::Schema { header, .. } => {
-            schemas.insert(header.id, (header.name, header.encoding));
+        Record::Schema { header, data } => {
+            schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
         }
         Record::Channel(c) => {
-            let (schema_name, schema_encoding) =
+            let (schema_name, schema_encoding, schema_data) =
                 schemas.get(&c.schema_id).cloned().unwrap_or_default();
             scan.channels.insert(
                 c.id,
@@ -228,6 +230,7 @@ fn take(
                     message_encoding: c.message_encoding,
                     schema_name,
                     schema_encoding,
+                    schema_data,
                 },
             );
         }

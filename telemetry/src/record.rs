@@ -140,6 +140,23 @@ impl Recorder {
         self.add(topic, schema_name, "jsonschema", jsonschema, "json")
     }
 
+    /// Adds a channel exactly as another file declared it (the schema's bytes as they are);
+    /// returns its id (write with [`Self::write_raw`]).
+    pub fn add_channel_as(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema_encoding: &str,
+        schema: &[u8],
+        message_encoding: &str,
+    ) -> Result<u16, RecordError> {
+        let schema_id = self
+            .writer
+            .add_schema(schema_name, schema_encoding, schema)
+            .map_err(|e| self.fail(e))?;
+        self.add_with_schema(schema_id, topic, message_encoding)
+    }
+
     fn add(
         &mut self,
         topic: &str,
@@ -152,6 +169,15 @@ impl Recorder {
             .writer
             .add_schema(schema_name, schema_encoding, schema.as_bytes())
             .map_err(|e| self.fail(e))?;
+        self.add_with_schema(schema_id, topic, message_encoding)
+    }
+
+    fn add_with_schema(
+        &mut self,
+        schema_id: u16,
+        topic: &str,
+        message_encoding: &str,
+    ) -> Result<u16, RecordError> {
         let id = self
             .writer
             .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())
@@ -208,6 +234,32 @@ impl Recorder {
             publish_time: publish_time_ns,
         };
         let result = self.writer.write_to_known_channel(&header, &self.buf);
+        result.map_err(|e| self.fail(e))
+    }
+
+    /// Writes one message as it is (no header added), with its own sequence number.
+    pub fn write_raw(
+        &mut self,
+        channel: u16,
+        sequence: u32,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), RecordError> {
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
+        let result = self.writer.write_to_known_channel(&header, data);
+        result.map_err(|e| self.fail(e))
+    }
+
+    /// Closes the current chunk and writes it out to the file, so that a process killed after
+    /// this loses nothing written before it (the file can be recovered up to here).
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        let result = self.writer.flush();
         result.map_err(|e| self.fail(e))
     }
 

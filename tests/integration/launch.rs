@@ -1,7 +1,7 @@
 //! `cfmmr launch` over the real binary, real processes and real iceoryx2 shared memory: lockstep
-//! equals `simulate` bit for bit, real time converges, clean Ctrl-C, a killed axle stops the run
-//! naming it, a relaunch after `kill -9` of the whole run, two runs at once. Every child process
-//! is guarded by a timeout.
+//! equals `simulate` bit for bit, real time converges, clean Ctrl-C, a relaunch after `kill -9`
+//! of the whole run, two runs at once. Every child process is guarded by a timeout. The fault
+//! drills are in `drills.rs`.
 
 use crate::{cfmmr, scout, stderr, stdout};
 use serde_json::Value;
@@ -335,43 +335,6 @@ pub(crate) fn decode_mcap(path: &std::path::Path) -> Value {
 }
 
 #[test]
-fn a_killed_axle_stops_the_run_and_is_named() {
-    for mode in ["lockstep", "realtime"] {
-        let run_id = unique(&format!("kill{mode}"));
-        let child = spawn(&args(&[
-            "launch",
-            &scout_arg(),
-            "--json",
-            "--mode",
-            mode,
-            "--duration-s",
-            "600",
-            "--run-id",
-            &run_id,
-        ]));
-        wait_for_nodes(&run_id, 5, Duration::from_secs(20));
-        std::thread::sleep(Duration::from_millis(500));
-        let axle = pids_with(&["node axle --index 0", &run_id]);
-        assert_eq!(axle.len(), 1, "{axle:?}");
-        kill(axle[0], "KILL");
-        let out = wait_with_timeout(child, Duration::from_secs(20));
-        assert_eq!(out.status.code(), Some(1), "{mode}: {}", stderr(&out));
-        let err = stderr(&out);
-        assert!(
-            err.contains(&format!("axle1 (pid {})", axle[0]))
-                && err.contains("killed by SIGKILL (signal 9)"),
-            "{mode}: {err}"
-        );
-        let v = json(&out);
-        assert_eq!(v["outcome"], "node_failed");
-        assert!(
-            pids_with(&["node", &run_id]).is_empty(),
-            "{mode}: nodes left behind"
-        );
-    }
-}
-
-#[test]
 fn a_relaunch_after_kill_9_of_the_whole_run_works() {
     let run_id = unique("k9");
     let child = spawn(&args(&[
@@ -528,8 +491,9 @@ fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     out
 }
 
-/// SIGINT and SIGTERM to `launch` at moments from start-up to mid-run: a clean stop every time
-/// (exit 130 or 143, no node left), and a recording, if telemetry had begun one, finalised.
+/// Drill 3: SIGINT and SIGTERM to `launch` at moments from start-up to mid-run: a clean stop
+/// every time (exit 130 or 143; no process of its group, no shared memory of the run left), and a
+/// recording, if telemetry had begun one, finalised.
 #[test]
 fn signals_at_any_moment_stop_the_run_cleanly() {
     let dir = crate::scratch("signals");
@@ -540,13 +504,16 @@ fn signals_at_any_moment_stop_the_run_cleanly() {
         (350, "TERM", 143),
         (700, "INT", 130),
         (1500, "TERM", 143),
+        // Two moments drawn at random (printed on failure), one per signal.
+        (cfmmr_runtime::rt::now_ns() % 2000, "INT", 130),
+        ((cfmmr_runtime::rt::now_ns() / 7) % 2000, "TERM", 143),
     ]
     .into_iter()
     .enumerate()
     {
         let run_id = unique(&format!("sig{i}"));
         let path = dir.join(format!("{i}.mcap"));
-        let child = spawn(&args(&[
+        let child = crate::drills::spawn_group(&args(&[
             "launch",
             &scout_arg(),
             "--json",
@@ -557,6 +524,7 @@ fn signals_at_any_moment_stop_the_run_cleanly() {
             "--record",
             &path.display().to_string(),
         ]));
+        let pgid = child.id();
         std::thread::sleep(Duration::from_millis(delay_ms));
         kill(child.id(), sig);
         let out = wait_with_timeout(child, Duration::from_secs(30));
@@ -577,14 +545,8 @@ fn signals_at_any_moment_stop_the_run_cleanly() {
             "{what}: {}",
             stderr(&out)
         );
-        let began = Instant::now();
-        while !pids_with(&["node", &run_id]).is_empty() {
-            assert!(
-                began.elapsed() < Duration::from_secs(3),
-                "{what}: nodes left behind"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        // No process of the run's group, no iceoryx2 node or service of the run, is left.
+        crate::drills::assert_nothing_left(&what, pgid, &run_id);
         if path.exists() {
             let (status, v) = crate::cfmmr_json(&["jitter", &path.display().to_string(), "--json"]);
             assert_eq!(status, Some(0), "{what}: {v}");

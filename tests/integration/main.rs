@@ -2,6 +2,7 @@
 
 mod alloc;
 mod cli;
+mod drills;
 mod launch;
 mod record;
 

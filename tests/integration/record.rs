@@ -295,7 +295,7 @@ fn damaged_empty_and_foreign_files_give_clear_errors() {
 }
 
 #[test]
-fn a_killed_telemetry_process_leaves_a_readable_file() {
+fn a_killed_telemetry_process_leaves_a_file_that_is_recovered_whole() {
     let dir = crate::scratch("killtelemetry");
     let path = dir.join("run.mcap");
     let run_id = unique("killtel");
@@ -328,10 +328,11 @@ fn a_killed_telemetry_process_leaves_a_readable_file() {
         "{}",
         stderr(&out)
     );
-    // What the whole chunks hold is recovered, for every node.
+    // The supervisor recovered the file whole, with everything its flushed chunks held.
+    assert!(json(&out)["recording_recovered"]["messages"].as_u64() > Some(10_000));
     let (code, j) = cfmmr_json(&["jitter", &path.display().to_string(), "--json"]);
     assert_eq!(code, Some(0), "{j}");
-    assert!(j["damage"].is_string(), "{j}");
+    assert_eq!(j["damage"], Value::Null, "{j}");
     assert_eq!(j["snapshot_agrees"], Value::Null, "{j}");
     let counts: Vec<u64> = j["nodes"]
         .as_array()
