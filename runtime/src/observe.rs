@@ -571,8 +571,13 @@ mod tests {
                 (EventKind::NodeExit, "axle2"),
             ]
         );
-        assert!(events[5].detail.contains("SIGKILL"), "{}", events[5].detail);
-        assert_eq!(events[4].manoeuvre.as_ref().unwrap().cause, "no_progress");
+        assert!(events[6].detail.contains("SIGKILL"), "{}", events[6].detail);
+        assert!(
+            events[2].detail.contains("refused 2"),
+            "{}",
+            events[2].detail
+        );
+        assert_eq!(events[5].manoeuvre.as_ref().unwrap().cause, "no_progress");
     }
 
     #[test]

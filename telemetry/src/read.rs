@@ -347,8 +347,133 @@ mod tests {
         }
     }
 
+    /// Cases of the corruption property test: 200, or `CFMMR_FUZZ_CASES` for a long run.
+    fn fuzz_cases() -> u32 {
+        std::env::var("CFMMR_FUZZ_CASES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(200)
+    }
+
+    /// The committed corpus (`telemetry/tests/corpus`): small files that each stop the reader
+    /// in another way. Their names say what the reader must make of them: `whole-*` reads
+    /// completely, `damaged-*` reads up to its damage, `bad-*` is refused naming the file.
+    #[test]
+    fn the_corpus_reads_as_its_names_say_and_recovers() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus");
+        let mut seen = 0;
+        let scratch = std::env::temp_dir().join(format!("cfmmr-corpus-{}", std::process::id()));
+        std::fs::create_dir_all(&scratch).unwrap();
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            if !name.ends_with(".mcap") {
+                continue;
+            }
+            seen += 1;
+            let result = read_log(&path, |_| {});
+            match name.split('-').next() {
+                Some("whole") => assert_eq!(result.unwrap().damage, None, "{name}"),
+                Some("damaged") => assert!(result.unwrap().damage.is_some(), "{name}"),
+                Some("bad") => {
+                    let e = result.unwrap_err().to_string();
+                    assert!(e.contains(&name), "{name}: {e}");
+                }
+                _ => panic!("{name}: the name must start with whole-, damaged- or bad-"),
+            }
+            // Recovery of any of them never panics, and what it leaves reads whole.
+            let copy = scratch.join(&name);
+            std::fs::copy(&path, &copy).unwrap();
+            if crate::recover::recover(&copy).is_ok() {
+                assert_eq!(read_log(&copy, |_| {}).unwrap().damage, None, "{name}");
+            }
+        }
+        assert!(seen >= 8, "only {seen} corpus files in {}", dir.display());
+        let _ = std::fs::remove_dir_all(&scratch);
+    }
+
+    /// Writes the corpus again (`cargo test -p cfmmr-telemetry write_the_corpus -- --ignored`).
+    #[test]
+    #[ignore = "writes files into the source tree"]
+    fn write_the_corpus() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus");
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("whole-small.mcap");
+        let options = crate::record::RecordOptions {
+            chunk_bytes: 2048,
+            ..Default::default()
+        };
+        let mut r = Recorder::create_with(&path, &options).unwrap();
+        let a = r.add_channel("/a", "t/msg/A", "uint64 a\n").unwrap();
+        let j = r.add_json_channel("/events", "t.Event", "{}").unwrap();
+        r.metadata("run", BTreeMap::from([("k".to_owned(), "v".to_owned())]))
+            .unwrap();
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        for i in 0..200u64 {
+            let payload: Vec<u8> = (0..4)
+                .flat_map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    x.to_le_bytes()
+                })
+                .collect();
+            r.write(a, i, i, &payload).unwrap();
+            if i % 50 == 0 {
+                r.write_json(j, i, r#"{"kind":"x"}"#).unwrap();
+            }
+        }
+        r.finish().unwrap();
+        let whole = std::fs::read(&path).unwrap();
+        let mut foreign = Recorder::create(&dir.join("whole-foreign-schema.mcap")).unwrap();
+        let f = foreign
+            .add_channel_as(
+                "/tf",
+                "tf2_msgs/TFMessage",
+                "protobuf",
+                b"\x0a\x01",
+                "protobuf",
+            )
+            .unwrap();
+        foreign.write_raw(f, 0, 1, 1, b"\x08\x01").unwrap();
+        foreign.finish().unwrap();
+        let flipped = |at: usize| {
+            let mut b = whole.clone();
+            b[at] ^= 0x5A;
+            b
+        };
+        let files: Vec<(&str, Vec<u8>)> = vec![
+            (
+                "damaged-cut-in-half.mcap",
+                whole[..whole.len() / 2].to_vec(),
+            ),
+            ("damaged-cut-after-header.mcap", whole[..40].to_vec()),
+            ("damaged-no-footer.mcap", whole[..whole.len() - 30].to_vec()),
+            ("damaged-chunk-crc.mcap", flipped(whole.len() / 3)),
+            ("damaged-chunk-length.mcap", {
+                // The first chunk's record length (opcode 0x06 after the header records).
+                let at = whole.iter().position(|b| *b == 0x06).unwrap();
+                let mut b = whole.clone();
+                b[at + 6] ^= 0x40;
+                b
+            }),
+            ("bad-empty.mcap", Vec::new()),
+            (
+                "bad-random.mcap",
+                (0..512u32)
+                    .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+                    .collect(),
+            ),
+            ("bad-magic-only-prefix.mcap", b"\x89MC".to_vec()),
+            ("bad-zip.mcap", b"PK\x03\x04 not an mcap".to_vec()),
+        ];
+        for (name, bytes) in files {
+            std::fs::write(dir.join(name), bytes).unwrap();
+        }
+    }
+
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(200))]
+        #![proptest_config(ProptestConfig::with_cases(fuzz_cases()))]
         /// Any corruption of a real file (bytes flipped, cut short, spliced) never panics, and
         /// never delivers more messages than were written.
         #[test]

@@ -65,7 +65,10 @@ pub(crate) fn assert_nothing_left(what: &str, pgid: u32, run_id: &str) {
         let procs = group_members(pgid);
         let nodes: Vec<_> = cfmmr_runtime::ports::list_nodes()
             .into_iter()
-            .filter(|(name, _)| name.contains(run_id))
+            .filter(|(name, _)| {
+                name.starts_with(&format!("cfmmr-{run_id}-"))
+                    || name.starts_with(&format!("{run_id}-"))
+            })
             .collect();
         let prefix = cfmmr_runtime::ports::run_prefix(run_id);
         let services: Vec<_> = cfmmr_runtime::ports::list_services()
@@ -181,6 +184,7 @@ fn launch_args(run_id: &str, mode: &str, duration_s: &str, record: &Path) -> Vec
 /// Drill 1: `kill -9` of each node kind, in real time and in lockstep.
 #[test]
 fn drill_kill_9_of_each_node_kind() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("drill-kill");
     let mut detections_ms = Vec::new();
     for mode in ["realtime", "lockstep"] {
@@ -197,7 +201,14 @@ fn drill_kill_9_of_each_node_kind() {
                 v => format!("node {v} "),
             };
             let pids = pids_with(&[&needle, &run_id]);
-            assert_eq!(pids.len(), 1, "{what}: {pids:?}");
+            if pids.len() != 1 {
+                let out = wait_with_timeout(child, Duration::from_secs(30));
+                panic!(
+                    "{what}: {pids:?}: {}\n{}",
+                    stderr(&out),
+                    crate::stdout(&out)
+                );
+            }
             let killed_at = signal_now(pids[0], libc::SIGKILL);
             let out = wait_with_timeout(child, Duration::from_secs(30));
             let err = stderr(&out);
@@ -307,6 +318,7 @@ fn drill_kill_9_of_each_node_kind() {
 /// Drill 2: an axle controller frozen for 0.5 s (SIGSTOP, then SIGCONT).
 #[test]
 fn drill_sigstop_of_an_axle_trips_the_watchdog_and_it_recovers() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("drill-stop");
     let run_id = unique("stop");
     let path = dir.join("stop.mcap");
@@ -390,6 +402,7 @@ where
 /// log, and the plant never applies a non-finite torque.
 #[test]
 fn drill_forged_samples_are_refused_counted_and_logged() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("drill-inject");
     let run_id = unique("inject");
     let path = dir.join("inject.mcap");
@@ -523,6 +536,7 @@ impl Drop for Load {
 /// Drill 7: the whole 2-axle run in real time with every core loaded by busy processes.
 #[test]
 fn drill_a_loaded_machine_keeps_the_run_going_and_counts_its_overruns() {
+    let _machine = crate::whole_machine();
     let dir = crate::scratch("drill-load");
     let run_id = unique("load");
     let path = dir.join("load.mcap");

@@ -74,7 +74,7 @@ pub(crate) fn scout_arg() -> String {
     scout().display().to_string()
 }
 
-/// The pids of the processes whose command line contains every one of `needles`.
+/// The pids of the processes whose command line holds every one of `needles`.
 pub(crate) fn pids_with(needles: &[&str]) -> Vec<u32> {
     let mut pids = Vec::new();
     let Ok(entries) = std::fs::read_dir("/proc") else {
@@ -88,7 +88,17 @@ pub(crate) fn pids_with(needles: &[&str]) -> Vec<u32> {
             continue;
         };
         let cmd = String::from_utf8_lossy(&raw).replace('\0', " ");
-        if needles.iter().all(|n| cmd.contains(n)) {
+        let argv = cmd.split(' ');
+        // A needle with a space is a piece of the command line; one without must be a whole
+        // argument, so that run `t1-k9` does not match run `t1-k9x`.
+        let found = |n: &&str| {
+            if n.contains(' ') {
+                cmd.contains(*n)
+            } else {
+                argv.clone().any(|a| a == *n)
+            }
+        };
+        if needles.iter().all(found) {
             pids.push(pid);
         }
     }
@@ -120,6 +130,7 @@ pub(crate) fn unique(name: &str) -> String {
 
 #[test]
 fn lockstep_launch_equals_simulate_bit_for_bit() {
+    let _machine = crate::shared_machine();
     let cases: &[&[&str]] = &[
         &["scenario.case=1"],
         &["scenario.case=2"],
@@ -215,6 +226,7 @@ fn lockstep_launch_equals_simulate_bit_for_bit() {
 
 #[test]
 fn realtime_launch_converges_with_the_bounds_held() {
+    let _machine = crate::shared_machine();
     let run_id = unique("rt");
     let out = run_with_timeout(
         // 45 s, not the scenario's 30: under the load of the tests running beside it, skipped
@@ -276,6 +288,7 @@ fn realtime_launch_converges_with_the_bounds_held() {
 
 #[test]
 fn ctrl_c_stops_every_node_cleanly() {
+    let _machine = crate::shared_machine();
     let run_id = unique("int");
     let dir = crate::scratch("interrupted");
     let path = dir.join("int.mcap");
@@ -336,6 +349,7 @@ pub(crate) fn decode_mcap(path: &std::path::Path) -> Value {
 
 #[test]
 fn a_relaunch_after_kill_9_of_the_whole_run_works() {
+    let _machine = crate::shared_machine();
     let run_id = unique("k9");
     let child = spawn(&args(&[
         "launch",
@@ -374,13 +388,14 @@ fn a_relaunch_after_kill_9_of_the_whole_run_works() {
     // killed run is left.
     let left: Vec<_> = cfmmr_runtime::ports::list_nodes()
         .into_iter()
-        .filter(|(name, _)| name.contains(&run_id))
+        .filter(|(name, _)| name.starts_with(&format!("cfmmr-{run_id}-")))
         .collect();
     assert!(left.is_empty(), "stale nodes of the killed run: {left:?}");
 }
 
 #[test]
 fn two_runs_at_once_do_not_interfere() {
+    let _machine = crate::shared_machine();
     let a = spawn(&with_sets(
         args(&[
             "launch",
@@ -427,6 +442,7 @@ fn two_runs_at_once_do_not_interfere() {
 /// run's prefix hears nothing of it.
 #[test]
 fn a_runs_shared_memory_is_private_and_other_prefixes_hear_nothing() {
+    let _machine = crate::shared_machine();
     let run_id = unique("private");
     let child = spawn(&args(&[
         "launch",
@@ -496,6 +512,7 @@ fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
 /// recording, if telemetry had begun one, finalised.
 #[test]
 fn signals_at_any_moment_stop_the_run_cleanly() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("signals");
     for (i, (delay_ms, sig, code)) in [
         (0u64, "INT", 130),

@@ -89,3 +89,21 @@ pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     }
     path
 }
+
+/// The load drill has the machine to itself: it takes this for writing, and every test that runs
+/// real processes takes it for reading, so its busy processes never slow another test down.
+static MACHINE: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+/// A share of the machine, for a test that runs real processes.
+pub fn shared_machine() -> std::sync::RwLockReadGuard<'static, ()> {
+    MACHINE
+        .read()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// The whole machine, for the load drill.
+pub fn whole_machine() -> std::sync::RwLockWriteGuard<'static, ()> {
+    MACHINE
+        .write()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}

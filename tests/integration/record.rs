@@ -36,6 +36,7 @@ fn record_lockstep(path: &Path, name: &str) -> Value {
 
 #[test]
 fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("record");
     let path = dir.join("run.mcap");
     let v = record_lockstep(&path, "rec");
@@ -139,6 +140,7 @@ fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
 
 #[test]
 fn check_passes_a_kept_contract_and_fails_a_broken_one() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("check");
     let path = dir.join("run.mcap");
     record_lockstep(&path, "check");
@@ -191,6 +193,7 @@ fn check_passes_a_kept_contract_and_fails_a_broken_one() {
 
 #[test]
 fn damaged_empty_and_foreign_files_give_clear_errors() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("damaged");
     let path = dir.join("run.mcap");
     record_lockstep(&path, "damaged");
@@ -225,10 +228,14 @@ fn damaged_empty_and_foreign_files_give_clear_errors() {
         "{}",
         stdout(&out)
     );
-    // A flipped byte in the middle: a chunk fails its CRC; the chunks before it are read.
+    // Bytes flipped in the middle: a chunk fails its CRC; the chunks before it are read. (One
+    // every 997 bytes over 64 KiB: some land in chunk data, not only in message indexes, which
+    // a linear read does not need.)
     let mut flipped = bytes.clone();
     let mid = flipped.len() / 2;
-    flipped[mid] ^= 0x5a;
+    for at in (mid..(mid + 65_536).min(flipped.len())).step_by(997) {
+        flipped[at] ^= 0x5a;
+    }
     let flipped = write("flipped.mcap", &flipped);
     let (code, j) = cfmmr_json(&["jitter", &flipped, "--json"]);
     assert_eq!(code, Some(0), "{j}");
@@ -296,6 +303,7 @@ fn damaged_empty_and_foreign_files_give_clear_errors() {
 
 #[test]
 fn a_killed_telemetry_process_leaves_a_file_that_is_recovered_whole() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("killtelemetry");
     let path = dir.join("run.mcap");
     let run_id = unique("killtel");
@@ -347,6 +355,7 @@ fn a_killed_telemetry_process_leaves_a_file_that_is_recovered_whole() {
 
 #[test]
 fn replay_verify_is_identical_for_lockstep_and_names_a_changed_byte() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("verify");
     let path = dir.join("run.mcap");
     record_lockstep(&path, "verify");
@@ -402,6 +411,7 @@ fn replay_verify_is_identical_for_lockstep_and_names_a_changed_byte() {
 
 #[test]
 fn report_json_is_the_launch_summary_and_the_plots_are_written() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("report");
     let path = dir.join("run.mcap");
     let launched = record_lockstep(&path, "report");
@@ -489,6 +499,7 @@ fn report_json_is_the_launch_summary_and_the_plots_are_written() {
 
 #[test]
 fn a_live_axle_node_runs_from_a_replay() {
+    let _machine = crate::shared_machine();
     let dir = crate::scratch("replaylive");
     let path = dir.join("run.mcap");
     // A real-time recording, so that its samples are spaced as a live run's.
