@@ -695,8 +695,16 @@ mod corruption {
         let _ = std::fs::remove_file(&path);
     }
 
+    /// Cases of the corruption property test: 64, or `CFMMR_FUZZ_CASES` for a long run.
+    fn fuzz_cases() -> u32 {
+        std::env::var("CFMMR_FUZZ_CASES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(64)
+    }
+
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(64))]
+        #![proptest_config(ProptestConfig::with_cases(fuzz_cases()))]
         /// Flipped bytes, a cut, or both: no reader panics.
         #[test]
         fn corrupted_recordings_never_panic(

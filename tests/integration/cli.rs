@@ -338,6 +338,8 @@ fn a_matrix_of_bad_configs_is_refused_naming_the_key() {
         ("record.compression=\"brotli\"", "record.compression"),
         ("record.zstd_level=0", "record.zstd_level"),
         ("record.chunk_kib=1", "record.chunk_kib"),
+        ("record.flush_ms=60001", "record.flush_ms"),
+        ("record.flush_ms=-5", "record.flush_ms"),
         ("record.queue_len=1", "record.queue_len"),
         ("noequals", "--set noequals"),
         ("robot.n_axles=", "--set robot.n_axles="),
