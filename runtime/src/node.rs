@@ -16,7 +16,7 @@
 
 use crate::closed_loop::SimulationReport;
 use crate::config::{Config, ConfigLoadError, OverrunPolicy, RecordCompression};
-use crate::guard::{Checked, Guard, Reject, Rejections, newest_step};
+use crate::guard::{Checked, Guard, Rejections, newest_step};
 use crate::observe::{
     EVENT_JSONSCHEMA, Event, EventDetector, NodeTiming, OS_BASELINE, RunTiming,
     SNAPSHOT_JSONSCHEMA, SUMMARY_JSONSCHEMA,
@@ -455,7 +455,9 @@ struct Lockstep<'a> {
 
 /// The lockstep wait for the sample of `step`: `Ok(None)` when a stop was requested, an error
 /// naming `what` when the peer stayed silent for `realtime.lockstep_timeout_s`. A sample that
-/// fails its guard (non-finite, wrong axle, another step) is counted in `rejected` and skipped.
+/// fails its guard (non-finite, wrong axle, a step before the last one taken or after `step`) is
+/// counted in `rejected` and skipped. A sound sample of an earlier step is skipped silently: a
+/// node slower than the plant finds the steps it does not run in its buffer.
 fn await_step<T: Checked + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static>(
     sub: &mut Sub<T>,
     step: u64,
@@ -466,11 +468,7 @@ fn await_step<T: Checked + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + C
     what: impl FnOnce() -> String,
 ) -> Result<Option<T>, NodeError> {
     let is_step = |v: &T| match guard.judge(v, step) {
-        Ok(()) if v.step() == step => true,
-        Ok(()) => {
-            rejected.count(Reject::OutOfOrder);
-            false
-        }
+        Ok(()) => v.step() == step,
         Err(why) => {
             rejected.count(why);
             false

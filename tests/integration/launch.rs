@@ -220,6 +220,10 @@ fn lockstep_launch_equals_simulate_bit_for_bit() {
         for node in &nodes {
             assert_eq!(node["exit_code"], 0, "{node}");
             assert!(node["loops"].as_u64().unwrap_or(0) > 0, "{node}");
+            // No guard refuses a genuine sample, also when a node runs slower than the plant.
+            if let Some(r) = node["report"]["stats"]["rejected"].as_object() {
+                assert!(r.values().all(|c| c == 0), "{sets:?}: {node}");
+            }
         }
     }
 }
@@ -282,6 +286,14 @@ fn realtime_launch_converges_with_the_bounds_held() {
         );
         if node["node"] != "telemetry" {
             assert!(node["loops"].as_u64().unwrap_or(0) > 1000, "{node}");
+            // The guards refuse no genuine sample in real time either.
+            let rejected = &node["report"]["stats"]["rejected"];
+            assert!(
+                rejected
+                    .as_object()
+                    .is_some_and(|r| r.values().all(|c| c == 0)),
+                "{node}"
+            );
         }
     }
 }
