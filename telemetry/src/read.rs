@@ -150,6 +150,7 @@ fn read_bytes(
     let mut schemas: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
     let mut past_data_end = false;
     let mut failure = None;
+    let mut unknown = None;
     loop {
         let need = match reader.next_event() {
             None => break,
@@ -160,6 +161,13 @@ fn read_bytes(
             Some(Ok(LinearReadEvent::ReadRequest(need))) => need,
             Some(Ok(LinearReadEvent::Record { opcode, data })) => {
                 match mcap::parse_record(opcode, data) {
+                    // The spec lets readers skip unknown records; in the data section that would
+                    // hide a chunk whose opcode byte was damaged (the property test found one),
+                    // so the pass stops there and says why.
+                    Ok(Record::Unknown { opcode, .. }) if !past_data_end => {
+                        unknown = Some(opcode);
+                        break;
+                    }
                     Ok(record) => {
                         take(
                             record,
@@ -196,6 +204,13 @@ fn read_bytes(
                 scan.messages
             )
         });
+    }
+    if let Some(opcode) = unknown {
+        scan.damage = Some(format!(
+            "a record of unknown opcode 0x{opcode:02x} after {} messages: the file is damaged \
+             or from a newer MCAP writer; the messages before it were read",
+            scan.messages
+        ));
     }
     if scan.damage.is_none() && !past_data_end {
         scan.damage = Some("the file has no data end record".into());
@@ -388,7 +403,7 @@ mod tests {
                 assert_eq!(read_log(&copy, |_| {}).unwrap().damage, None, "{name}");
             }
         }
-        assert!(seen >= 8, "only {seen} corpus files in {}", dir.display());
+        assert!(seen >= 12, "only {seen} corpus files in {}", dir.display());
         let _ = std::fs::remove_dir_all(&scratch);
     }
 
@@ -455,6 +470,14 @@ mod tests {
                 let at = whole.iter().position(|b| *b == 0x06).unwrap();
                 let mut b = whole.clone();
                 b[at + 6] ^= 0x40;
+                b
+            }),
+            ("damaged-chunk-opcode.mcap", {
+                // The first chunk's opcode turned into an unknown one: a reader that skips
+                // unknown records, as the spec allows, would silently lose the chunk.
+                let at = whole.iter().position(|b| *b == 0x06).unwrap();
+                let mut b = whole.clone();
+                b[at] ^= 0x10;
                 b
             }),
             ("bad-empty.mcap", Vec::new()),
