@@ -489,10 +489,12 @@ fn reap(running: &mut [Running]) {
 }
 
 /// How long the plant's watchdog takes to find a dead controller's commands stale, with margin:
-/// `plant.watchdog_periods` axle periods, twice over, plus 20 ms.
+/// `plant.watchdog_periods` axle periods, twice over, plus 20 ms; 2 s at most (a watchdog slower
+/// than that is not waited for: the plant is stopped, and the simulated robot with it).
 fn watchdog_window(config: &Config) -> Duration {
     let axle_period_s = 1.0 / f64::from(config.rates.axle_hz);
-    Duration::from_secs_f64(2.0 * f64::from(config.plant.watchdog_periods) * axle_period_s + 0.02)
+    let window = 2.0 * f64::from(config.plant.watchdog_periods) * axle_period_s + 0.02;
+    Duration::from_secs_f64(window.min(2.0))
 }
 
 /// Stops every live child in three groups: the controllers, the plant, then, once their exits
