@@ -57,6 +57,10 @@ enum Command {
         /// Record every topic to an MCAP file (default: `<run_id>.mcap` in the working directory).
         #[arg(long, value_name = "PATH", num_args = 0..=1, default_missing_value = "")]
         record: Option<PathBuf>,
+        /// Serve the run live to Foxglove over its WebSocket protocol on HOST:PORT (default
+        /// 127.0.0.1:8765; port 0 picks a free one).
+        #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765", value_parser = parse_live)]
+        live: Option<String>,
         /// Print one JSON object instead of the human summary.
         #[arg(long)]
         json: bool,
@@ -91,6 +95,9 @@ enum Command {
         /// The telemetry node records to this MCAP file.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// The live node serves Foxglove on HOST:PORT.
+        #[arg(long)]
+        live: Option<String>,
     },
     /// Measure the wake-up latency of a fixed-rate loop, as cyclictest does (mlockall, absolute
     /// CLOCK_MONOTONIC timer, histogram), to qualify a machine before a real-time run.
@@ -175,6 +182,9 @@ enum Command {
         /// Publish under `cfmmr/<ID>/...` (default: `replay-<pid>`).
         #[arg(long = "run-id")]
         run_id: Option<String>,
+        /// Also serve the replay live to Foxglove on HOST:PORT (default 127.0.0.1:8765).
+        #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765", value_parser = parse_live)]
+        live: Option<String>,
         /// Print one JSON object instead of the summary.
         #[arg(long)]
         json: bool,
@@ -226,6 +236,7 @@ enum Kind {
     Kinematic,
     Axle,
     Telemetry,
+    Live,
 }
 
 fn load(path: &Path, set: &[String]) -> Result<Config, ExitCode> {
@@ -257,13 +268,14 @@ fn main() -> ExitCode {
             duration_s,
             run_id,
             record,
+            live,
             json,
         } => {
             if let Some(d) = duration_s {
                 set.push(format!("scenario.duration_s={d:?}"));
             }
             match load(&config, &set) {
-                Ok(cfg) => run_launch(&cfg, mode.into(), run_id, record, json),
+                Ok(cfg) => run_launch(&cfg, mode.into(), run_id, record, live, json),
                 Err(code) => return code,
             }
         }
@@ -277,6 +289,7 @@ fn main() -> ExitCode {
             steps,
             with_telemetry,
             record,
+            live,
         } => {
             let cfg = match load(&config, &[]) {
                 Ok(cfg) => cfg,
@@ -286,6 +299,7 @@ fn main() -> ExitCode {
                 Kind::Plant => NodeKind::Plant,
                 Kind::Kinematic => NodeKind::Kinematic,
                 Kind::Telemetry => NodeKind::Telemetry,
+                Kind::Live => NodeKind::Live,
                 Kind::Axle if index < cfg.robot.n_axles => NodeKind::Axle(index),
                 Kind::Axle => {
                     eprintln!(
@@ -304,6 +318,7 @@ fn main() -> ExitCode {
                 steps,
                 with_telemetry,
                 record,
+                live,
             };
             run_node(&args)
         }
@@ -381,6 +396,7 @@ fn main() -> ExitCode {
             start_offset_s,
             duration_s,
             run_id,
+            live,
             json,
         } => {
             let opts = cfmmr_runtime::republish::ReplayOptions {
@@ -390,6 +406,7 @@ fn main() -> ExitCode {
                 start_offset_s,
                 duration_s,
                 run_id: run_id.unwrap_or_else(|| format!("replay-{}", std::process::id())),
+                live,
             };
             return run_republish(&file, &opts, json);
         }
@@ -598,6 +615,12 @@ fn print_telemetry(t: &serde_json::Value) {
     }
 }
 
+fn parse_live(s: &str) -> Result<String, String> {
+    cfmmr_runtime::live::parse_addr(s)
+        .map(|_| s.to_owned())
+        .map_err(|e| e.to_string())
+}
+
 fn parse_run_id(s: &str) -> Result<String, String> {
     let ok = !s.is_empty()
         && s.len() <= 64
@@ -615,10 +638,11 @@ fn run_launch(
     mode: DriveMode,
     run_id: Option<String>,
     record: Option<PathBuf>,
+    live: Option<String>,
     json: bool,
 ) -> anyhow::Result<ExitCode> {
     let (report, signal): (LaunchReport, Option<i32>) =
-        launch(cfg, mode, &current_exe(), run_id, record).context("launching the run")?;
+        launch(cfg, mode, &current_exe(), run_id, record, live).context("launching the run")?;
     if json {
         print_json(&report)?;
     } else {

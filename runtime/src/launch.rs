@@ -149,7 +149,7 @@ type ExitPub = Option<Pub<NodeExit>>;
 fn announce_exits(running: &mut [Running], exits: &mut ExitPub) {
     for r in running
         .iter_mut()
-        .filter(|r| !r.announced && r.kind != NodeKind::Telemetry)
+        .filter(|r| !r.announced && !r.kind.observes())
     {
         let Some(status) = r.status else { continue };
         r.announced = true;
@@ -157,7 +157,7 @@ fn announce_exits(running: &mut [Running], exits: &mut ExitPub) {
             NodeKind::Plant => 0,
             NodeKind::Kinematic => 1,
             NodeKind::Axle(i) => 2 + i as u64,
-            NodeKind::Telemetry => continue,
+            NodeKind::Telemetry | NodeKind::Live => continue,
         };
         if let Some(p) = exits.as_mut() {
             p.refresh();
@@ -193,6 +193,7 @@ pub fn launch(
     exe: &Path,
     run_id: Option<String>,
     record: Option<PathBuf>,
+    live: Option<String>,
 ) -> Result<(LaunchReport, Option<i32>), LaunchError> {
     let began = Instant::now();
     let signal = Arc::new(AtomicUsize::new(0));
@@ -224,7 +225,11 @@ pub fn launch(
     let steps = config.steps_for(config.scenario.duration_s);
     let epoch_ns = rt::now_ns() + u64::from(config.realtime.startup_ms) * 1_000_000;
     // Telemetry first, so it follows every topic from the first sample.
-    let mut kinds = vec![NodeKind::Telemetry, NodeKind::Plant, NodeKind::Kinematic];
+    let mut kinds = vec![NodeKind::Telemetry];
+    if live.is_some() {
+        kinds.push(NodeKind::Live);
+    }
+    kinds.extend([NodeKind::Plant, NodeKind::Kinematic]);
     kinds.extend((0..config.robot.n_axles).map(NodeKind::Axle));
     let mut running: Vec<Running> = Vec::with_capacity(kinds.len());
     let run = RunArgs {
@@ -237,7 +242,8 @@ pub fn launch(
     };
     for kind in kinds {
         let record = record.as_deref().filter(|_| kind == NodeKind::Telemetry);
-        match spawn(&run, kind, record) {
+        let live = live.as_deref().filter(|_| kind == NodeKind::Live);
+        match spawn(&run, kind, record, live) {
             Ok(r) => running.push(r),
             Err(e) => {
                 stop_all(&mut running, &mut None, None);
@@ -302,7 +308,7 @@ pub fn launch(
                 let grace = Instant::now();
                 while running
                     .iter()
-                    .any(|r| r.status.is_none() && r.kind != NodeKind::Telemetry)
+                    .any(|r| r.status.is_none() && !r.kind.observes())
                     && grace.elapsed() < Duration::from_millis(300)
                 {
                     reap(&mut running);
@@ -423,7 +429,12 @@ struct RunArgs<'a> {
     steps: u64,
 }
 
-fn spawn(run: &RunArgs<'_>, kind: NodeKind, record: Option<&Path>) -> Result<Running, LaunchError> {
+fn spawn(
+    run: &RunArgs<'_>,
+    kind: NodeKind,
+    record: Option<&Path>,
+    live: Option<&str>,
+) -> Result<Running, LaunchError> {
     let RunArgs {
         exe,
         config_path,
@@ -439,6 +450,7 @@ fn spawn(run: &RunArgs<'_>, kind: NodeKind, record: Option<&Path>) -> Result<Run
         NodeKind::Kinematic => cmd.arg("kinematic"),
         NodeKind::Axle(i) => cmd.arg("axle").arg("--index").arg(i.to_string()),
         NodeKind::Telemetry => cmd.arg("telemetry"),
+        NodeKind::Live => cmd.arg("live"),
     };
     cmd.arg("--config")
         .arg(config_path)
@@ -456,6 +468,9 @@ fn spawn(run: &RunArgs<'_>, kind: NodeKind, record: Option<&Path>) -> Result<Run
         .arg("--with-telemetry");
     if let Some(path) = record {
         cmd.arg("--record").arg(path);
+    }
+    if let Some(addr) = live {
+        cmd.arg("--live").arg(addr);
     }
     cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -505,7 +520,7 @@ fn stop_all(running: &mut [Running], exits: &mut ExitPub, plant_hold: Option<Dur
     let groups: [fn(NodeKind) -> bool; 3] = [
         |k| matches!(k, NodeKind::Kinematic | NodeKind::Axle(_)),
         |k| k == NodeKind::Plant,
-        |k| k == NodeKind::Telemetry,
+        NodeKind::observes,
     ];
     for (g, in_group) in groups.into_iter().enumerate() {
         if g == 1

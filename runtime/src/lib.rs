@@ -7,6 +7,7 @@ pub mod config;
 pub mod guard;
 pub mod jitter;
 pub mod launch;
+pub mod live;
 pub mod node;
 pub mod observe;
 pub mod ports;

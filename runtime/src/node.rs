@@ -47,6 +47,8 @@ pub enum NodeKind {
     Axle(usize),
     /// The telemetry process: every topic, histograms, drops.
     Telemetry,
+    /// The live view (`launch --live`): every topic served to Foxglove.
+    Live,
 }
 
 impl NodeKind {
@@ -57,7 +59,13 @@ impl NodeKind {
             Self::Kinematic => "kinematic".into(),
             Self::Axle(i) => format!("axle{}", i + 1),
             Self::Telemetry => "telemetry".into(),
+            Self::Live => "live".into(),
         }
+    }
+
+    /// Telemetry and the live view: they follow the run and take no part in the control.
+    pub fn observes(self) -> bool {
+        matches!(self, Self::Telemetry | Self::Live)
     }
 }
 
@@ -90,6 +98,8 @@ pub struct NodeArgs {
     pub with_telemetry: bool,
     /// The telemetry node records every topic to this MCAP file.
     pub record: Option<std::path::PathBuf>,
+    /// The live node serves Foxglove on this `HOST:PORT`.
+    pub live: Option<String>,
 }
 
 /// Why a node could not run.
@@ -119,6 +129,9 @@ pub enum NodeError {
     /// The recording could not be started.
     #[error("recording: {0}")]
     Record(String),
+    /// The live server could not be started.
+    #[error("live view: {0}")]
+    Live(String),
 }
 
 /// Samples the OS baseline probe's queue to the telemetry loop holds (4 s at 1 kHz).
@@ -169,6 +182,9 @@ pub struct NodeReport {
     /// What telemetry measured (the telemetry node only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub telemetry: Option<TelemetryReport>,
+    /// What the live view served (the live node only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<crate::live::LiveReport>,
 }
 
 /// One topic as telemetry saw it.
@@ -395,7 +411,7 @@ fn rt_request(config: &Config, kind: NodeKind, mode: DriveMode) -> RtRequest {
         NodeKind::Plant => 0,
         NodeKind::Kinematic => 1,
         NodeKind::Axle(i) => 2 + i,
-        NodeKind::Telemetry => return RtRequest::default(),
+        NodeKind::Telemetry | NodeKind::Live => return RtRequest::default(),
     };
     RtRequest {
         priority: rt.priority,
@@ -423,12 +439,18 @@ pub fn run(args: &NodeArgs) -> Result<NodeReport, NodeError> {
         completed: false,
         summary: None,
         telemetry: None,
+        live: None,
     };
     match args.kind {
         NodeKind::Plant => run_plant(args, &ports, timer, &stop, &mut report)?,
         NodeKind::Kinematic => run_kinematic(args, &ports, timer, &stop, &mut report)?,
         NodeKind::Axle(i) => run_axle(args, i, &ports, timer, &stop, &mut report)?,
         NodeKind::Telemetry => run_telemetry(args, &ports, &stop, &mut report)?,
+        NodeKind::Live => {
+            let addr = args.live.as_deref().unwrap_or("127.0.0.1:8765");
+            report.live = Some(crate::live::run_live(args, &ports, &stop, addr)?);
+            report.completed = true;
+        }
     }
     report.stats.cpu_s = rt::process_cpu_s();
     Ok(report)

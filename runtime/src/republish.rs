@@ -38,6 +38,8 @@ pub struct ReplayOptions {
     pub duration_s: Option<f64>,
     /// The run id to publish under (`cfmmr/<run_id>/...`).
     pub run_id: String,
+    /// Also serve the samples to Foxglove on this `HOST:PORT` as they are sent.
+    pub live: Option<String>,
 }
 
 /// Replaying failed.
@@ -62,6 +64,9 @@ pub enum ReplayError {
     /// Nothing to replay.
     #[error("{0}")]
     Empty(String),
+    /// The live server could not start.
+    #[error(transparent)]
+    Live(#[from] crate::live::LiveError),
 }
 
 /// What a replay did.
@@ -87,6 +92,9 @@ pub struct ReplayReport {
     pub lateness: Percentiles,
     /// Stopped by a signal before the end.
     pub interrupted: bool,
+    /// What the live view served (`--live`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<crate::live::LiveReport>,
 }
 
 /// One publisher per wire type; each recorded message goes to the one of its schema.
@@ -210,6 +218,8 @@ pub fn replay(
     let ports = Ports::new(&opts.run_id, &format!("cfmmr-{}-replay", opts.run_id))?;
     let mut outs: Vec<Out> = Vec::new();
     let mut names: Vec<String> = Vec::new();
+    // Per output: its schema's name and text, for the live view.
+    let mut schemas: Vec<(String, Vec<u8>)> = Vec::new();
     let mut by_channel: BTreeMap<u16, Option<usize>> = BTreeMap::new();
     let mut samples: Vec<Recorded> = Vec::new();
     let mut port_error = None;
@@ -228,6 +238,8 @@ pub fn replay(
                     Ok(Some(out)) => {
                         outs.push(out);
                         names.push(topic.clone());
+                        schemas
+                            .push((m.channel.schema_name.clone(), m.channel.schema_data.clone()));
                         Some(outs.len() - 1)
                     }
                     Ok(None) => None,
@@ -284,6 +296,22 @@ pub fn replay(
         )));
     };
     let span_ns = samples.last().map_or(0, |s| s.log_time_ns) - window_start;
+    let mut live = match &opts.live {
+        Some(addr) => {
+            let config = match crate::runlog::recorded_config(&scan) {
+                Some(Ok(c)) => c,
+                _ => crate::Config::default(),
+            };
+            let mut sink = crate::live::LiveSink::start(addr, &config)?;
+            for (topic, (name, schema)) in names.iter().zip(&schemas) {
+                sink.declare(topic, name, schema)?;
+            }
+            eprintln!("cfmmr replay: serving to Foxglove at {}", sink.url());
+            Some(sink)
+        }
+        None => None,
+    };
+    let is_truth: Vec<bool> = names.iter().map(|n| n == "truth").collect();
     for o in &mut outs {
         o.refresh();
     }
@@ -309,6 +337,14 @@ pub fn replay(
             if outs[s.out].send(&s.data) {
                 counts[s.out] += 1;
             }
+            if let Some(l) = live.as_mut() {
+                l.log(s.out, s.log_time_ns, &s.data);
+                if is_truth[s.out]
+                    && let Some(t) = TruthSample::from_cdr(&s.data)
+                {
+                    l.on_truth(&t);
+                }
+            }
             let now = rt::now_ns();
             if now >= next_progress {
                 progress(offset as f64 / 1e9, span_ns as f64 / 1e9);
@@ -316,6 +352,9 @@ pub fn replay(
                 // A late subscriber (a node started after the replay) gets connected.
                 for o in &mut outs {
                     o.refresh();
+                }
+                if let Some(l) = live.as_mut() {
+                    l.note_clients();
                 }
             }
         }
@@ -339,6 +378,7 @@ pub fn replay(
         wall_s: (rt::now_ns() - began) as f64 / 1e9,
         lateness: lateness.percentiles(),
         interrupted,
+        live: live.map(crate::live::LiveSink::finish),
     })
 }
 

@@ -4,6 +4,7 @@ mod alloc;
 mod cli;
 mod drills;
 mod launch;
+mod live;
 mod record;
 
 use std::path::{Path, PathBuf};

@@ -1,0 +1,281 @@
+//! The live view: `launch --live` and `replay --live` serve a run to Foxglove over its WebSocket
+//! protocol. A WebSocket client (tungstenite, with the `foxglove.sdk.v1` subprotocol) connects,
+//! checks the advertised channels, subscribes, and decodes what it receives.
+
+use crate::launch::{args, json, scout_arg, spawn, unique, wait_with_timeout};
+use crate::stderr;
+use cfmmr_runtime::wire::{LoopTiming, TruthSample, WireMessage};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+use tungstenite::client::IntoClientRequest;
+use tungstenite::stream::MaybeTlsStream;
+use tungstenite::{Message, WebSocket};
+
+/// A port free at the time of asking.
+fn free_port() -> u16 {
+    match std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()) {
+        Ok(a) => a.port(),
+        Err(e) => panic!("no free port: {e}"),
+    }
+}
+
+type Socket = WebSocket<MaybeTlsStream<TcpStream>>;
+
+/// Connects to the live server on `port`, retrying while it starts.
+fn connect(port: u16) -> Socket {
+    let began = Instant::now();
+    loop {
+        let mut request = match format!("ws://127.0.0.1:{port}/").into_client_request() {
+            Ok(r) => r,
+            Err(e) => panic!("{e}"),
+        };
+        request.headers_mut().insert(
+            "sec-websocket-protocol",
+            tungstenite::http::HeaderValue::from_static("foxglove.sdk.v1"),
+        );
+        match tungstenite::connect(request) {
+            Ok((socket, response)) => {
+                assert_eq!(
+                    response
+                        .headers()
+                        .get("sec-websocket-protocol")
+                        .and_then(|v| v.to_str().ok()),
+                    Some("foxglove.sdk.v1")
+                );
+                if let MaybeTlsStream::Plain(s) = socket.get_ref() {
+                    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
+                }
+                return socket;
+            }
+            Err(e) if began.elapsed() < Duration::from_secs(20) => {
+                let _ = e;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => panic!("cannot connect to the live server on {port}: {e}"),
+        }
+    }
+}
+
+/// What a client saw: channels by topic (id, schema name, encoding), and per subscribed topic
+/// the payloads received.
+#[derive(Default)]
+struct Seen {
+    channels: BTreeMap<String, (u64, String, String)>,
+    payloads: BTreeMap<String, Vec<Vec<u8>>>,
+}
+
+/// Reads the advertisement, subscribes to `topics`, and collects messages until each topic has
+/// `want` of them (or 15 s pass).
+fn watch(socket: &mut Socket, topics: &[&str], want: usize) -> Seen {
+    let mut seen = Seen::default();
+    let mut subscribed: BTreeMap<u32, String> = BTreeMap::new();
+    let began = Instant::now();
+    while began.elapsed() < Duration::from_secs(15) {
+        let done = !subscribed.is_empty()
+            && topics
+                .iter()
+                .all(|t| seen.payloads.get(*t).is_some_and(|p| p.len() >= want));
+        if done {
+            break;
+        }
+        let msg = match socket.read() {
+            Ok(m) => m,
+            Err(tungstenite::Error::Io(e)) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                continue;
+            }
+            // The server went away (the run ended): judge what arrived.
+            Err(e) => {
+                eprintln!("live client: {e} after {:?}", began.elapsed());
+                break;
+            }
+        };
+        match msg {
+            Message::Text(text) => {
+                let v: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+                if v["op"] != "advertise" {
+                    continue;
+                }
+                for c in v["channels"].as_array().into_iter().flatten() {
+                    let topic = c["topic"].as_str().unwrap_or_default().to_owned();
+                    let id = c["id"].as_u64().unwrap_or(0);
+                    let schema = c["schemaName"].as_str().unwrap_or_default().to_owned();
+                    let encoding = c["encoding"].as_str().unwrap_or_default().to_owned();
+                    seen.channels.insert(topic, (id, schema, encoding));
+                }
+                let missing = topics.iter().any(|t| !seen.channels.contains_key(*t));
+                if subscribed.is_empty() && !missing {
+                    let subs: Vec<Value> = topics
+                        .iter()
+                        .enumerate()
+                        .map(|(i, t)| {
+                            subscribed.insert(i as u32 + 1, (*t).to_owned());
+                            serde_json::json!({"id": i + 1, "channelId": seen.channels[*t].0})
+                        })
+                        .collect();
+                    let req = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+                    if let Err(e) = socket.send(Message::text(req.to_string())) {
+                        panic!("subscribe: {e}");
+                    }
+                }
+            }
+            Message::Binary(bytes) => {
+                // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), payload.
+                if bytes.len() < 13 || bytes[0] != 1 {
+                    continue;
+                }
+                let sub = u32::from_le_bytes([bytes[1], bytes[2], bytes[3], bytes[4]]);
+                if let Some(topic) = subscribed.get(&sub) {
+                    seen.payloads
+                        .entry(topic.clone())
+                        .or_default()
+                        .push(bytes[13..].to_vec());
+                }
+            }
+            _ => {}
+        }
+    }
+    seen
+}
+
+/// `passes`: the replay loops, so the steps start over once per pass.
+fn check_run_view(seen: &Seen, what: &str, passes: usize) {
+    for topic in [
+        "truth",
+        "sensors/0",
+        "torque/1",
+        "kinematic",
+        "timing/plant",
+        "timing/axle2",
+    ] {
+        let Some((_, _, encoding)) = seen.channels.get(topic) else {
+            panic!("{what}: {topic} not advertised: {:?}", seen.channels.keys());
+        };
+        assert_eq!(encoding, "cdr", "{what}: {topic}");
+    }
+    assert_eq!(seen.channels["truth"].1, TruthSample::SCHEMA_NAME);
+    assert!(
+        seen.channels.contains_key("scene"),
+        "{what}: no scene channel"
+    );
+    assert_eq!(seen.channels["scene"].1, "foxglove.SceneUpdate", "{what}");
+    assert_eq!(seen.channels["scene"].2, "protobuf", "{what}");
+    // The payloads are the wire messages' CDR: they decode, and hold the robot.
+    for topic in ["truth", "timing/plant", "scene"] {
+        assert!(
+            seen.payloads.get(topic).is_some_and(|p| !p.is_empty()),
+            "{what}: nothing received on {topic}"
+        );
+    }
+    let truth = &seen.payloads["truth"];
+    let decoded: Vec<TruthSample> = truth
+        .iter()
+        .filter_map(|p| TruthSample::from_cdr(p))
+        .collect();
+    assert_eq!(decoded.len(), truth.len(), "{what}: truth does not decode");
+    assert!(decoded.iter().all(|t| t.n_axles == 2), "{what}");
+    let restarts = decoded
+        .windows(2)
+        .filter(|w| w[0].step >= w[1].step)
+        .count();
+    assert!(
+        restarts < passes,
+        "{what}: truth out of order ({restarts} restarts)"
+    );
+    let timing: Vec<LoopTiming> = seen.payloads["timing/plant"]
+        .iter()
+        .filter_map(|p| LoopTiming::from_cdr(p))
+        .collect();
+    assert!(timing.iter().all(|t| t.exec_ns > 0), "{what}: {timing:?}");
+    assert!(
+        !seen.payloads["scene"].is_empty(),
+        "{what}: no scene update"
+    );
+}
+
+fn v_passes(out: &std::process::Output) -> usize {
+    json(out)["passes"].as_u64().unwrap_or(1) as usize
+}
+
+#[test]
+fn launch_live_serves_the_run_to_a_foxglove_client() {
+    let _machine = crate::shared_machine();
+    let port = free_port();
+    let run_id = unique("live");
+    let child = spawn(&args(&[
+        "launch",
+        &scout_arg(),
+        "--json",
+        "--duration-s",
+        "8",
+        "--run-id",
+        &run_id,
+        "--live",
+        &format!("127.0.0.1:{port}"),
+    ]));
+    let mut socket = connect(port);
+    let seen = watch(&mut socket, &["truth", "timing/plant", "scene"], 20);
+    check_run_view(&seen, "launch --live", 1);
+    drop(socket);
+    let out = wait_with_timeout(child, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let v = json(&out);
+    let live = v["nodes"]
+        .as_array()
+        .and_then(|n| n.iter().find(|n| n["node"] == "live"))
+        .map(|n| n["report"]["live"].clone())
+        .unwrap_or(Value::Null);
+    assert!(live["messages"].as_u64() > Some(10_000), "{live}");
+    assert_eq!(live["max_clients"], 1, "{live}");
+    assert!(
+        live["url"]
+            .as_str()
+            .is_some_and(|u| u.ends_with(&port.to_string()))
+    );
+}
+
+#[test]
+fn replay_live_serves_a_recording_to_a_foxglove_client() {
+    let _machine = crate::shared_machine();
+    let dir = crate::scratch("live-replay");
+    let path = dir.join("run.mcap");
+    let out = crate::launch::run_with_timeout(
+        &args(&[
+            "launch",
+            &scout_arg(),
+            "--mode",
+            "lockstep",
+            "--duration-s",
+            "3",
+            "--run-id",
+            &unique("livrec"),
+            "--record",
+            &path.display().to_string(),
+        ]),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let port = free_port();
+    let child = spawn(&args(&[
+        "replay",
+        &path.display().to_string(),
+        "--json",
+        "--loop",
+        "--run-id",
+        &unique("livrep"),
+        "--live",
+        &format!("127.0.0.1:{port}"),
+    ]));
+    let mut socket = connect(port);
+    let seen = watch(&mut socket, &["truth", "timing/plant", "scene"], 20);
+    drop(socket);
+    crate::launch::kill(child.id(), "INT");
+    let out = wait_with_timeout(child, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
+    let passes = v_passes(&out);
+    check_run_view(&seen, "replay --live", passes);
+    let v = json(&out);
+    assert!(v["live"]["messages"].as_u64() > Some(1000), "{}", v["live"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
