@@ -475,6 +475,8 @@ fn spawn(
     cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());
+    // A supervisor killed by SIGKILL leaves no node running: each gets SIGTERM and stops cleanly.
+    rt::stop_with_parent(&mut cmd);
     let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn {
         node: kind.name(),
         source,

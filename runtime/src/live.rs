@@ -70,6 +70,9 @@ pub struct LiveReport {
     pub max_clients: u64,
 }
 
+/// Messages the server queues per client before it drops the oldest.
+const BACKLOG: usize = 32_768;
+
 /// Least time between two scene updates (30 Hz).
 const SCENE_PERIOD_NS: u64 = 33_333_333;
 
@@ -101,6 +104,8 @@ impl LiveSink {
         let ctx = Context::new();
         let server = foxglove::WebSocketServer::new()
             .name("cfmmr")
+            // A second and a half of every topic at 1 kHz per client before the server drops.
+            .message_backlog_size(BACKLOG)
             .context(&ctx)
             .bind(host.clone(), port)
             .start_blocking()
@@ -363,7 +368,18 @@ pub fn run_live(
         .collect::<Result<Vec<_>, _>>()?;
     let mut exits = Forward::<NodeExit>::new(ports, &mut live, "supervisor/exits")?;
     let _ = crate::rt::set_nice(c.realtime.telemetry_nice);
+    let mut polls = 0u64;
     while !stop.load(Ordering::Relaxed) {
+        // A client that falls behind has its queue fill up, and the server then takes what is
+        // logged first after it drains: every other poll the timing topics go first, so that no
+        // topic is starved by a fixed order.
+        polls += 1;
+        let timing_first = polls % 2 == 0;
+        if timing_first {
+            for t in &mut timings {
+                t.drain(&mut live, |v| v.stamp_ns, |_, _| {});
+            }
+        }
         for s in &mut sensors {
             s.drain(&mut live, |v| v.stamp_ns, |_, _| {});
         }
@@ -375,8 +391,10 @@ pub fn run_live(
         for t in &mut torques {
             t.drain(&mut live, |v| v.stamp_ns, |_, _| {});
         }
-        for t in &mut timings {
-            t.drain(&mut live, |v| v.stamp_ns, |_, _| {});
+        if !timing_first {
+            for t in &mut timings {
+                t.drain(&mut live, |v| v.stamp_ns, |_, _| {});
+            }
         }
         exits.drain(&mut live, |v| v.stamp_ns, |_, _| {});
         live.note_clients();

@@ -172,6 +172,28 @@ pub fn send_signal(pid: u32, sig: i32) -> bool {
     unsafe { libc::kill(pid, sig) == 0 }
 }
 
+/// Makes the process `cmd` starts receive SIGTERM when this process dies, however it dies
+/// (SIGKILL included), so that no node outlives its supervisor. If this process is already gone
+/// by the time the child starts, the child exits at once.
+pub fn stop_with_parent(cmd: &mut std::process::Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: getpid is async-signal-safe and takes no arguments.
+    let parent = unsafe { libc::getpid() };
+    // SAFETY: the closure runs in the child between fork and exec and calls only the
+    // async-signal-safe prctl, getppid and _exit, with plain integer arguments.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != parent {
+                libc::_exit(143);
+            }
+            Ok(())
+        });
+    }
+}
+
 /// The name of a signal number, e.g. `SIGKILL`.
 pub fn signal_name(sig: i32) -> &'static str {
     match sig {

@@ -360,7 +360,7 @@ pub(crate) fn decode_mcap(path: &std::path::Path) -> Value {
 }
 
 #[test]
-fn a_relaunch_after_kill_9_of_the_whole_run_works() {
+fn kill_9_of_launch_stops_its_nodes_and_a_relaunch_works() {
     let _machine = crate::shared_machine();
     let run_id = unique("k9");
     let child = spawn(&args(&[
@@ -374,8 +374,16 @@ fn a_relaunch_after_kill_9_of_the_whole_run_works() {
     wait_for_nodes(&run_id, 5, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(300));
     kill(child.id(), "KILL");
-    for pid in pids_with(&["node", &run_id]) {
-        kill(pid, "KILL");
+    // The supervisor cannot handle SIGKILL, but its nodes get SIGTERM when it dies
+    // (PR_SET_PDEATHSIG) and stop by themselves.
+    let began = Instant::now();
+    while !pids_with(&["node", &run_id]).is_empty() {
+        assert!(
+            began.elapsed() < Duration::from_secs(5),
+            "nodes outlived their supervisor: {:?}",
+            pids_with(&["node", &run_id])
+        );
+        std::thread::sleep(Duration::from_millis(20));
     }
     let _ = wait_with_timeout(child, Duration::from_secs(10));
     let again = unique("k9again");

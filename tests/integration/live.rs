@@ -73,7 +73,7 @@ fn watch(socket: &mut Socket, topics: &[&str], want: usize) -> Seen {
     let mut subscribed: BTreeMap<u32, String> = BTreeMap::new();
     let began = Instant::now();
     while began.elapsed() < Duration::from_secs(15) {
-        let done = !subscribed.is_empty()
+        let done = subscribed.len() == topics.len()
             && topics
                 .iter()
                 .all(|t| seen.payloads.get(*t).is_some_and(|p| p.len() >= want));
@@ -104,17 +104,20 @@ fn watch(socket: &mut Socket, topics: &[&str], want: usize) -> Seen {
                     let encoding = c["encoding"].as_str().unwrap_or_default().to_owned();
                     seen.channels.insert(topic, (id, schema, encoding));
                 }
-                let missing = topics.iter().any(|t| !seen.channels.contains_key(*t));
-                if subscribed.is_empty() && !missing {
-                    let subs: Vec<Value> = topics
-                        .iter()
-                        .enumerate()
-                        .map(|(i, t)| {
-                            subscribed.insert(i as u32 + 1, (*t).to_owned());
-                            serde_json::json!({"id": i + 1, "channelId": seen.channels[*t].0})
-                        })
-                        .collect();
-                    let req = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+                // Subscribe to each wanted topic as soon as it is advertised.
+                for (i, t) in topics.iter().enumerate() {
+                    let id = i as u32 + 1;
+                    let Some((channel, _, _)) = seen.channels.get(*t) else {
+                        continue;
+                    };
+                    if subscribed.contains_key(&id) {
+                        continue;
+                    }
+                    subscribed.insert(id, (*t).to_owned());
+                    let req = serde_json::json!({
+                        "op": "subscribe",
+                        "subscriptions": [{"id": id, "channelId": channel}],
+                    });
                     if let Err(e) = socket.send(Message::text(req.to_string())) {
                         panic!("subscribe: {e}");
                     }
@@ -165,7 +168,12 @@ fn check_run_view(seen: &Seen, what: &str, passes: usize) {
     for topic in ["truth", "timing/plant", "scene"] {
         assert!(
             seen.payloads.get(topic).is_some_and(|p| !p.is_empty()),
-            "{what}: nothing received on {topic}"
+            "{what}: nothing received on {topic}; received {:?}; advertised {:?}",
+            seen.payloads
+                .iter()
+                .map(|(t, p)| (t, p.len()))
+                .collect::<Vec<_>>(),
+            seen.channels
         );
     }
     let truth = &seen.payloads["truth"];
