@@ -374,7 +374,7 @@ pub fn run_live(
         // logged first after it drains: every other poll the timing topics go first, so that no
         // topic is starved by a fixed order.
         polls += 1;
-        let timing_first = polls % 2 == 0;
+        let timing_first = polls.is_multiple_of(2);
         if timing_first {
             for t in &mut timings {
                 t.drain(&mut live, |v| v.stamp_ns, |_, _| {});
