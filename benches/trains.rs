@@ -69,6 +69,8 @@ fn simulate_us(n: usize, duration_s: f64) -> Option<f64> {
 struct RealTime {
     worst_miss_share: f64,
     worst_node: String,
+    /// The OS baseline probe's share of late wake-ups: what the platform alone gives.
+    baseline_miss_share: Option<f64>,
     exec_p99_us: f64,
     data_age_p99_us: f64,
     cpu_s: f64,
@@ -80,6 +82,7 @@ fn realtime(n: usize, duration_s: f64, priority: u32) -> Option<RealTime> {
     let mut rt = RealTime {
         worst_miss_share: 0.0,
         worst_node: String::new(),
+        baseline_miss_share: None,
         exec_p99_us: 0.0,
         data_age_p99_us: v["telemetry"]["data_age"]["p99_us"].as_f64().unwrap_or(0.0),
         cpu_s: 0.0,
@@ -97,7 +100,10 @@ fn realtime(n: usize, duration_s: f64, priority: u32) -> Option<RealTime> {
         }
     }
     for t in v["telemetry"]["nodes"].as_array()? {
-        if t["node"] != "os_baseline" {
+        if t["node"] == "os_baseline" {
+            let count = t["wake_latency"]["count"].as_f64().unwrap_or(0.0).max(1.0);
+            rt.baseline_miss_share = t["deadline_misses"].as_f64().map(|m| m / count);
+        } else {
             let p99 = t["execution"]["p99_us"].as_f64().unwrap_or(0.0);
             rt.exec_p99_us = rt.exec_p99_us.max(p99);
         }
@@ -118,9 +124,9 @@ fn main() {
         "n-axle scaling: lockstep {lockstep_s} s, real time {rt_s} s at 1 kHz, priority {priority}"
     );
     println!(
-        "| axles | lockstep us/step | per axle | in-process us/step | per axle | rt worst miss share | rt worst node | rt exec p99 us (worst node) | rt data age p99 us | rt CPU s | holds |"
+        "| axles | lockstep us/step | per axle | in-process us/step | per axle | rt worst miss share | rt worst node | OS baseline miss share | rt exec p99 us (worst node) | rt data age p99 us | rt CPU s | holds |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut limit = None;
     for &n in axles {
         let lock = lockstep_us(n, lockstep_s);
@@ -134,20 +140,22 @@ fn main() {
         }
         match &rt {
             Some(r) => println!(
-                "| {n} | {} | {} | {} | {} | {:.4} % | {} | {:.1} | {:.0} | {:.2} | {} |",
+                "| {n} | {} | {} | {} | {} | {:.3} % | {} | {} | {:.1} | {:.0} | {:.2} | {} |",
                 f(lock),
                 f(per(lock)),
                 f(sim),
                 f(per(sim)),
                 r.worst_miss_share * 100.0,
                 r.worst_node,
+                r.baseline_miss_share
+                    .map_or("-".to_owned(), |b| format!("{:.3} %", b * 100.0)),
                 r.exec_p99_us,
                 r.data_age_p99_us,
                 r.cpu_s,
                 if holds { "yes" } else { "no" }
             ),
             None => println!(
-                "| {n} | {} | {} | {} | {} | - | - | - | - | - | run failed |",
+                "| {n} | {} | {} | {} | {} | - | - | - | - | - | - | run failed |",
                 f(lock),
                 f(per(lock)),
                 f(sim),
