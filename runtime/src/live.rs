@@ -186,9 +186,10 @@ impl LiveSink {
 
     /// Updates the 3D scene from a truth sample, at most 30 times a second of its stamps.
     pub fn on_truth(&mut self, t: &TruthSample) {
+        // (A looped replay starts its stamps over: a stamp before the last one starts a new pass.)
         if self
             .last_scene_ns
-            .is_some_and(|last| t.stamp_ns.saturating_sub(last) < SCENE_PERIOD_NS)
+            .is_some_and(|last| t.stamp_ns >= last && t.stamp_ns - last < SCENE_PERIOD_NS)
         {
             return;
         }
