@@ -89,10 +89,10 @@ pub(crate) fn assert_nothing_left(what: &str, pgid: u32, run_id: &str) {
 /// Sends `sig` to `pid` and returns the monotonic time just before.
 fn signal_now(pid: u32, sig: i32) -> u64 {
     let t = now_ns();
-    // SAFETY-free: libc::kill with a pid we own and a valid signal number.
-    #[allow(unsafe_code)]
-    let r = unsafe { libc::kill(pid as i32, sig) };
-    assert_eq!(r, 0, "kill({pid}, {sig}) failed");
+    assert!(
+        cfmmr_runtime::rt::send_signal(pid, sig),
+        "kill({pid}, {sig}) failed"
+    );
     t
 }
 
