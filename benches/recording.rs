@@ -7,6 +7,8 @@
 //! `cargo bench --bench recording` (about 3 minutes). Environment: `CFMMR_BENCH_QUICK=1` for a
 //! short run; `CFMMR_BENCH_REPS` (default 3) and `CFMMR_BENCH_DURATION_S` (default 10);
 //! `CFMMR_BENCH_PRIORITY` (default 80: SCHED_FIFO with mlockall; 0 keeps SCHED_OTHER).
+//! `CFMMR_BENCH_SIDE=live` measures the live view instead: `--live 127.0.0.1:0` (no client
+//! connected) against nothing, and the live process's CPU.
 
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -26,6 +28,8 @@ struct Run {
     bytes: u64,
     /// CPU time of the telemetry process (s).
     telemetry_cpu_s: f64,
+    /// CPU time of the live process (s; NaN without one).
+    live_cpu_s: f64,
 }
 
 fn run(
@@ -33,6 +37,7 @@ fn run(
     duration_s: f64,
     priority: u8,
     record: Option<&std::path::Path>,
+    live: bool,
 ) -> Result<Run, String> {
     let config = format!("{}/configs/scout.toml", env!("CARGO_MANIFEST_DIR"));
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_cfmmr"));
@@ -48,6 +53,9 @@ fn run(
     .args(["--set", &format!("realtime.mlockall={}", priority > 0)]);
     if let Some(path) = record {
         cmd.arg("--record").arg(path);
+    }
+    if live {
+        cmd.args(["--live", "127.0.0.1:0"]);
     }
     let out = cmd.output().map_err(|e| e.to_string())?;
     let v: Value = serde_json::from_slice(&out.stdout)
@@ -73,18 +81,21 @@ fn run(
         .sum::<u64>()
         + t["events_dropped"].as_u64().unwrap_or(0);
     let bytes = t["recording"]["bytes"].as_u64().unwrap_or(0);
-    let telemetry_cpu_s = v["nodes"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .find(|n| n["node"] == "telemetry")
-        .and_then(|n| n["report"]["stats"]["cpu_s"].as_f64())
-        .unwrap_or(f64::NAN);
+    let cpu_of = |name: &str| {
+        v["nodes"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .find(|n| n["node"] == name)
+            .and_then(|n| n["report"]["stats"]["cpu_s"].as_f64())
+            .unwrap_or(f64::NAN)
+    };
     Ok(Run {
         nodes,
         drops,
         bytes,
-        telemetry_cpu_s,
+        telemetry_cpu_s: cpu_of("telemetry"),
+        live_cpu_s: cpu_of("live"),
     })
 }
 
@@ -102,10 +113,12 @@ fn main() {
     let reps: usize = env_or("CFMMR_BENCH_REPS", if quick { 1 } else { 3 });
     let duration_s: f64 = env_or("CFMMR_BENCH_DURATION_S", if quick { 3.0 } else { 10.0 });
     let priority: u8 = env_or("CFMMR_BENCH_PRIORITY", 80);
+    let live = std::env::var("CFMMR_BENCH_SIDE").is_ok_and(|s| s == "live");
+    let what = if live { "the live view" } else { "recording" };
     let dir = std::env::temp_dir().join(format!("cfmmr-bench-recording-{}", std::process::id()));
     let _ = std::fs::create_dir_all(&dir);
     println!(
-        "recording cost: real time at 1 kHz, {reps} x {duration_s} s per side, interleaved, \
+        "cost of {what}: real time at 1 kHz, {reps} x {duration_s} s per side, interleaved, \
          SCHED_{} priority {priority}",
         if priority > 0 { "FIFO" } else { "OTHER" }
     );
@@ -115,7 +128,8 @@ fn main() {
             // Alternate which side goes first.
             for recorded in [rep % 2 == 1, rep % 2 == 0] {
                 let path = dir.join(format!("n{n}-{rep}.mcap"));
-                match run(n, duration_s, priority, recorded.then_some(path.as_path())) {
+                let record = (recorded && !live).then_some(path.as_path());
+                match run(n, duration_s, priority, record, recorded && live) {
                     Ok(r) if recorded => on.push(r),
                     Ok(r) => off.push(r),
                     Err(e) => println!("  {n} axles, run failed: {e}"),
@@ -163,18 +177,24 @@ fn main() {
             .iter()
             .map(|r| r.bytes as f64 / 1e6 * 60.0 / duration_s)
             .collect();
-        println!(
-            "  recorded runs: samples dropped or not recorded {drops:?}; file size {:.1} MB per minute",
-            median(mb_per_min)
-        );
+        if !live {
+            println!(
+                "  recorded runs: samples dropped or not recorded {drops:?}; file size {:.1} MB per minute",
+                median(mb_per_min)
+            );
+        }
         let cpu = |runs: &[Run]| {
             100.0 * median(runs.iter().map(|r| r.telemetry_cpu_s).collect()) / duration_s
         };
         println!(
-            "  telemetry process CPU: {:.1} % of one core without recording, {:.1} % with",
+            "  telemetry process CPU: {:.1} % of one core without {what}, {:.1} % with",
             cpu(&off),
             cpu(&on)
         );
+        if live {
+            let live_cpu = 100.0 * median(on.iter().map(|r| r.live_cpu_s).collect()) / duration_s;
+            println!("  live process CPU: {live_cpu:.1} % of one core (no client connected)");
+        }
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
