@@ -279,6 +279,18 @@ mod tests {
     use crate::record::Recorder;
     use proptest::prelude::*;
 
+    /// `words` incompressible words (xorshift from `state`), so a file of them has several chunks.
+    fn xorshift_payload(state: &mut u64, words: usize) -> Vec<u8> {
+        (0..words)
+            .flat_map(|_| {
+                *state ^= *state << 13;
+                *state ^= *state >> 7;
+                *state ^= *state << 17;
+                state.to_le_bytes()
+            })
+            .collect()
+    }
+
     /// A small real recording: 3000 messages on two channels, in several chunks.
     fn sample_file() -> Vec<u8> {
         let dir = std::env::temp_dir().join(format!("cfmmr-read-{}", std::process::id()));
@@ -291,15 +303,7 @@ mod tests {
             .unwrap();
         let mut x = 0x9E37_79B9_7F4A_7C15u64;
         for i in 0..3000u64 {
-            // Incompressible payloads (xorshift), so the file has several chunks.
-            let payload: Vec<u8> = (0..128)
-                .flat_map(|_| {
-                    x ^= x << 13;
-                    x ^= x >> 7;
-                    x ^= x << 17;
-                    x.to_le_bytes()
-                })
-                .collect();
+            let payload = xorshift_payload(&mut x, 128);
             r.write(if i % 2 == 0 { a } else { b }, i, i, &payload)
                 .unwrap();
         }
@@ -425,14 +429,7 @@ mod tests {
             .unwrap();
         let mut x = 0x9E37_79B9_7F4A_7C15u64;
         for i in 0..200u64 {
-            let payload: Vec<u8> = (0..4)
-                .flat_map(|_| {
-                    x ^= x << 13;
-                    x ^= x >> 7;
-                    x ^= x << 17;
-                    x.to_le_bytes()
-                })
-                .collect();
+            let payload = xorshift_payload(&mut x, 4);
             r.write(a, i, i, &payload).unwrap();
             if i % 50 == 0 {
                 r.write_json(j, i, r#"{"kind":"x"}"#).unwrap();

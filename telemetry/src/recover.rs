@@ -4,7 +4,7 @@
 //! added. The recorder closes a chunk every `record.flush_ms`, so a killed recorder loses at most
 //! that much.
 
-use crate::read::{LogError, read_log};
+use crate::read::{LogChannel, LogError, read_log};
 use crate::record::{RecordError, RecordOptions, Recorder};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -44,6 +44,17 @@ pub struct Recovered {
     pub bytes_after: u64,
 }
 
+/// Declares `c` in the recovered file exactly as the damaged one had it.
+fn declare(out: &mut Recorder, c: &LogChannel) -> Result<u16, RecordError> {
+    out.add_channel_as(
+        &c.topic,
+        &c.schema_name,
+        &c.schema_encoding,
+        &c.schema_data,
+        &c.message_encoding,
+    )
+}
+
 /// Recovers `path` in place when it is damaged or unfinished; a whole file is left as it is.
 pub fn recover(path: &Path) -> Result<Recovered, RecoverError> {
     let scan = read_log(path, |_| {})?;
@@ -71,13 +82,7 @@ pub fn recover(path: &Path) -> Result<Recovered, RecoverError> {
         let c = m.channel;
         let id = match ids.get(&c.id) {
             Some(id) => *id,
-            None => match out.add_channel_as(
-                &c.topic,
-                &c.schema_name,
-                &c.schema_encoding,
-                &c.schema_data,
-                &c.message_encoding,
-            ) {
+            None => match declare(&mut out, c) {
                 Ok(id) => {
                     ids.insert(c.id, id);
                     id
@@ -99,13 +104,7 @@ pub fn recover(path: &Path) -> Result<Recovered, RecoverError> {
     }
     // Channels that had no message yet, and the metadata.
     for c in scan.channels.values().filter(|c| !ids.contains_key(&c.id)) {
-        out.add_channel_as(
-            &c.topic,
-            &c.schema_name,
-            &c.schema_encoding,
-            &c.schema_data,
-            &c.message_encoding,
-        )?;
+        declare(&mut out, c)?;
     }
     for (name, entries) in &scan.metadata {
         out.metadata(name, entries.clone())?;

@@ -35,27 +35,16 @@ pub(crate) fn spawn_group(args: &[String]) -> Child {
 
 /// The live processes of process group `pgid` (from `/proc/<pid>/stat`).
 pub(crate) fn group_members(pgid: u32) -> Vec<u32> {
-    let mut pids = Vec::new();
-    let Ok(entries) = std::fs::read_dir("/proc") else {
-        return pids;
-    };
-    for e in entries.flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
-            continue;
-        };
+    crate::launch::proc_pids("stat", |raw| {
         // `pid (comm) state ppid pgrp ...`; comm may hold spaces, so split after the last ')'.
-        let Some((_, rest)) = stat.rsplit_once(')') else {
-            continue;
-        };
-        let fields: Vec<&str> = rest.split_whitespace().collect();
-        if fields.get(2).and_then(|g| g.parse::<u32>().ok()) == Some(pgid) {
-            pids.push(pid);
-        }
-    }
-    pids
+        let stat = String::from_utf8_lossy(raw);
+        stat.rsplit_once(')').is_some_and(|(_, rest)| {
+            rest.split_whitespace()
+                .nth(2)
+                .and_then(|g| g.parse::<u32>().ok())
+                == Some(pgid)
+        })
+    })
 }
 
 /// Nothing of run `run_id` is left: no process of its group, no iceoryx2 node, no service.

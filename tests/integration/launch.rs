@@ -74,8 +74,8 @@ pub(crate) fn scout_arg() -> String {
     scout().display().to_string()
 }
 
-/// The pids of the processes whose command line holds every one of `needles`.
-pub(crate) fn pids_with(needles: &[&str]) -> Vec<u32> {
+/// The pids of the live processes whose `/proc/<pid>/<file>` satisfies `keep`.
+pub(crate) fn proc_pids(file: &str, keep: impl Fn(&[u8]) -> bool) -> Vec<u32> {
     let mut pids = Vec::new();
     let Ok(entries) = std::fs::read_dir("/proc") else {
         return pids;
@@ -84,10 +84,17 @@ pub(crate) fn pids_with(needles: &[&str]) -> Vec<u32> {
         let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
             continue;
         };
-        let Ok(raw) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let cmd = String::from_utf8_lossy(&raw).replace('\0', " ");
+        if std::fs::read(e.path().join(file)).is_ok_and(|raw| keep(&raw)) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// The pids of the processes whose command line holds every one of `needles`.
+pub(crate) fn pids_with(needles: &[&str]) -> Vec<u32> {
+    proc_pids("cmdline", |raw| {
+        let cmd = String::from_utf8_lossy(raw).replace('\0', " ");
         let argv = cmd.split(' ');
         // A needle with a space is a piece of the command line; one without must be a whole
         // argument, so that run `t1-k9` does not match run `t1-k9x`.
@@ -98,11 +105,8 @@ pub(crate) fn pids_with(needles: &[&str]) -> Vec<u32> {
                 argv.clone().any(|a| a == *n)
             }
         };
-        if needles.iter().all(found) {
-            pids.push(pid);
-        }
-    }
-    pids
+        needles.iter().all(found)
+    })
 }
 
 pub(crate) fn kill(pid: u32, sig: &str) {
