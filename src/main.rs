@@ -61,6 +61,10 @@ enum Command {
         /// 127.0.0.1:8765; port 0 picks a free one).
         #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765", value_parser = parse_live)]
         live: Option<String>,
+        /// A controller that runs on another host, over `cfmmr bridge`: `kinematic` or `axleN`
+        /// (repeatable). It is not started here; the command that starts it is printed.
+        #[arg(long = "remote", value_name = "NODE", value_parser = parse_remote)]
+        remote: Vec<NodeKind>,
         /// Print one JSON object instead of the human summary.
         #[arg(long)]
         json: bool,
@@ -202,6 +206,32 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Relay a run's topics between this host's iceoryx2 and Zenoh, both ways, so that telemetry,
+    /// a replay or a controller on another host takes part in the run (through a bridge there).
+    Bridge {
+        /// The run id whose topics are relayed (`cfmmr/<RUN>/...` on both sides).
+        #[arg(long = "prefix", value_name = "RUN", value_parser = parse_run_id)]
+        prefix: String,
+        /// Only topics matching PATTERN (`*` matches anything; repeatable), e.g. 'torque/*'.
+        #[arg(long = "topics", value_name = "PATTERN")]
+        topics: Vec<String>,
+        /// A Zenoh config file (JSON5), e.g. its `listen` or `connect` endpoints (default:
+        /// Zenoh's peer mode with multicast scouting).
+        #[arg(long = "zenoh-config", value_name = "FILE")]
+        zenoh_config: Option<PathBuf>,
+        /// Poll this host's subscribers every US microseconds (10-100000).
+        #[arg(long = "poll-us", value_name = "US", default_value_t = 100)]
+        poll_us: u64,
+        /// Look for new topics of the run every MS milliseconds (10-60000).
+        #[arg(long = "discover-ms", value_name = "MS", default_value_t = 200)]
+        discover_ms: u64,
+        /// Stop after S seconds (default: at SIGINT or SIGTERM).
+        #[arg(long = "duration-s", value_name = "S", allow_negative_numbers = true)]
+        duration_s: Option<f64>,
+        /// Print one JSON object at the end instead of the summary.
+        #[arg(long)]
+        json: bool,
+    },
     /// Sweep start poses (distances x bearings x headings) and report how many converge.
     Scan {
         /// Scenario config (TOML); its [scan] table sets the grid.
@@ -269,13 +299,27 @@ fn main() -> ExitCode {
             run_id,
             record,
             live,
+            remote,
             json,
         } => {
             if let Some(d) = duration_s {
                 set.push(format!("scenario.duration_s={d:?}"));
             }
             match load(&config, &set) {
-                Ok(cfg) => run_launch(&cfg, mode.into(), run_id, record, live, json),
+                Ok(cfg) => {
+                    let n = cfg.robot.n_axles;
+                    if let Some(NodeKind::Axle(i)) = remote
+                        .iter()
+                        .find(|k| matches!(k, NodeKind::Axle(i) if *i >= n))
+                    {
+                        eprintln!(
+                            "cfmmr launch: --remote axle{}: the config has {n} axles (axle1-axle{n})",
+                            i + 1
+                        );
+                        return ExitCode::from(2);
+                    }
+                    run_launch(&cfg, mode.into(), run_id, record, live, &remote, json)
+                }
                 Err(code) => return code,
             }
         }
@@ -453,6 +497,25 @@ fn main() -> ExitCode {
             Ok(cfg) => run_scan(&cfg, json),
             Err(code) => return code,
         },
+        Command::Bridge {
+            prefix,
+            topics,
+            zenoh_config,
+            poll_us,
+            discover_ms,
+            duration_s,
+            json,
+        } => {
+            let opts = cfmmr_runtime::bridge::BridgeOptions {
+                run_id: prefix,
+                topics,
+                zenoh_config,
+                poll_us,
+                discover_ms,
+                duration_s,
+            };
+            return run_bridge(&opts, json);
+        }
     };
     match result {
         Ok(code) => code,
@@ -621,6 +684,21 @@ fn parse_live(s: &str) -> Result<String, String> {
         .map_err(|e| e.to_string())
 }
 
+fn parse_remote(s: &str) -> Result<NodeKind, String> {
+    let axle = s
+        .strip_prefix("axle")
+        .and_then(|n| n.parse::<usize>().ok())
+        .filter(|n| (1..=cfmmr_runtime::wire::MAX_AXLES).contains(n));
+    match (s, axle) {
+        ("kinematic", _) => Ok(NodeKind::Kinematic),
+        (_, Some(n)) => Ok(NodeKind::Axle(n - 1)),
+        _ => Err(format!(
+            "must be kinematic or axleN with N in 1..={}",
+            cfmmr_runtime::wire::MAX_AXLES
+        )),
+    }
+}
+
 fn parse_run_id(s: &str) -> Result<String, String> {
     let ok = !s.is_empty()
         && s.len() <= 64
@@ -639,10 +717,12 @@ fn run_launch(
     run_id: Option<String>,
     record: Option<PathBuf>,
     live: Option<String>,
+    remote: &[NodeKind],
     json: bool,
 ) -> anyhow::Result<ExitCode> {
     let (report, signal): (LaunchReport, Option<i32>) =
-        launch(cfg, mode, &current_exe(), run_id, record, live).context("launching the run")?;
+        launch(cfg, mode, &current_exe(), run_id, record, live, remote)
+            .context("launching the run")?;
     if json {
         print_json(&report)?;
     } else {
@@ -882,6 +962,56 @@ fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode
 }
 
 /// `cfmmr replay FILE`: republishes, with a progress bar on a terminal; Ctrl-C stops it cleanly.
+fn run_bridge(opts: &cfmmr_runtime::bridge::BridgeOptions, json: bool) -> ExitCode {
+    let stop = match cfmmr_runtime::rt::stop_on_signals() {
+        Ok(stop) => stop,
+        Err(e) => {
+            eprintln!("cfmmr bridge: cannot install signal handlers: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let ready = |zid: &str| {
+        eprintln!(
+            "cfmmr bridge: relaying cfmmr/{}/ as zenoh session {zid}",
+            opts.run_id
+        );
+    };
+    let r = match cfmmr_runtime::bridge::run_bridge(opts, &stop, ready) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("cfmmr bridge: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if json {
+        if let Err(e) = print_json(&r) {
+            eprintln!("cfmmr bridge: {e:#}");
+            return ExitCode::FAILURE;
+        }
+    } else {
+        let sum = |m: &std::collections::BTreeMap<String, cfmmr_runtime::bridge::TopicTraffic>| {
+            m.values().map(|t| t.messages).sum::<u64>()
+        };
+        println!(
+            "bridge {}: {} samples out to zenoh on {} topics, {} in on {} topics, {:.1} s, {} peer(s)",
+            r.run_id,
+            sum(&r.to_zenoh),
+            r.to_zenoh.len(),
+            sum(&r.from_zenoh),
+            r.from_zenoh.len(),
+            r.wall_s,
+            r.peers.len()
+        );
+        if r.inbox_dropped > 0 {
+            println!(
+                "  {} samples from zenoh dropped (inbox full)",
+                r.inbox_dropped
+            );
+        }
+    }
+    ExitCode::SUCCESS
+}
+
 fn run_republish(
     file: &Path,
     opts: &cfmmr_runtime::republish::ReplayOptions,

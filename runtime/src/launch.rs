@@ -194,6 +194,7 @@ pub fn launch(
     run_id: Option<String>,
     record: Option<PathBuf>,
     live: Option<String>,
+    remote: &[NodeKind],
 ) -> Result<(LaunchReport, Option<i32>), LaunchError> {
     let began = Instant::now();
     let signal = Arc::new(AtomicUsize::new(0));
@@ -231,6 +232,7 @@ pub fn launch(
     }
     kinds.extend([NodeKind::Plant, NodeKind::Kinematic]);
     kinds.extend((0..config.robot.n_axles).map(NodeKind::Axle));
+    kinds.retain(|k| !remote.contains(k));
     let mut running: Vec<Running> = Vec::with_capacity(kinds.len());
     let run = RunArgs {
         exe,
@@ -240,6 +242,21 @@ pub fn launch(
         epoch_ns,
         steps,
     };
+    // A remote node runs on another host, over a bridge: this supervisor neither starts nor
+    // watches it, and says how to start it there (with a copy of the config file).
+    for &kind in remote {
+        let cmd = node_command(&run, kind, None, None);
+        let words: Vec<String> = std::iter::once(cmd.get_program())
+            .chain(cmd.get_args())
+            .map(|w| w.to_string_lossy().into_owned())
+            .collect();
+        eprintln!(
+            "cfmmr launch: {} runs remotely; start it within {} ms: {}",
+            kind.name(),
+            config.realtime.startup_ms,
+            words.join(" ")
+        );
+    }
     for kind in kinds {
         let record = record.as_deref().filter(|_| kind == NodeKind::Telemetry);
         let live = live.as_deref().filter(|_| kind == NodeKind::Live);
@@ -429,12 +446,13 @@ struct RunArgs<'a> {
     steps: u64,
 }
 
-fn spawn(
+/// The command line of node `kind` of the run.
+fn node_command(
     run: &RunArgs<'_>,
     kind: NodeKind,
     record: Option<&Path>,
     live: Option<&str>,
-) -> Result<Running, LaunchError> {
+) -> Command {
     let RunArgs {
         exe,
         config_path,
@@ -472,6 +490,16 @@ fn spawn(
     if let Some(addr) = live {
         cmd.arg("--live").arg(addr);
     }
+    cmd
+}
+
+fn spawn(
+    run: &RunArgs<'_>,
+    kind: NodeKind,
+    record: Option<&Path>,
+    live: Option<&str>,
+) -> Result<Running, LaunchError> {
+    let mut cmd = node_command(run, kind, record, live);
     cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());

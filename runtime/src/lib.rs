@@ -2,6 +2,7 @@
 //! `cfmmr simulate` runs, the start-pose scan, the multi-process drivers over iceoryx2 that
 //! `cfmmr launch` supervises, telemetry, and the readers of its recordings.
 
+pub mod bridge;
 pub mod closed_loop;
 pub mod config;
 pub mod guard;

@@ -460,6 +460,19 @@ fn plant_period_ns(config: &Config) -> u64 {
     1_000_000_000 / u64::from(config.rates.plant_hz)
 }
 
+/// How long after the plant's last step a real-time controller runs on by itself.
+const CONTROLLER_OVERRUN_NS: u64 = 500_000_000;
+
+/// When a real-time controller ends on its own: half a second after the plant's last step.
+/// One started by `launch` is stopped by it before then; a remote one (on another host, over a
+/// bridge) has no supervisor to stop it.
+fn controller_end_ns(args: &NodeArgs) -> u64 {
+    let run_ns = args.steps.saturating_mul(plant_period_ns(&args.config));
+    args.epoch_ns
+        .saturating_add(run_ns)
+        .saturating_add(CONTROLLER_OVERRUN_NS)
+}
+
 fn every(config: &Config, hz: u32) -> u64 {
     u64::from(config.rates.plant_hz / hz)
 }
@@ -707,6 +720,7 @@ fn run_kinematic(
     };
     let kin_every = every(c, c.rates.kinematic_hz);
     let mut schedule = Schedule::new(args, c.realtime.kinematic_phase, kin_every);
+    let end_ns = controller_end_ns(args);
     let mut completed = true;
     let mut have_all = false;
     let mut k = 0;
@@ -716,6 +730,9 @@ fn run_kinematic(
             break;
         }
         let (woke, latency) = schedule.tick(args.mode);
+        if args.mode == DriveMode::Realtime && woke >= end_ns {
+            break;
+        }
         let mut fresh = true;
         match args.mode {
             DriveMode::Lockstep => {
@@ -791,6 +808,7 @@ fn run_axle(
     let mut torque_pub: Pub<TorqueCommand> = ports.publisher(&format!("torque/{index}"))?;
     let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
     let mut schedule = Schedule::new(args, c.realtime.axle_phase, axle_every);
+    let end_ns = controller_end_ns(args);
     let mut completed = true;
     let mut sensor = SensorSample::default();
     let mut have_reference = false;
@@ -808,6 +826,9 @@ fn run_axle(
             break;
         }
         let (woke, latency) = schedule.tick(args.mode);
+        if args.mode == DriveMode::Realtime && woke >= end_ns {
+            break;
+        }
         let mut act = true;
         match args.mode {
             DriveMode::Lockstep => {

@@ -8,6 +8,7 @@
 //! A lockstep driver waits on a port by polling it with back-off ([`Sub::wait_for_step`]):
 //! one node of the chain works at a time, so the waiters yield their core to it.
 
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -189,6 +190,12 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Pub<T> {
     pub fn send_failures(&self) -> u64 {
         self.send_failures
     }
+
+    /// This publisher's id, as the header of each of its samples carries it (a bridge tells its
+    /// own samples from others' by it).
+    pub fn id(&self) -> UniquePublisherId {
+        self.publisher.id()
+    }
 }
 
 /// A latest-value subscriber.
@@ -245,11 +252,16 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
 
     /// Hands every waiting sample, oldest first, to `f` (a queue subscriber); returns how many.
     pub fn drain(&mut self, mut f: impl FnMut(&T)) -> usize {
+        self.drain_from(|_, v| f(v))
+    }
+
+    /// [`Sub::drain`], with the id of the publisher of each sample.
+    pub fn drain_from(&mut self, mut f: impl FnMut(UniquePublisherId, &T)) -> usize {
         let mut n = 0;
         loop {
             match self.subscriber.receive() {
                 Ok(Some(sample)) => {
-                    f(&sample);
+                    f(sample.header().publisher_id(), &sample);
                     n += 1;
                 }
                 Ok(None) => return n,

@@ -1,8 +1,10 @@
 //! End-to-end tests of the real `cfmmr` binary, gathered in one test binary so it links once.
 
 mod alloc;
+mod bridge;
 mod cli;
 mod drills;
+mod hosts;
 mod launch;
 mod live;
 mod record;

@@ -1,0 +1,219 @@
+//! Two "hosts" on this machine, for what crosses a bridge: each has its own iceoryx2 (a private
+//! mount namespace with its own `/dev/shm` and `/tmp/iceoryx2`, so the two sides share no
+//! shared memory), and, over a network, its own network namespace, joined to the other by a veth
+//! pair. Host A may be this machine itself (its iceoryx2 and network), so that tests can listen
+//! in on it.
+//!
+//! Made with `ip netns`, `unshare` and `nsenter` (iproute2 and util-linux), as root; removed on
+//! drop. Shared by the integration tests and `benches/bridge.rs`.
+
+#![allow(dead_code)]
+
+use std::io;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// One host: a process that holds its namespaces, which every command of the host enters.
+pub struct Host {
+    /// The holder (`sleep`), or none for this machine itself.
+    holder: Option<Child>,
+    /// Its address on the link between the two hosts.
+    pub addr: String,
+}
+
+impl Host {
+    /// `program` run in this host's namespaces, in the current directory.
+    pub fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
+        match &self.holder {
+            None => Command::new(program),
+            Some(holder) => {
+                let mut cmd = Command::new("nsenter");
+                let cwd = std::env::current_dir().unwrap_or_else(|_| "/".into());
+                cmd.arg("-t")
+                    .arg(holder.id().to_string())
+                    .arg("-m")
+                    .arg("-n")
+                    .arg(format!("--wd={}", cwd.display()))
+                    .arg("--")
+                    .arg(program);
+                cmd
+            }
+        }
+    }
+}
+
+/// Two hosts and the link between them.
+pub struct Hosts {
+    /// The first host.
+    pub a: Host,
+    /// The second host, always with its own iceoryx2.
+    pub b: Host,
+    /// The network namespaces made (removed on drop).
+    netns: Vec<String>,
+    /// Host A's end of the veth pair, when there is one.
+    link: Option<(String, String)>,
+}
+
+static NEXT: AtomicU32 = AtomicU32::new(0);
+
+fn run(cmd: &mut Command) -> io::Result<()> {
+    let out = cmd.stdin(Stdio::null()).output()?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(io::Error::other(format!(
+            "{cmd:?}: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        )))
+    }
+}
+
+/// A holder process in a private mount namespace with its own iceoryx2 directories, inside
+/// network namespace `netns` (or this machine's network).
+fn holder(netns: Option<&str>, own_iceoryx2: bool) -> io::Result<Child> {
+    let script = if own_iceoryx2 {
+        "mount -t tmpfs tmpfs /dev/shm && mkdir -p /tmp/iceoryx2 && \
+         mount -t tmpfs tmpfs /tmp/iceoryx2 && exec sleep 100000"
+    } else {
+        "exec sleep 100000"
+    };
+    let mut cmd = match netns {
+        Some(ns) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", ns]);
+            c.arg("unshare");
+            c
+        }
+        None => Command::new("unshare"),
+    };
+    cmd.args(["--mount", "--propagation", "private", "sh", "-c", script])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    let child = cmd.spawn()?;
+    // The mounts are made once the holder sleeps: wait for its shared memory to differ.
+    let began = Instant::now();
+    let ours = std::fs::read_link("/proc/self/ns/mnt")?;
+    loop {
+        let theirs = std::fs::read_link(format!("/proc/{}/ns/mnt", child.id()));
+        let comm = std::fs::read_to_string(format!("/proc/{}/comm", child.id()));
+        if theirs.is_ok_and(|t| t != ours) && comm.is_ok_and(|c| c.trim() == "sleep") {
+            return Ok(child);
+        }
+        if began.elapsed() > Duration::from_secs(10) {
+            return Err(io::Error::other("the namespace holder did not start"));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+impl Hosts {
+    /// Host A is this machine; host B has its own iceoryx2 and shares the loopback network.
+    pub fn loopback() -> io::Result<Self> {
+        Ok(Self {
+            a: Host {
+                holder: None,
+                addr: "127.0.0.1".into(),
+            },
+            b: Host {
+                holder: Some(holder(None, true)?),
+                addr: "127.0.0.1".into(),
+            },
+            netns: Vec::new(),
+            link: None,
+        })
+    }
+
+    /// Two network namespaces joined by a veth pair (10.231.N.1 and .2). Host A keeps this
+    /// machine's iceoryx2 (a test can listen in on it); host B has its own.
+    pub fn netns() -> io::Result<Self> {
+        let n = (std::process::id() + NEXT.fetch_add(1, Ordering::Relaxed)) % 250;
+        let tag = format!("{}{n}", std::process::id() % 1000);
+        let (ns_a, ns_b) = (format!("cfmmr-{tag}-a"), format!("cfmmr-{tag}-b"));
+        let (veth_a, veth_b) = (format!("cva{tag}"), format!("cvb{tag}"));
+        let (addr_a, addr_b) = (format!("10.231.{n}.1"), format!("10.231.{n}.2"));
+        let mut hosts = Self {
+            a: Host {
+                holder: None,
+                addr: addr_a.clone(),
+            },
+            b: Host {
+                holder: None,
+                addr: addr_b.clone(),
+            },
+            netns: Vec::new(),
+            link: None,
+        };
+        for ns in [&ns_a, &ns_b] {
+            run(Command::new("ip").args(["netns", "add", ns]))?;
+            hosts.netns.push(ns.clone());
+        }
+        run(Command::new("ip").args([
+            "link", "add", &veth_a, "netns", &ns_a, "type", "veth", "peer", "name", &veth_b,
+            "netns", &ns_b,
+        ]))?;
+        for (ns, veth, addr) in [(&ns_a, &veth_a, &addr_a), (&ns_b, &veth_b, &addr_b)] {
+            run(Command::new("ip").args([
+                "-n",
+                ns,
+                "addr",
+                "add",
+                &format!("{addr}/24"),
+                "dev",
+                veth,
+            ]))?;
+            run(Command::new("ip").args(["-n", ns, "link", "set", veth, "up"]))?;
+            run(Command::new("ip").args(["-n", ns, "link", "set", "lo", "up"]))?;
+        }
+        hosts.link = Some((ns_a.clone(), veth_a));
+        hosts.a.holder = Some(holder(Some(&ns_a), false)?);
+        hosts.b.holder = Some(holder(Some(&ns_b), true)?);
+        Ok(hosts)
+    }
+
+    /// Takes the link down (`up == false`) or brings it back.
+    pub fn set_link(&self, up: bool) -> io::Result<()> {
+        let Some((ns, veth)) = &self.link else {
+            return Err(io::Error::other("loopback hosts have no link to cut"));
+        };
+        let state = if up { "up" } else { "down" };
+        run(Command::new("ip").args(["-n", ns, "link", "set", veth, state]))
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for host in [&mut self.a, &mut self.b] {
+            if let Some(h) = host.holder.as_mut() {
+                let _ = h.kill();
+                let _ = h.wait();
+            }
+        }
+        for ns in &self.netns {
+            let _ = run(Command::new("ip").args(["netns", "del", ns]));
+        }
+    }
+}
+
+/// Writes a Zenoh config that listens on `tcp/ADDR:PORT` (`listen`) or connects to it, with
+/// scouting off (the peers are named, as across a real network).
+pub fn zenoh_config(
+    dir: &Path,
+    name: &str,
+    listen: bool,
+    addr: &str,
+    port: u16,
+) -> std::path::PathBuf {
+    let role = if listen { "listen" } else { "connect" };
+    let text = format!(
+        r#"{{ mode: "peer", {role}: {{ endpoints: ["tcp/{addr}:{port}"] }},
+  scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
+    );
+    let path = dir.join(name);
+    if let Err(e) = std::fs::write(&path, text) {
+        panic!("cannot write {}: {e}", path.display());
+    }
+    path
+}
