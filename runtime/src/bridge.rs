@@ -303,7 +303,7 @@ fn open_out<T: Relayed>(
         .encoding(Encoding::APPLICATION_CDR.with_schema(T::NAME))
         .congestion_control(CongestionControl::Drop)
         .priority(Priority::DataHigh)
-        .express(true)
+        .express(false)
         .allowed_destination(Locality::Remote)
         .wait()
         .map_err(zenoh_err)?;

@@ -204,6 +204,17 @@ fn data_age(launch: &Value, node: &str) -> (f64, f64) {
     (p("p50_us"), p("p99_us"))
 }
 
+/// p50, p90, p99 and the maximum of `v`.
+fn percentiles(v: &mut [f64]) -> [f64; 4] {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        v.get(((v.len() as f64 - 1.0) * q).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    [at(0.5), at(0.9), at(0.99), at(1.0)]
+}
+
 #[test]
 fn a_remote_axle_closes_the_loop_over_the_bridge_and_the_watchdog_brakes_it_when_the_link_is_cut() {
     // Real-time figures want the machine to themselves.
@@ -302,11 +313,23 @@ fn a_remote_axle_closes_the_loop_over_the_bridge_and_the_watchdog_brakes_it_when
     // The recording on host A holds the plant's watchdog: axle 2 braked during the cut, and
     // released after it.
     let mut events = Vec::new();
+    // Data age at actuation of each axle, outside the cut and the 200 ms after it (us).
+    let (mut local_ages, mut remote_ages) = (Vec::new(), Vec::new());
+    let outside = |t: u64| t < cut_ns || t > restored_ns + 200_000_000;
     let scan = cfmmr_telemetry::read::read_log(&record, |m| {
         if m.channel.topic == "events"
             && let Ok(e) = serde_json::from_slice::<Value>(m.data)
         {
             events.push(e);
+        }
+        if m.channel.topic == "truth"
+            && let Some(t) = TruthSample::from_cdr(m.data)
+            && outside(t.stamp_ns)
+            && t.data_age_ns[0] > 0
+            && t.data_age_ns[1] > 0
+        {
+            local_ages.push(t.data_age_ns[0] as f64 / 1e3);
+            remote_ages.push(t.data_age_ns[1] as f64 / 1e3);
         }
     });
     assert!(scan.is_ok(), "{scan:?}");
@@ -329,12 +352,22 @@ fn a_remote_axle_closes_the_loop_over_the_bridge_and_the_watchdog_brakes_it_when
     );
     let (local50, local99) = data_age(&v, "axle1");
     let (remote50, remote99) = data_age(&v, "axle2");
+    let (l, r) = (percentiles(&mut local_ages), percentiles(&mut remote_ages));
     eprintln!(
-        "remote axle: converged {} (t5cm {}), data age p50/p99 {remote50:.0}/{remote99:.0} us \
-         over the bridge vs {local50:.0}/{local99:.0} us local; link cut: safe stop {:.1} ms \
-         after, recovery {:.1} ms after it came back",
+        "remote axle: converged {} (t5cm {}); data age p50/p99 over the whole run \
+         {remote50:.0}/{remote99:.0} us over the bridge vs {local50:.0}/{local99:.0} us local; \
+         outside the cut p50/p90/p99/max {:.0}/{:.0}/{:.0}/{:.0} us vs {:.0}/{:.0}/{:.0}/{:.0} us; \
+         link cut: safe stop {:.1} ms after, recovery {:.1} ms after it came back",
         v["converged"],
         v["time_to_5cm_s"],
+        r[0],
+        r[1],
+        r[2],
+        r[3],
+        l[0],
+        l[1],
+        l[2],
+        l[3],
         (braked - cut_ns) as f64 / 1e6,
         (released - restored_ns) as f64 / 1e6,
     );
