@@ -8,6 +8,7 @@ mod hosts;
 mod launch;
 mod live;
 mod record;
+mod trains;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
