@@ -363,3 +363,77 @@ fn a_matrix_of_bad_configs_is_refused_naming_the_key() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn bridge_and_remote_refuse_bad_flags_naming_them() {
+    let dir = scratch("bridge-flags");
+    let bad_json5 = write(&dir, "bad.json5", "{ mode: \"peer\", listen: ");
+    let cases: Vec<(Vec<String>, String)> = vec![
+        (
+            [
+                "bridge",
+                "--prefix",
+                "r1",
+                "--zenoh-config",
+                "/nonexistent/z.json5",
+            ]
+            .map(String::from)
+            .to_vec(),
+            "--zenoh-config /nonexistent/z.json5".into(),
+        ),
+        (
+            vec![
+                "bridge".into(),
+                "--prefix".into(),
+                "r1".into(),
+                "--zenoh-config".into(),
+                bad_json5.display().to_string(),
+            ],
+            format!("--zenoh-config {}", bad_json5.display()),
+        ),
+        (
+            ["bridge", "--prefix", "r1", "--poll-us", "0"]
+                .map(String::from)
+                .to_vec(),
+            "--poll-us = 0 must be in 10..=100000".into(),
+        ),
+        (
+            ["bridge", "--prefix", "r1", "--discover-ms", "1"]
+                .map(String::from)
+                .to_vec(),
+            "--discover-ms = 1 must be in 10..=60000".into(),
+        ),
+        (
+            ["bridge", "--prefix", "bad/run"].map(String::from).to_vec(),
+            "must be 1-64 characters".into(),
+        ),
+        (
+            vec![
+                "launch".into(),
+                scout().display().to_string(),
+                "--remote".into(),
+                "axle3".into(),
+            ],
+            "--remote axle3: the config has 2 axles (axle1-axle2)".into(),
+        ),
+        (
+            vec![
+                "launch".into(),
+                scout().display().to_string(),
+                "--remote".into(),
+                "plant".into(),
+            ],
+            "must be kinematic or axleN".into(),
+        ),
+    ];
+    for (args, expected) in cases {
+        let out = cfmmr(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        let err = stderr(&out);
+        assert!(
+            err.contains(&expected),
+            "{args:?}: expected {expected:?} in {err:?}"
+        );
+        assert!(stdout(&out).is_empty(), "{args:?}");
+    }
+}
