@@ -460,17 +460,24 @@ fn plant_period_ns(config: &Config) -> u64 {
     1_000_000_000 / u64::from(config.rates.plant_hz)
 }
 
-/// How long after the plant's last step a real-time controller runs on by itself.
-const CONTROLLER_OVERRUN_NS: u64 = 500_000_000;
+/// How long after the plant's last step on time a real-time controller that never saw it runs on.
+const CONTROLLER_OVERRUN_NS: u64 = 5_000_000_000;
 
-/// When a real-time controller ends on its own: half a second after the plant's last step.
-/// One started by `launch` is stopped by it before then; a remote one (on another host, over a
-/// bridge) has no supervisor to stop it.
+/// When a real-time controller gives up waiting for the plant's last step: 5 s after it was due
+/// (a plant that skipped cycles ends later than epoch + steps x period).
 fn controller_end_ns(args: &NodeArgs) -> u64 {
     let run_ns = args.steps.saturating_mul(plant_period_ns(&args.config));
     args.epoch_ns
         .saturating_add(run_ns)
         .saturating_add(CONTROLLER_OVERRUN_NS)
+}
+
+/// A real-time controller's run is over: it has seen the plant's last step (`plant_step`, guarded,
+/// so never one the plant cannot have reached), or that step is long overdue. One started by
+/// `launch` is stopped by it about then anyway; a remote one (on another host, over a bridge)
+/// has no supervisor to stop it.
+fn controller_done(args: &NodeArgs, plant_step: u64, woke_ns: u64, end_ns: u64) -> bool {
+    args.mode == DriveMode::Realtime && (plant_step + 1 >= args.steps || woke_ns >= end_ns)
 }
 
 fn every(config: &Config, hz: u32) -> u64 {
@@ -730,7 +737,7 @@ fn run_kinematic(
             break;
         }
         let (woke, latency) = schedule.tick(args.mode);
-        if args.mode == DriveMode::Realtime && woke >= end_ns {
+        if controller_done(args, sensors[0].step, woke, end_ns) {
             break;
         }
         let mut fresh = true;
@@ -826,7 +833,7 @@ fn run_axle(
             break;
         }
         let (woke, latency) = schedule.tick(args.mode);
-        if args.mode == DriveMode::Realtime && woke >= end_ns {
+        if controller_done(args, sensor.step, woke, end_ns) {
             break;
         }
         let mut act = true;
