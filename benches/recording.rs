@@ -7,8 +7,12 @@
 //! `cargo bench --bench recording` (about 3 minutes). Environment: `CFMMR_BENCH_QUICK=1` for a
 //! short run; `CFMMR_BENCH_REPS` (default 3) and `CFMMR_BENCH_DURATION_S` (default 10);
 //! `CFMMR_BENCH_PRIORITY` (default 80: SCHED_FIFO with mlockall; 0 keeps SCHED_OTHER).
-//! `CFMMR_BENCH_SIDE=live` measures the live view instead: `--live 127.0.0.1:0` (no client
-//! connected) against nothing, and the live process's CPU.
+//! `CFMMR_BENCH_SIDE=live` measures the live view instead: `--live` against nothing, and the
+//! live process's CPU; with `CFMMR_BENCH_LIVE_CLIENT=1` a Foxglove client is connected and
+//! subscribed to every channel for the whole run, and the traffic it received is printed.
+
+#[path = "../tests/integration/fox.rs"]
+mod fox;
 
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -30,6 +34,8 @@ struct Run {
     telemetry_cpu_s: f64,
     /// CPU time of the live process (s; NaN without one).
     live_cpu_s: f64,
+    /// What a connected live client received: message frames and bytes.
+    client: Option<(u64, u64)>,
 }
 
 fn run(
@@ -54,10 +60,31 @@ fn run(
     if let Some(path) = record {
         cmd.arg("--record").arg(path);
     }
+    let with_client = live && std::env::var_os("CFMMR_BENCH_LIVE_CLIENT").is_some();
+    let port = if with_client {
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map_err(|e| e.to_string())?
+            .port()
+    } else {
+        0
+    };
     if live {
-        cmd.args(["--live", "127.0.0.1:0"]);
+        cmd.args(["--live", &format!("127.0.0.1:{port}")]);
     }
-    let out = cmd.output().map_err(|e| e.to_string())?;
+    let child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| e.to_string())?;
+    let client = with_client.then(|| {
+        std::thread::spawn(move || {
+            let mut socket = fox::connect(port, std::time::Duration::from_secs(20)).ok()?;
+            Some(fox::take_everything(&mut socket))
+        })
+    });
+    let out = child.wait_with_output().map_err(|e| e.to_string())?;
+    let client = client.and_then(|c| c.join().ok().flatten());
     let v: Value = serde_json::from_slice(&out.stdout)
         .map_err(|e| format!("{e}: {}", String::from_utf8_lossy(&out.stderr)))?;
     let t = &v["telemetry"];
@@ -96,6 +123,7 @@ fn run(
         bytes,
         telemetry_cpu_s: cpu_of("telemetry"),
         live_cpu_s: cpu_of("live"),
+        client,
     })
 }
 
@@ -193,7 +221,23 @@ fn main() {
         );
         if live {
             let live_cpu = 100.0 * median(on.iter().map(|r| r.live_cpu_s).collect()) / duration_s;
-            println!("  live process CPU: {live_cpu:.1} % of one core (no client connected)");
+            let clients: Vec<(u64, u64)> = on.iter().filter_map(|r| r.client).collect();
+            match clients.first() {
+                None => println!(
+                    "  live process CPU: {live_cpu:.1} % of one core (no client connected)"
+                ),
+                Some(_) => {
+                    let rate = |f: fn(&(u64, u64)) -> u64| {
+                        median(clients.iter().map(|c| f(c) as f64 / duration_s).collect())
+                    };
+                    println!(
+                        "  live process CPU: {live_cpu:.1} % of one core, a client subscribed to \
+                         every channel: {:.0} messages/s, {:.2} MB/s received",
+                        rate(|c| c.0),
+                        rate(|c| c.1) / 1e6
+                    );
+                }
+            }
         }
     }
     let _ = std::fs::remove_dir_all(&dir);

@@ -2,16 +2,14 @@
 //! protocol. A WebSocket client (tungstenite, with the `foxglove.sdk.v1` subprotocol) connects,
 //! checks the advertised channels, subscribes, and decodes what it receives.
 
+use crate::fox::Socket;
 use crate::launch::{args, json, scout_arg, spawn, unique, wait_with_timeout};
 use crate::stderr;
 use cfmmr_runtime::wire::{LoopTiming, TruthSample, WireMessage};
 use serde_json::Value;
 use std::collections::BTreeMap;
-use std::net::TcpStream;
 use std::time::{Duration, Instant};
-use tungstenite::client::IntoClientRequest;
-use tungstenite::stream::MaybeTlsStream;
-use tungstenite::{Message, WebSocket};
+use tungstenite::Message;
 
 /// A port free at the time of asking.
 fn free_port() -> u16 {
@@ -21,40 +19,11 @@ fn free_port() -> u16 {
     }
 }
 
-type Socket = WebSocket<MaybeTlsStream<TcpStream>>;
-
 /// Connects to the live server on `port`, retrying while it starts.
 fn connect(port: u16) -> Socket {
-    let began = Instant::now();
-    loop {
-        let mut request = match format!("ws://127.0.0.1:{port}/").into_client_request() {
-            Ok(r) => r,
-            Err(e) => panic!("{e}"),
-        };
-        request.headers_mut().insert(
-            "sec-websocket-protocol",
-            tungstenite::http::HeaderValue::from_static("foxglove.sdk.v1"),
-        );
-        match tungstenite::connect(request) {
-            Ok((socket, response)) => {
-                assert_eq!(
-                    response
-                        .headers()
-                        .get("sec-websocket-protocol")
-                        .and_then(|v| v.to_str().ok()),
-                    Some("foxglove.sdk.v1")
-                );
-                if let MaybeTlsStream::Plain(s) = socket.get_ref() {
-                    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
-                }
-                return socket;
-            }
-            Err(e) if began.elapsed() < Duration::from_secs(20) => {
-                let _ = e;
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(e) => panic!("cannot connect to the live server on {port}: {e}"),
-        }
+    match crate::fox::connect(port, Duration::from_secs(20)) {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
     }
 }
 
@@ -124,16 +93,14 @@ fn watch(socket: &mut Socket, topics: &[&str], want: usize) -> Seen {
                 }
             }
             Message::Binary(bytes) => {
-                // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), payload.
-                if bytes.len() < 13 || bytes[0] != 1 {
+                let Some((sub, payload)) = crate::fox::message_data(&bytes) else {
                     continue;
-                }
-                let sub = u32::from_le_bytes([bytes[1], bytes[2], bytes[3], bytes[4]]);
+                };
                 if let Some(topic) = subscribed.get(&sub) {
                     seen.payloads
                         .entry(topic.clone())
                         .or_default()
-                        .push(bytes[13..].to_vec());
+                        .push(payload.to_vec());
                 }
             }
             _ => {}

@@ -4,6 +4,7 @@ mod alloc;
 mod bridge;
 mod cli;
 mod drills;
+mod fox;
 mod hosts;
 mod launch;
 mod live;
