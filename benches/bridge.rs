@@ -16,7 +16,7 @@ use cfmmr_runtime::ports::Ports;
 use cfmmr_runtime::rt;
 use cfmmr_runtime::wire::SensorSample;
 use hdrhistogram::Histogram;
-use hosts::{Host, Hosts, zenoh_config};
+use hosts::{Host, Hosts, cpu_s, zenoh_config};
 use serde_json::Value;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -200,18 +200,6 @@ fn stop(bridges: Vec<Child>) -> Vec<Value> {
         .collect()
 }
 
-fn cpu_s(pid: u32) -> f64 {
-    // utime + stime of /proc/<pid>/stat, in clock ticks (100 Hz).
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|s| {
-            let rest = s.rsplit_once(')')?.1.to_owned();
-            let f: Vec<&str> = rest.split_whitespace().collect();
-            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
-        })
-        .unwrap_or(0.0)
-}
-
 fn main() {
     if std::env::var("CFMMR_BENCH_ROLE").as_deref() == Ok("receiver") {
         receiver();
@@ -298,8 +286,7 @@ fn main() {
     }
     println!(
         "(bridge cpu: both bridge processes together, % of one core, during the 1 kHz run. The \
-         iceoryx2 Zenoh tunnel is not compared: crates.io has iceoryx2-tunnel 0.8.1 only, built \
-         on iceoryx2 0.8, which cannot open 0.10's services, and iceoryx2-cli 0.10 has no tunnel \
-         command.)"
+         iceoryx2 Zenoh tunnel, measured the same way: \
+         cargo run --release --manifest-path benches/tunnel/Cargo.toml)"
     );
 }

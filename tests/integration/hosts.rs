@@ -217,3 +217,15 @@ pub fn zenoh_config(
     }
     path
 }
+
+/// CPU time process `pid` has used (s): utime + stime of `/proc/<pid>/stat`, in 100 Hz ticks.
+pub fn cpu_s(pid: u32) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| {
+            let rest = s.rsplit_once(')')?.1.to_owned();
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+        })
+        .unwrap_or(0.0)
+}

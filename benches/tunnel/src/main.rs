@@ -10,7 +10,7 @@
 mod hosts;
 
 use hdrhistogram::Histogram;
-use hosts::{Host, Hosts, zenoh_config};
+use hosts::{Host, Hosts, cpu_s, zenoh_config};
 use iceoryx2::prelude::*;
 use iceoryx2_tunnel::Tunnel;
 use iceoryx2_tunnel_zenoh::ZenohBackend;
@@ -89,8 +89,8 @@ fn signal_hook_like(stop: &Arc<AtomicBool>) -> Option<()> {
     }
     // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
     unsafe {
-        libc::signal(libc::SIGTERM, on_signal as libc::sighandler_t);
-        libc::signal(libc::SIGINT, on_signal as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
     }
     let stop = Arc::clone(stop);
     std::thread::spawn(move || {
@@ -132,7 +132,10 @@ fn receiver() {
         }
         std::thread::sleep(Duration::from_micros(20));
     }
-    let p = |q: f64| h.as_ref().map_or(0.0, |h| h.value_at_quantile(q) as f64 / 1e3);
+    let p = |q: f64| {
+        h.as_ref()
+            .map_or(0.0, |h| h.value_at_quantile(q) as f64 / 1e3)
+    };
     println!(
         "{}",
         serde_json::json!({"count": count, "p50_us": p(0.5), "p90_us": p(0.9), "p99_us": p(0.99),
@@ -203,11 +206,18 @@ fn main() {
     let seconds = 5.0;
     println!("iceoryx2 Zenoh tunnel 0.8.1: one-way age of a 96 B sample, 1 kHz for {seconds} s");
     println!(
-        "{:<32} {:>8} {:>8} {:>8} {:>9} {:>8}  delivered at 1k/10k/50k/100k per s",
-        "path", "p50 us", "p90 us", "p99 us", "p99.9 us", "max us"
+        "{:<32} {:>8} {:>8} {:>8} {:>9} {:>8} {:>10}  delivered at 1k/10k/50k/100k per s",
+        "path", "p50 us", "p90 us", "p99 us", "p99.9 us", "max us", "tunnel cpu"
     );
-    for (name, netns) in [("tunnel, loopback", false), ("tunnel, two network namespaces", true)] {
-        let hosts = if netns { Hosts::netns() } else { Hosts::loopback() };
+    for (name, netns) in [
+        ("tunnel, loopback", false),
+        ("tunnel, two network namespaces", true),
+    ] {
+        let hosts = if netns {
+            Hosts::netns()
+        } else {
+            Hosts::loopback()
+        };
         let Ok(hosts) = hosts else {
             println!("{name:<32} could not be set up (root, iproute2 and util-linux needed)");
             continue;
@@ -235,16 +245,22 @@ fn main() {
         let Ok(publisher) = service.publisher_builder().create() else {
             continue;
         };
+        let cpu0: f64 = tunnels.iter().map(|t| cpu_s(t.id())).sum();
+        let began = Instant::now();
         let latency = measure(&publisher, &hosts.b, 1, 1_000.0, seconds);
+        let cpu = (tunnels.iter().map(|t| cpu_s(t.id())).sum::<f64>() - cpu0)
+            / began.elapsed().as_secs_f64();
         let mut delivered = Vec::new();
         for (i, rate) in [1_000.0, 10_000.0, 50_000.0, 100_000.0].iter().enumerate() {
-            delivered.push(match measure(&publisher, &hosts.b, 2 + i as u64, *rate, 2.0) {
-                Some((sent, v)) => format!(
-                    "{:.1}%",
-                    100.0 * v["count"].as_f64().unwrap_or(0.0) / sent as f64
-                ),
-                None => "-".into(),
-            });
+            delivered.push(
+                match measure(&publisher, &hosts.b, 2 + i as u64, *rate, 2.0) {
+                    Some((sent, v)) => format!(
+                        "{:.1}%",
+                        100.0 * v["count"].as_f64().unwrap_or(0.0) / sent as f64
+                    ),
+                    None => "-".into(),
+                },
+            );
         }
         for mut t in tunnels {
             // SAFETY: kill(2) on our own child's pid.
@@ -255,12 +271,13 @@ fn main() {
             Some((_, v)) => {
                 let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
                 println!(
-                    "{name:<32} {:>8.1} {:>8.1} {:>8.1} {:>9.1} {:>8.1}  {}",
+                    "{name:<32} {:>8.1} {:>8.1} {:>8.1} {:>9.1} {:>8.1} {:>10}  {}",
                     f("p50_us"),
                     f("p90_us"),
                     f("p99_us"),
                     f("p99_9_us"),
                     f("max_us"),
+                    format!("{:.1}%", 100.0 * cpu),
                     delivered.join(" / ")
                 );
             }
