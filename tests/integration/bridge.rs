@@ -5,7 +5,7 @@
 //! releases it once the link is back.
 
 use crate::hosts::{Host, Hosts, zenoh_config};
-use crate::launch::{args, run_with_timeout, scout_arg, unique, wait_with_timeout};
+use crate::launch::{args, scout_arg, unique, wait_with_timeout};
 use crate::stderr;
 use cfmmr_runtime::rt::now_ns;
 use cfmmr_runtime::wire::{SensorSample, TruthSample, WireMessage};
@@ -61,14 +61,6 @@ fn bridge(host: &Host, run_id: &str, config: &Path) -> Child {
     )
 }
 
-/// A TCP port free on this machine now.
-fn free_port() -> u16 {
-    match std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()) {
-        Ok(a) => a.port(),
-        Err(e) => panic!("no free port: {e}"),
-    }
-}
-
 fn messages(report: &Value, direction: &str, topic: &str) -> u64 {
     report[direction][topic]["messages"].as_u64().unwrap_or(0)
 }
@@ -78,22 +70,7 @@ fn a_replay_on_another_host_arrives_byte_for_byte_and_nothing_echoes() {
     let _machine = crate::shared_machine();
     let dir = crate::scratch("bridge-replay");
     let source = dir.join("source.mcap");
-    let out = run_with_timeout(
-        &args(&[
-            "launch",
-            &scout_arg(),
-            "--mode",
-            "lockstep",
-            "--duration-s",
-            "1",
-            "--run-id",
-            &unique("brsrc"),
-            "--record",
-            &source.display().to_string(),
-        ]),
-        Duration::from_secs(60),
-    );
-    assert!(out.status.success(), "{}", stderr(&out));
+    crate::record::record_lockstep_for(&source, "brsrc", "1");
     // The recorded payloads, by topic and step.
     let mut recorded: HashMap<(String, u64), Vec<u8>> = HashMap::new();
     let scan = cfmmr_telemetry::read::read_log(&source, |m| {
@@ -112,7 +89,7 @@ fn a_replay_on_another_host_arrives_byte_for_byte_and_nothing_echoes() {
         Ok(h) => h,
         Err(e) => panic!("cannot make host B (needs root, unshare): {e}"),
     };
-    let port = free_port();
+    let port = crate::free_port();
     let run_id = unique("brrep");
     let bridge_a = bridge(
         &hosts.a,

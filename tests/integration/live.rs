@@ -11,14 +11,6 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tungstenite::Message;
 
-/// A port free at the time of asking.
-fn free_port() -> u16 {
-    match std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()) {
-        Ok(a) => a.port(),
-        Err(e) => panic!("no free port: {e}"),
-    }
-}
-
 /// Connects to the live server on `port`, retrying while it starts.
 fn connect(port: u16) -> Socket {
     match crate::fox::connect(port, Duration::from_secs(20)) {
@@ -176,7 +168,7 @@ fn v_passes(out: &std::process::Output) -> usize {
 #[test]
 fn launch_live_serves_the_run_to_a_foxglove_client() {
     let _machine = crate::shared_machine();
-    let port = free_port();
+    let port = crate::free_port();
     let run_id = unique("live");
     let child = spawn(&args(&[
         "launch",
@@ -215,23 +207,8 @@ fn replay_live_serves_a_recording_to_a_foxglove_client() {
     let _machine = crate::shared_machine();
     let dir = crate::scratch("live-replay");
     let path = dir.join("run.mcap");
-    let out = crate::launch::run_with_timeout(
-        &args(&[
-            "launch",
-            &scout_arg(),
-            "--mode",
-            "lockstep",
-            "--duration-s",
-            "3",
-            "--run-id",
-            &unique("livrec"),
-            "--record",
-            &path.display().to_string(),
-        ]),
-        Duration::from_secs(60),
-    );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let port = free_port();
+    crate::record::record_lockstep_for(&path, "livrec", "3");
+    let port = crate::free_port();
     let child = spawn(&args(&[
         "replay",
         &path.display().to_string(),

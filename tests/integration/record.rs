@@ -14,6 +14,12 @@ use std::time::{Duration, Instant};
 
 /// A 3 s lockstep run of the scout recorded to `path`; returns `launch --json`'s object.
 fn record_lockstep(path: &Path, name: &str) -> Value {
+    record_lockstep_for(path, name, "3")
+}
+
+/// A lockstep run of the scout of `duration_s` recorded to `path`; returns `launch --json`'s
+/// object.
+pub(crate) fn record_lockstep_for(path: &Path, name: &str, duration_s: &str) -> Value {
     let out = run_with_timeout(
         &args(&[
             "launch",
@@ -22,7 +28,7 @@ fn record_lockstep(path: &Path, name: &str) -> Value {
             "--mode",
             "lockstep",
             "--duration-s",
-            "3",
+            duration_s,
             "--run-id",
             &unique(name),
             "--record",
