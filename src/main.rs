@@ -961,7 +961,7 @@ fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode
     Ok(ExitCode::SUCCESS)
 }
 
-/// `cfmmr replay FILE`: republishes, with a progress bar on a terminal; Ctrl-C stops it cleanly.
+/// `cfmmr bridge`: relays until SIGINT or SIGTERM, then prints its report.
 fn run_bridge(opts: &cfmmr_runtime::bridge::BridgeOptions, json: bool) -> ExitCode {
     let stop = match cfmmr_runtime::rt::stop_on_signals() {
         Ok(stop) => stop,
@@ -979,8 +979,14 @@ fn run_bridge(opts: &cfmmr_runtime::bridge::BridgeOptions, json: bool) -> ExitCo
     let r = match cfmmr_runtime::bridge::run_bridge(opts, &stop, ready) {
         Ok(r) => r,
         Err(e) => {
+            use cfmmr_runtime::bridge::BridgeError;
             eprintln!("cfmmr bridge: {e}");
-            return ExitCode::from(2);
+            // Bad input is 2; a session or port that cannot open is a failure (1).
+            let bad_input = matches!(
+                e,
+                BridgeError::Invalid { .. } | BridgeError::ZenohConfig { .. }
+            );
+            return ExitCode::from(if bad_input { 2 } else { 1 });
         }
     };
     if json {
@@ -1012,6 +1018,7 @@ fn run_bridge(opts: &cfmmr_runtime::bridge::BridgeOptions, json: bool) -> ExitCo
     ExitCode::SUCCESS
 }
 
+/// `cfmmr replay FILE`: republishes, with a progress bar on a terminal; Ctrl-C stops it cleanly.
 fn run_republish(
     file: &Path,
     opts: &cfmmr_runtime::republish::ReplayOptions,
