@@ -100,6 +100,9 @@ pub struct TopicTraffic {
     pub bytes: u64,
     /// Samples that could not be relayed (a put that failed, a payload of the wrong size).
     pub failed: u64,
+    /// Out only: samples put while no remote subscriber matched the key (no peer connected yet,
+    /// or the link down). Zenoh keeps no history: they reached nobody.
+    pub unmatched: u64,
 }
 
 /// What a bridge did.
@@ -246,12 +249,21 @@ impl<T: Relayed> OutLink for Outbound<T> {
             traffic,
             buf,
         } = self;
+        // Whether a remote subscriber matches, asked once per batch.
+        let mut matched: Option<bool> = None;
         sub.drain_from(|from, v| {
             if Some(from) == *own {
                 return;
             }
             buf.clear();
             v.encode(buf);
+            let matched = *matched.get_or_insert_with(|| {
+                publisher
+                    .matching_status()
+                    .wait()
+                    .map_or(true, |m| m.matching())
+            });
+            traffic.unmatched += u64::from(!matched);
             match publisher.put(buf.as_slice()).wait() {
                 Ok(()) => {
                     traffic.messages += 1;

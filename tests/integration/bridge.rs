@@ -136,13 +136,20 @@ fn a_replay_on_another_host_arrives_byte_for_byte_and_nothing_echoes() {
     }
     let replay = stop(replay, "replay");
     let (a, b) = (stop(bridge_a, "bridge A"), stop(bridge_b, "bridge B"));
+    let sent = messages(&b, "to_zenoh", "truth");
+    let unmatched = b["to_zenoh"]["truth"]["unmatched"].as_u64().unwrap_or(0);
+    let received = messages(&a, "from_zenoh", "truth");
     eprintln!(
-        "bridge, loopback: {} of 1000 truth steps in {:.1} s; bridge B sent {} truth, bridge A \
-         received {}; {compared} samples compared",
+        "bridge, loopback: {} of 1000 truth steps in {:.1} s; bridge B sent {sent} truth \
+         ({unmatched} before bridge A had subscribed), bridge A received {received}; {compared} \
+         samples compared",
         seen.len(),
         began.elapsed().as_secs_f64(),
-        messages(&b, "to_zenoh", "truth"),
-        messages(&a, "from_zenoh", "truth"),
+    );
+    // What bridge B put while a subscriber matched, bridge A received (the replay stopped first).
+    assert!(
+        (received + unmatched) as f64 >= 0.95 * sent as f64,
+        "sent {sent}, unmatched {unmatched}, received {received}"
     );
     assert_eq!(
         seen.len(),
