@@ -16,7 +16,7 @@
 //! from Zenoh. Zenoh puts allocate; no real-time node ever runs this code.
 
 use crate::ports::{PortCreateError, Ports, Pub, Sub, list_services, run_prefix};
-use crate::republish::topic_matches;
+use crate::republish::topic_selected;
 use crate::wire::{
     AxleReferenceMsg, CDR_HEADER, KinematicStatus, LoopTiming, NodeExit, SensorSample, TextBlob,
     TorqueCommand, TruthSample, WireMessage,
@@ -407,9 +407,6 @@ pub fn run_bridge(
     let session = zenoh::open(config).wait().map_err(zenoh_err)?;
     let zenoh_id = session.zid().to_string();
 
-    let selected = |topic: &str| {
-        options.topics.is_empty() || options.topics.iter().any(|p| topic_matches(p, topic))
-    };
     // Zenoh's callback runs on its own threads; the samples come to this loop through a queue.
     let (tx, rx): (Sender<(String, Vec<u8>)>, Receiver<_>) =
         crossbeam_channel::bounded(INBOX_DEPTH);
@@ -431,7 +428,7 @@ pub fn run_bridge(
                     unknown.fetch_add(1, Ordering::Relaxed);
                     return;
                 }
-                if !(topics.is_empty() || topics.iter().any(|p| topic_matches(p, topic))) {
+                if !topic_selected(&topics, topic) {
                     return;
                 }
                 let item = (topic.to_owned(), sample.payload().to_bytes().into_owned());
@@ -462,7 +459,7 @@ pub fn run_bridge(
                 let Some(kind) = TopicKind::of(topic) else {
                     continue;
                 };
-                if outbound.contains_key(topic) || !selected(topic) {
+                if outbound.contains_key(topic) || !topic_selected(&options.topics, topic) {
                     continue;
                 }
                 let key = format!("{prefix}{topic}");

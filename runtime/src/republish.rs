@@ -158,6 +158,11 @@ impl Out {
     }
 }
 
+/// `topic` is one of those `patterns` select: any of them matches it, or there are none.
+pub fn topic_selected(patterns: &[String], topic: &str) -> bool {
+    patterns.is_empty() || patterns.iter().any(|p| topic_matches(p, topic))
+}
+
 /// `*` matches any run of characters, everything else itself.
 pub fn topic_matches(pattern: &str, topic: &str) -> bool {
     match pattern.split_once('*') {
@@ -229,9 +234,7 @@ pub fn replay(
         |m| {
             let slot = by_channel.entry(m.channel.id).or_insert_with(|| {
                 let topic = &m.channel.topic;
-                let wanted =
-                    opts.topics.is_empty() || opts.topics.iter().any(|p| topic_matches(p, topic));
-                if !wanted || m.channel.message_encoding != "cdr" {
+                if !topic_selected(&opts.topics, topic) || m.channel.message_encoding != "cdr" {
                     return None;
                 }
                 match Out::for_schema(&ports, topic, &m.channel.schema_name) {
