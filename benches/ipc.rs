@@ -8,57 +8,18 @@
 //! (receive time - stamp) into an HdrHistogram; both threads are in one process, so they share
 //! the clock. Set `CFMMR_BENCH_QUICK=1` for a short run.
 
+mod common;
+
 use cfmmr_runtime::ports::Ports;
 use cfmmr_runtime::rt::now_ns;
 use cfmmr_runtime::wire::SensorSample;
-use cfmmr_runtime::{Config, simulate};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
-use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
 
 fn quick() -> bool {
     std::env::var_os("CFMMR_BENCH_QUICK").is_some()
-}
-
-fn scout() -> String {
-    format!("{}/configs/scout.toml", env!("CARGO_MANIFEST_DIR"))
-}
-
-fn lockstep_rate(n: usize, duration_s: f64) -> Option<f64> {
-    let out = Command::new(env!("CARGO_BIN_EXE_cfmmr"))
-        .args([
-            "launch",
-            &scout(),
-            "--mode",
-            "lockstep",
-            "--json",
-            "--duration-s",
-            &duration_s.to_string(),
-        ])
-        .args(["--set", &format!("robot.n_axles={n}")])
-        .output()
-        .ok()?;
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
-    let plant = v["nodes"]
-        .as_array()?
-        .iter()
-        .find(|n| n["node"] == "plant")?;
-    let mean_ns = plant["report"]["stats"]["mean_exec_ns"].as_f64()?;
-    Some(1e9 / mean_ns)
-}
-
-fn simulate_rate(n: usize, duration_s: f64) -> Option<f64> {
-    let sets = [
-        format!("robot.n_axles={n}"),
-        format!("scenario.duration_s={duration_s:?}"),
-    ];
-    let config = Config::load(std::path::Path::new(&scout()), &sets).ok()?;
-    let began = Instant::now();
-    let r = simulate(&config).ok()?;
-    Some(r.summary.steps as f64 / began.elapsed().as_secs_f64())
 }
 
 fn percentiles(h: &Histogram<u64>) -> [f64; 4] {
@@ -115,8 +76,10 @@ fn main() {
     println!("| axles | lockstep (processes) | simulate (in-process) | ratio |");
     println!("|---|---|---|---|");
     for n in [2usize, 4, 8] {
-        let ls = lockstep_rate(n, duration_s);
-        let sim = simulate_rate(n, duration_s);
+        // Steps per second, from the cost per step.
+        let rate = |us: Option<f64>| us.map(|us| 1e6 / us);
+        let ls = rate(common::lockstep_step_us(n, duration_s));
+        let sim = rate(common::simulate_step_us(n, duration_s));
         let ratio = match (ls, sim) {
             (Some(a), Some(b)) => format!("{:.3}", a / b),
             _ => "-".into(),

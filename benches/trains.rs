@@ -9,10 +9,9 @@
 //! no node misses more than 0.1 % of its deadlines. `CFMMR_BENCH_QUICK=1` runs 2, 4 and 8 axles
 //! only, for 2 s.
 
-use cfmmr_runtime::{Config, simulate};
-use serde_json::Value;
-use std::process::Command;
-use std::time::Instant;
+mod common;
+
+use common::{launch, lockstep_step_us, simulate_step_us};
 
 fn quick() -> bool {
     std::env::var_os("CFMMR_BENCH_QUICK").is_some()
@@ -23,46 +22,6 @@ fn env_f64(name: &str, default: f64) -> f64 {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
-}
-
-fn scout() -> String {
-    format!("{}/configs/scout.toml", env!("CARGO_MANIFEST_DIR"))
-}
-
-fn launch(n: usize, mode: &str, duration_s: f64, extra: &[String]) -> Option<Value> {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_cfmmr"));
-    cmd.args(["launch", &scout(), "--mode", mode, "--json", "--duration-s"])
-        .arg(duration_s.to_string())
-        .args(["--set", &format!("robot.n_axles={n}")]);
-    for s in extra {
-        cmd.args(["--set", s]);
-    }
-    let out = cmd.output().ok()?;
-    serde_json::from_slice(&out.stdout).ok()
-}
-
-fn node<'a>(v: &'a Value, name: &str) -> Option<&'a Value> {
-    v["nodes"].as_array()?.iter().find(|n| n["node"] == name)
-}
-
-/// Lockstep cost per plant step (us): the plant's mean cycle, which spans the whole chain.
-fn lockstep_us(n: usize, duration_s: f64) -> Option<f64> {
-    let v = launch(n, "lockstep", duration_s, &[])?;
-    node(&v, "plant")?["report"]["stats"]["mean_exec_ns"]
-        .as_f64()
-        .map(|ns| ns / 1e3)
-}
-
-/// In-process cost per plant step (us).
-fn simulate_us(n: usize, duration_s: f64) -> Option<f64> {
-    let sets = [
-        format!("robot.n_axles={n}"),
-        format!("scenario.duration_s={duration_s:?}"),
-    ];
-    let config = Config::load(std::path::Path::new(&scout()), &sets).ok()?;
-    let began = Instant::now();
-    let r = simulate(&config).ok()?;
-    Some(began.elapsed().as_secs_f64() * 1e6 / r.summary.steps.max(1) as f64)
 }
 
 /// What a real-time run of `n` axles did.
@@ -129,8 +88,8 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut limit = None;
     for &n in axles {
-        let lock = lockstep_us(n, lockstep_s);
-        let sim = simulate_us(n, lockstep_s);
+        let lock = lockstep_step_us(n, lockstep_s);
+        let sim = simulate_step_us(n, lockstep_s);
         let rt = realtime(n, rt_s, priority);
         let f = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
         let per = |v: Option<f64>| v.map(|v| v / n as f64);
