@@ -12,7 +12,7 @@
 #[path = "../tests/integration/hosts.rs"]
 mod hosts;
 
-use cfmmr_runtime::ports::Ports;
+use cfmmr_runtime::ipc::Ports;
 use cfmmr_runtime::rt;
 use cfmmr_runtime::wire::SensorSample;
 use hdrhistogram::Histogram;

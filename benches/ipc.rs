@@ -10,7 +10,7 @@
 
 mod common;
 
-use cfmmr_runtime::ports::Ports;
+use cfmmr_runtime::ipc::Ports;
 use cfmmr_runtime::rt::now_ns;
 use cfmmr_runtime::wire::SensorSample;
 use hdrhistogram::Histogram;
@@ -174,11 +174,11 @@ fn raw_service(node: &Node<ipc::Service>, name: &str) -> Option<RawService> {
     node.service_builder(&service_name)
         .publish_subscribe::<SensorSample>()
         .history_size(1)
-        .subscriber_max_buffer_size(cfmmr_runtime::ports::QUEUE_DEPTH)
+        .subscriber_max_buffer_size(cfmmr_runtime::ipc::QUEUE_DEPTH)
         .enable_safe_overflow(true)
         .max_publishers(2)
-        .max_subscribers(cfmmr_runtime::ports::MAX_SUBSCRIBERS_PER_SERVICE)
-        .max_nodes(cfmmr_runtime::ports::MAX_NODES_PER_SERVICE)
+        .max_subscribers(cfmmr_runtime::ipc::MAX_SUBSCRIBERS_PER_SERVICE)
+        .max_nodes(cfmmr_runtime::ipc::MAX_NODES_PER_SERVICE)
         .open_or_create()
         .ok()
 }

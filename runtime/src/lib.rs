@@ -1,25 +1,20 @@
-//! The runtime of cfmmr: the scenario config, the deterministic in-process closed loop that
-//! `cfmmr simulate` runs, the start-pose scan, the multi-process drivers over iceoryx2 that
-//! `cfmmr launch` supervises, telemetry, and the readers of its recordings.
+//! The runtime of cfmmr (layer 1): the wire protocol and its one topic table (`wire`),
+//! shared-memory ports (`ipc`), the clock and real-time setup (`rt`), the scenario config
+//! (`config`), the step functions and the in-process closed loop (`step`), the control-node
+//! processes and their drivers (`node`), and the supervisor of a run (`supervise`).
+//!
+//! It sits on the pure crates (plant, controllers, and telemetry's summary and histograms) and
+//! under the observer (telemetry's process, the live view and the log tools), the bridge and the
+//! binary. It never uses Zenoh, Foxglove, plotters or an MCAP reader: Cargo keeps them out (see
+//! `Cargo.toml`).
 
-pub mod bridge;
-pub mod closed_loop;
 pub mod config;
-pub mod guard;
-pub mod jitter;
-pub mod launch;
-pub mod live;
+pub mod ipc;
 pub mod node;
-pub mod observe;
-pub mod ports;
-pub mod replay;
-pub mod report;
-pub mod republish;
 pub mod rt;
-pub mod runlog;
-pub mod scan;
-pub mod steps;
+pub mod step;
+pub mod supervise;
 pub mod wire;
 
-pub use closed_loop::{ClosedLoop, SimulationReport, simulate};
 pub use config::{Config, ConfigLoadError};
+pub use step::{ClosedLoop, SimulationReport, simulate};

@@ -1,9 +1,15 @@
-//! Run metrics: the paper's Table 1 summary of a run and latency histograms, MCAP recording and reading (damaged files included).
+//! cfmmr's formats: the paper's Table 1 summary of a run and latency histograms (always), MCAP
+//! recording, reading (damaged files included) and recovery (feature `mcap`), and plots
+//! (feature `plot`).
 //!
-//! Telemetry observes: it knows nothing of the controllers' or the plant's internals.
+//! Telemetry observes: it knows nothing of the controllers' or the plant's internals, nor of the
+//! wire types.
 
+#[cfg(feature = "plot")]
 pub mod plot;
+#[cfg(feature = "mcap")]
 pub mod read;
+#[cfg(feature = "mcap")]
 pub mod record;
 pub mod recover;
 pub mod summary;

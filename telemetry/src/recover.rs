@@ -4,33 +4,14 @@
 //! added. The recorder closes a chunk every `record.flush_ms`, so a killed recorder loses at most
 //! that much.
 
-use crate::read::{LogChannel, LogError, read_log};
-use crate::record::{RecordError, RecordOptions, Recorder};
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use thiserror::Error;
+//!
+//! Without the `mcap` feature only [`Recovered`], what a recovery reports, is here.
 
-/// Recovery failed: the file could not be read at all, or the new one could not be written.
-#[derive(Debug, Error)]
-pub enum RecoverError {
-    /// Reading the damaged file.
-    #[error(transparent)]
-    Read(#[from] LogError),
-    /// Writing the recovered file.
-    #[error(transparent)]
-    Write(#[from] RecordError),
-    /// Putting the recovered file in place of the damaged one.
-    #[error("cannot replace {path}: {source}")]
-    Replace {
-        /// The path.
-        path: String,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-}
+#[cfg(feature = "mcap")]
+pub use with_mcap::{RecoverError, recover};
 
 /// What a recovery did.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Recovered {
     /// Messages rewritten (all that could be read).
     pub messages: u64,
@@ -44,89 +25,121 @@ pub struct Recovered {
     pub bytes_after: u64,
 }
 
-/// Declares `c` in the recovered file exactly as the damaged one had it.
-fn declare(out: &mut Recorder, c: &LogChannel) -> Result<u16, RecordError> {
-    out.add_channel_as(
-        &c.topic,
-        &c.schema_name,
-        &c.schema_encoding,
-        &c.schema_data,
-        &c.message_encoding,
-    )
-}
+#[cfg(feature = "mcap")]
+mod with_mcap {
+    use super::Recovered;
+    use crate::read::{LogChannel, LogError, read_log};
+    use crate::record::{RecordError, RecordOptions, Recorder};
+    use std::collections::BTreeMap;
+    use std::path::{Path, PathBuf};
+    use thiserror::Error;
 
-/// Recovers `path` in place when it is damaged or unfinished; a whole file is left as it is.
-pub fn recover(path: &Path) -> Result<Recovered, RecoverError> {
-    let scan = read_log(path, |_| {})?;
-    if scan.damage.is_none() {
-        return Ok(Recovered {
-            messages: scan.messages,
+    /// Recovery failed: the file could not be read at all, or the new one could not be written.
+    #[derive(Debug, Error)]
+    pub enum RecoverError {
+        /// Reading the damaged file.
+        #[error(transparent)]
+        Read(#[from] LogError),
+        /// Writing the recovered file.
+        #[error(transparent)]
+        Write(#[from] RecordError),
+        /// Putting the recovered file in place of the damaged one.
+        #[error("cannot replace {path}: {source}")]
+        Replace {
+            /// The path.
+            path: String,
+            /// The I/O error.
+            source: std::io::Error,
+        },
+    }
+
+    /// Declares `c` in the recovered file exactly as the damaged one had it.
+    fn declare(out: &mut Recorder, c: &LogChannel) -> Result<u16, RecordError> {
+        out.add_channel_as(
+            &c.topic,
+            &c.schema_name,
+            &c.schema_encoding,
+            &c.schema_data,
+            &c.message_encoding,
+        )
+    }
+
+    /// Recovers `path` in place when it is damaged or unfinished; a whole file is left as it is.
+    pub fn recover(path: &Path) -> Result<Recovered, RecoverError> {
+        let scan = read_log(path, |_| {})?;
+        if scan.damage.is_none() {
+            return Ok(Recovered {
+                messages: scan.messages,
+                channels: scan.channels.len() as u64,
+                damage: None,
+                bytes_before: scan.bytes,
+                bytes_after: scan.bytes,
+            });
+        }
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".recovering");
+        let tmp = PathBuf::from(tmp);
+        let mut out = Recorder::create_with(&tmp, &RecordOptions::default())?;
+        // Old channel id -> new; a channel is declared before its first message, as in the original.
+        let mut ids: BTreeMap<u16, u16> = BTreeMap::new();
+        let mut failure: Option<RecordError> = None;
+        let mut messages = 0u64;
+        let scan = read_log(path, |m| {
+            if failure.is_some() {
+                return;
+            }
+            let c = m.channel;
+            let id = match ids.get(&c.id) {
+                Some(id) => *id,
+                None => match declare(&mut out, c) {
+                    Ok(id) => {
+                        ids.insert(c.id, id);
+                        id
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        return;
+                    }
+                },
+            };
+            match out.write_raw(id, m.sequence, m.log_time_ns, m.publish_time_ns, m.data) {
+                Ok(()) => messages += 1,
+                Err(e) => failure = Some(e),
+            }
+        })?;
+        if let Some(e) = failure {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(e.into());
+        }
+        // Channels that had no message yet, and the metadata.
+        for c in scan.channels.values().filter(|c| !ids.contains_key(&c.id)) {
+            declare(&mut out, c)?;
+        }
+        for (name, entries) in &scan.metadata {
+            out.metadata(name, entries.clone())?;
+        }
+        out.finish()?;
+        std::fs::rename(&tmp, path).map_err(|source| RecoverError::Replace {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let bytes_after = std::fs::metadata(path).map_or(0, |m| m.len());
+        Ok(Recovered {
+            messages,
             channels: scan.channels.len() as u64,
-            damage: None,
+            damage: scan.damage,
             bytes_before: scan.bytes,
-            bytes_after: scan.bytes,
-        });
+            bytes_after,
+        })
     }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".recovering");
-    let tmp = PathBuf::from(tmp);
-    let mut out = Recorder::create_with(&tmp, &RecordOptions::default())?;
-    // Old channel id -> new; a channel is declared before its first message, as in the original.
-    let mut ids: BTreeMap<u16, u16> = BTreeMap::new();
-    let mut failure: Option<RecordError> = None;
-    let mut messages = 0u64;
-    let scan = read_log(path, |m| {
-        if failure.is_some() {
-            return;
-        }
-        let c = m.channel;
-        let id = match ids.get(&c.id) {
-            Some(id) => *id,
-            None => match declare(&mut out, c) {
-                Ok(id) => {
-                    ids.insert(c.id, id);
-                    id
-                }
-                Err(e) => {
-                    failure = Some(e);
-                    return;
-                }
-            },
-        };
-        match out.write_raw(id, m.sequence, m.log_time_ns, m.publish_time_ns, m.data) {
-            Ok(()) => messages += 1,
-            Err(e) => failure = Some(e),
-        }
-    })?;
-    if let Some(e) = failure {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e.into());
-    }
-    // Channels that had no message yet, and the metadata.
-    for c in scan.channels.values().filter(|c| !ids.contains_key(&c.id)) {
-        declare(&mut out, c)?;
-    }
-    for (name, entries) in &scan.metadata {
-        out.metadata(name, entries.clone())?;
-    }
-    out.finish()?;
-    std::fs::rename(&tmp, path).map_err(|source| RecoverError::Replace {
-        path: path.display().to_string(),
-        source,
-    })?;
-    let bytes_after = std::fs::metadata(path).map_or(0, |m| m.len());
-    Ok(Recovered {
-        messages,
-        channels: scan.channels.len() as u64,
-        damage: scan.damage,
-        bytes_before: scan.bytes,
-        bytes_after,
-    })
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "mcap"))]
 mod tests {
     use super::*;
+    use crate::read::read_log;
+    use crate::record::Recorder;
+    use std::collections::BTreeMap;
 
     #[test]
     fn an_unfinished_file_is_recovered_up_to_its_last_flushed_chunk() {

@@ -199,6 +199,92 @@ fn percentiles(v: &mut [f64]) -> [f64; 4] {
     [at(0.5), at(0.9), at(0.99), at(1.0)]
 }
 
+/// The remote axle of a launch: started on host B from the command the supervisor printed.
+struct RemoteAxle {
+    axle: std::process::Child,
+    epoch_ns: u64,
+    /// The launch's standard error, line by line.
+    stderr: crossbeam_channel::Receiver<String>,
+    reader: std::thread::JoinHandle<()>,
+}
+
+impl RemoteAxle {
+    /// Reads the remote command from `launch`'s standard error and starts it on host B.
+    fn start(launch: &mut std::process::Child, hosts: &Hosts) -> Self {
+        let Some(err) = launch.stderr.take() else {
+            panic!("no stderr")
+        };
+        let (tx, rx) = crossbeam_channel::unbounded::<String>();
+        let reader = std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        let line = match rx.recv_timeout(Duration::from_secs(20)) {
+            Ok(l) => l,
+            Err(e) => panic!("launch printed no remote command: {e}"),
+        };
+        let Some((_, command)) = line.split_once(" ms: ") else {
+            panic!("not a remote command: {line}")
+        };
+        let words: Vec<String> = command.split_whitespace().map(str::to_owned).collect();
+        let epoch_ns = words
+            .iter()
+            .position(|w| w == "--epoch-ns")
+            .and_then(|i| words.get(i + 1))
+            .and_then(|e| e.parse::<u64>().ok())
+            .unwrap_or_else(|| panic!("no --epoch-ns in {command}"));
+        Self {
+            axle: start(&hosts.b, &words[1..]),
+            epoch_ns,
+            stderr: rx,
+            reader,
+        }
+    }
+}
+
+/// Six seconds into the run, the link goes down for one second: when it went down and came back.
+fn cut_link(hosts: &Hosts, epoch_ns: u64) -> (u64, u64) {
+    let cut_at = epoch_ns + 6_000_000_000;
+    std::thread::sleep(Duration::from_nanos(cut_at.saturating_sub(now_ns())));
+    let cut_ns = now_ns();
+    hosts
+        .set_link(false)
+        .unwrap_or_else(|e| panic!("cannot cut the link: {e}"));
+    std::thread::sleep(Duration::from_secs(1));
+    let restored_ns = now_ns();
+    hosts
+        .set_link(true)
+        .unwrap_or_else(|e| panic!("cannot restore the link: {e}"));
+    (cut_ns, restored_ns)
+}
+
+/// The recording's events, and the data age at actuation of axle 1 and axle 2 outside the cut
+/// and the 200 ms after it (us).
+fn recorded_cut(record: &Path, cut_ns: u64, restored_ns: u64) -> (Vec<Value>, Vec<f64>, Vec<f64>) {
+    let mut events = Vec::new();
+    let (mut local_ages, mut remote_ages) = (Vec::new(), Vec::new());
+    let outside = |t: u64| t < cut_ns || t > restored_ns + 200_000_000;
+    let scan = cfmmr_telemetry::read::read_log(record, |m| {
+        if m.channel.topic == "events"
+            && let Ok(e) = serde_json::from_slice::<Value>(m.data)
+        {
+            events.push(e);
+        }
+        if m.channel.topic == "truth"
+            && let Some(t) = TruthSample::from_cdr(m.data)
+            && outside(t.stamp_ns)
+            && t.data_age_ns[0] > 0
+            && t.data_age_ns[1] > 0
+        {
+            local_ages.push(t.data_age_ns[0] as f64 / 1e3);
+            remote_ages.push(t.data_age_ns[1] as f64 / 1e3);
+        }
+    });
+    assert!(scan.is_ok(), "{scan:?}");
+    (events, local_ages, remote_ages)
+}
+
 #[test]
 fn a_remote_axle_closes_the_loop_over_the_bridge_and_the_watchdog_brakes_it_when_the_link_is_cut() {
     // Real-time figures want the machine to themselves.
@@ -239,51 +325,14 @@ fn a_remote_axle_closes_the_loop_over_the_bridge_and_the_watchdog_brakes_it_when
             "realtime.startup_ms=3000",
         ]),
     );
-    // The supervisor says how to start the remote axle: start it on host B.
-    let Some(err) = launch.stderr.take() else {
-        panic!("no stderr")
-    };
-    let (tx, rx) = crossbeam_channel::unbounded::<String>();
-    let reader = std::thread::spawn(move || {
-        for line in BufReader::new(err).lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    let line = match rx.recv_timeout(Duration::from_secs(20)) {
-        Ok(l) => l,
-        Err(e) => panic!("launch printed no remote command: {e}"),
-    };
-    let Some((_, command)) = line.split_once(" ms: ") else {
-        panic!("not a remote command: {line}")
-    };
-    let words: Vec<String> = command.split_whitespace().map(str::to_owned).collect();
-    let epoch_ns = words
-        .iter()
-        .position(|w| w == "--epoch-ns")
-        .and_then(|i| words.get(i + 1))
-        .and_then(|e| e.parse::<u64>().ok())
-        .unwrap_or_else(|| panic!("no --epoch-ns in {command}"));
-    let axle = start(&hosts.b, &words[1..]);
-
-    // Six seconds into the run, the link goes down for one second.
-    let cut_at = epoch_ns + 6_000_000_000;
-    std::thread::sleep(Duration::from_nanos(cut_at.saturating_sub(now_ns())));
-    let cut_ns = now_ns();
-    hosts
-        .set_link(false)
-        .unwrap_or_else(|e| panic!("cannot cut the link: {e}"));
-    std::thread::sleep(Duration::from_secs(1));
-    let restored_ns = now_ns();
-    hosts
-        .set_link(true)
-        .unwrap_or_else(|e| panic!("cannot restore the link: {e}"));
-
+    let remote = RemoteAxle::start(&mut launch, &hosts);
+    let (cut_ns, restored_ns) = cut_link(&hosts, remote.epoch_ns);
     let out = wait_with_timeout(launch, Duration::from_secs(60));
-    let _ = reader.join();
-    let rest: Vec<String> = rx.try_iter().collect();
+    let _ = remote.reader.join();
+    let rest: Vec<String> = remote.stderr.try_iter().collect();
     let v: Value = serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("launch: no JSON ({e}): {}", rest.join("\n")));
-    let axle_out = wait_with_timeout(axle, Duration::from_secs(10));
+    let axle_out = wait_with_timeout(remote.axle, Duration::from_secs(10));
     let axle_report: Value = serde_json::from_slice(&axle_out.stdout).unwrap_or(Value::Null);
     let (a, b) = (stop(bridge_a, "bridge A"), stop(bridge_b, "bridge B"));
 
@@ -296,27 +345,7 @@ fn a_remote_axle_closes_the_loop_over_the_bridge_and_the_watchdog_brakes_it_when
 
     // The recording on host A holds the plant's watchdog: axle 2 braked during the cut, and
     // released after it.
-    let mut events = Vec::new();
-    // Data age at actuation of each axle, outside the cut and the 200 ms after it (us).
-    let (mut local_ages, mut remote_ages) = (Vec::new(), Vec::new());
-    let outside = |t: u64| t < cut_ns || t > restored_ns + 200_000_000;
-    let scan = cfmmr_telemetry::read::read_log(&record, |m| {
-        if m.channel.topic == "events"
-            && let Ok(e) = serde_json::from_slice::<Value>(m.data)
-        {
-            events.push(e);
-        }
-        if m.channel.topic == "truth"
-            && let Some(t) = TruthSample::from_cdr(m.data)
-            && outside(t.stamp_ns)
-            && t.data_age_ns[0] > 0
-            && t.data_age_ns[1] > 0
-        {
-            local_ages.push(t.data_age_ns[0] as f64 / 1e3);
-            remote_ages.push(t.data_age_ns[1] as f64 / 1e3);
-        }
-    });
-    assert!(scan.is_ok(), "{scan:?}");
+    let (events, mut local_ages, mut remote_ages) = recorded_cut(&record, cut_ns, restored_ns);
     let at = |kind: &str, node: &str, after: u64| {
         events
             .iter()

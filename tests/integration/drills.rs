@@ -52,15 +52,15 @@ pub(crate) fn assert_nothing_left(what: &str, pgid: u32, run_id: &str) {
     let began = Instant::now();
     loop {
         let procs = group_members(pgid);
-        let nodes: Vec<_> = cfmmr_runtime::ports::list_nodes()
+        let nodes: Vec<_> = cfmmr_runtime::ipc::list_nodes()
             .into_iter()
             .filter(|(name, _)| {
                 name.starts_with(&format!("cfmmr-{run_id}-"))
                     || name.starts_with(&format!("{run_id}-"))
             })
             .collect();
-        let prefix = cfmmr_runtime::ports::run_prefix(run_id);
-        let services: Vec<_> = cfmmr_runtime::ports::list_services()
+        let prefix = cfmmr_runtime::ipc::run_prefix(run_id);
+        let services: Vec<_> = cfmmr_runtime::ipc::list_services()
             .into_iter()
             .filter(|s| s.starts_with(&prefix))
             .collect();
@@ -178,120 +178,7 @@ fn drill_kill_9_of_each_node_kind() {
     let mut detections_ms = Vec::new();
     for mode in ["realtime", "lockstep"] {
         for victim in ["plant", "kinematic", "axle", "telemetry"] {
-            let what = format!("kill -9 {victim} ({mode})");
-            let run_id = unique(&format!("k9{victim}{mode}"));
-            let path = dir.join(format!("{victim}-{mode}.mcap"));
-            let child = spawn_group(&launch_args(&run_id, mode, "600", &path));
-            let pgid = child.id();
-            wait_for_nodes(&run_id, 5, Duration::from_secs(20));
-            std::thread::sleep(Duration::from_millis(1200));
-            let needle = match victim {
-                "axle" => "node axle --index 0".to_owned(),
-                v => format!("node {v} "),
-            };
-            let pids = pids_with(&[&needle, &run_id]);
-            if pids.len() != 1 {
-                let out = wait_with_timeout(child, Duration::from_secs(30));
-                panic!(
-                    "{what}: {pids:?}: {}\n{}",
-                    stderr(&out),
-                    crate::stdout(&out)
-                );
-            }
-            let killed_at = signal_now(pids[0], libc::SIGKILL);
-            let out = wait_with_timeout(child, Duration::from_secs(30));
-            let err = stderr(&out);
-            assert_eq!(out.status.code(), Some(1), "{what}: {err}");
-            let name = if victim == "axle" { "axle1" } else { victim };
-            assert!(
-                err.contains(&format!("{name} (pid {})", pids[0]))
-                    && err.contains("killed by SIGKILL (signal 9)"),
-                "{what}: {err}"
-            );
-            let v = json(&out);
-            assert_eq!(v["outcome"], "node_failed", "{what}");
-            let detected = v["failure_detected_ns"].as_u64().unwrap_or(0);
-            let latency_ms = detected.saturating_sub(killed_at) as f64 / 1e6;
-            // The figure goes in the README; 1 s only catches a supervisor that stopped looking.
-            assert!(
-                detected >= killed_at && latency_ms < 1000.0,
-                "{what}: {latency_ms} ms"
-            );
-            detections_ms.push(latency_ms);
-
-            // The file is whole (recovered, when its writer was the victim) and holds every step
-            // of the plant up to the fault.
-            let rec = read_recording(&path);
-            assert_eq!(rec.damage, None, "{what}: not finalised");
-            assert_eq!(
-                v["recording_recovered"].is_null(),
-                victim != "telemetry",
-                "{what}: {}",
-                v["recording_recovered"]
-            );
-            let steps: Vec<u64> = rec.truth.iter().map(|t| t.0).collect();
-            let n = steps.len() as u64;
-            assert!(n > 100, "{what}: {n} steps recorded");
-            assert!(
-                steps.iter().enumerate().all(|(i, s)| *s == i as u64),
-                "{what}: the recorded plant steps have a gap"
-            );
-            let plant_steps = match victim {
-                // The plant's own counter, when it survived; its last published one otherwise.
-                "plant" => rec.plant_timing.map_or(0, |t| t.step + 1),
-                _ => node(&v, "plant")["loops"].as_u64().unwrap_or(0),
-            };
-            let last_stamp = rec.truth.last().map_or(0, |t| t.1);
-            let unrecorded_before_fault_ms = killed_at.saturating_sub(last_stamp) as f64 / 1e6;
-            if victim == "telemetry" || victim == "plant" {
-                // Whatever telemetry had not yet written out died with it: at most the last
-                // `record.flush_ms` (50 ms) before the kill, plus its queue. A dead plant's
-                // samples that telemetry had not yet taken die with the plant's memory (in
-                // lockstep the plant runs up to 256 steps ahead of telemetry).
-                // (A dead plant's own counter died with it: the last `timing/plant` recorded
-                // may lag the last `truth`, which it drained first.)
-                assert!(
-                    victim == "plant" || n <= plant_steps,
-                    "{what}: {n} > {plant_steps}"
-                );
-                assert!(
-                    unrecorded_before_fault_ms < 100.0,
-                    "{what}: the last {unrecorded_before_fault_ms} ms before the fault are lost"
-                );
-            } else {
-                // Every step the plant ran is in the file; a plant stopped while it waited for
-                // the dead node's sample had published the truth of one step more than it ran.
-                assert!(
-                    n == plant_steps || n == plant_steps + 1,
-                    "{what}: {n} steps recorded, the plant ran {plant_steps}"
-                );
-            }
-            eprintln!(
-                "drill 1: {what}: detected after {latency_ms:.2} ms; {n} of {plant_steps} plant \
-                 steps recorded; recording ends {unrecorded_before_fault_ms:.1} ms before the kill"
-            );
-
-            // A controller died: in real time the plant's watchdog put every axle into safe stop
-            // before the plant was stopped; in lockstep the plant waited for the missing command
-            // and never integrated a step without it.
-            if mode == "realtime" && matches!(victim, "kinematic" | "axle") {
-                let plant_exit = rec
-                    .events
-                    .iter()
-                    .position(|e| e["kind"] == "node_exit" && e["node"] == "plant");
-                for axle in ["axle1", "axle2"] {
-                    let stop = rec
-                        .events
-                        .iter()
-                        .rposition(|e| e["kind"] == "safe_stop" && e["node"] == axle);
-                    assert!(
-                        stop.is_some() && stop < plant_exit,
-                        "{what}: no safe stop of {axle} before the plant stopped: {:?}",
-                        rec.events
-                    );
-                }
-            }
-            assert_nothing_left(&what, pgid, &run_id);
+            detections_ms.push(kill_9(&dir, mode, victim));
         }
     }
     detections_ms.sort_by(f64::total_cmp);
@@ -302,6 +189,140 @@ fn drill_kill_9_of_each_node_kind() {
         detections_ms[detections_ms.len() - 1]
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One kill of drill 1: `kill -9` of `victim` in a run of `mode`; the supervisor's detection
+/// latency (ms).
+fn kill_9(dir: &Path, mode: &str, victim: &str) -> f64 {
+    let what = format!("kill -9 {victim} ({mode})");
+    let run_id = unique(&format!("k9{victim}{mode}"));
+    let path = dir.join(format!("{victim}-{mode}.mcap"));
+    let child = spawn_group(&launch_args(&run_id, mode, "600", &path));
+    let pgid = child.id();
+    wait_for_nodes(&run_id, 5, Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(1200));
+    let needle = match victim {
+        "axle" => "node axle --index 0".to_owned(),
+        v => format!("node {v} "),
+    };
+    let pids = pids_with(&[&needle, &run_id]);
+    if pids.len() != 1 {
+        let out = wait_with_timeout(child, Duration::from_secs(30));
+        panic!(
+            "{what}: {pids:?}: {}\n{}",
+            stderr(&out),
+            crate::stdout(&out)
+        );
+    }
+    let killed_at = signal_now(pids[0], libc::SIGKILL);
+    let out = wait_with_timeout(child, Duration::from_secs(30));
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{what}: {err}");
+    let name = if victim == "axle" { "axle1" } else { victim };
+    assert!(
+        err.contains(&format!("{name} (pid {})", pids[0]))
+            && err.contains("killed by SIGKILL (signal 9)"),
+        "{what}: {err}"
+    );
+    let v = json(&out);
+    assert_eq!(v["outcome"], "node_failed", "{what}");
+    let detected = v["failure_detected_ns"].as_u64().unwrap_or(0);
+    let latency_ms = detected.saturating_sub(killed_at) as f64 / 1e6;
+    // The figure goes in the README; 1 s only catches a supervisor that stopped looking.
+    assert!(
+        detected >= killed_at && latency_ms < 1000.0,
+        "{what}: {latency_ms} ms"
+    );
+    let (n, plant_steps, unrecorded_ms) =
+        check_recording_of_kill(&what, &path, &v, victim, mode, killed_at);
+    eprintln!(
+        "drill 1: {what}: detected after {latency_ms:.2} ms; {n} of {plant_steps} plant \
+         steps recorded; recording ends {unrecorded_ms:.1} ms before the kill"
+    );
+    assert_nothing_left(&what, pgid, &run_id);
+    latency_ms
+}
+
+/// The file of a kill is whole (recovered, when its writer was the victim) and holds every step
+/// of the plant up to the fault; a dead controller's axles were in safe stop first. Returns the
+/// steps recorded, the plant's steps, and how long before the kill the recording ends (ms).
+fn check_recording_of_kill(
+    what: &str,
+    path: &Path,
+    v: &Value,
+    victim: &str,
+    mode: &str,
+    killed_at: u64,
+) -> (u64, u64, f64) {
+    // The file is whole (recovered, when its writer was the victim) and holds every step
+    // of the plant up to the fault.
+    let rec = read_recording(path);
+    assert_eq!(rec.damage, None, "{what}: not finalised");
+    assert_eq!(
+        v["recording_recovered"].is_null(),
+        victim != "telemetry",
+        "{what}: {}",
+        v["recording_recovered"]
+    );
+    let steps: Vec<u64> = rec.truth.iter().map(|t| t.0).collect();
+    let n = steps.len() as u64;
+    assert!(n > 100, "{what}: {n} steps recorded");
+    assert!(
+        steps.iter().enumerate().all(|(i, s)| *s == i as u64),
+        "{what}: the recorded plant steps have a gap"
+    );
+    let plant_steps = match victim {
+        // The plant's own counter, when it survived; its last published one otherwise.
+        "plant" => rec.plant_timing.map_or(0, |t| t.step + 1),
+        _ => node(v, "plant")["loops"].as_u64().unwrap_or(0),
+    };
+    let last_stamp = rec.truth.last().map_or(0, |t| t.1);
+    let unrecorded_before_fault_ms = killed_at.saturating_sub(last_stamp) as f64 / 1e6;
+    if victim == "telemetry" || victim == "plant" {
+        // Whatever telemetry had not yet written out died with it: at most the last
+        // `record.flush_ms` (50 ms) before the kill, plus its queue. A dead plant's
+        // samples that telemetry had not yet taken die with the plant's memory (in
+        // lockstep the plant runs up to 256 steps ahead of telemetry).
+        // (A dead plant's own counter died with it: the last `timing/plant` recorded
+        // may lag the last `truth`, which it drained first.)
+        assert!(
+            victim == "plant" || n <= plant_steps,
+            "{what}: {n} > {plant_steps}"
+        );
+        assert!(
+            unrecorded_before_fault_ms < 100.0,
+            "{what}: the last {unrecorded_before_fault_ms} ms before the fault are lost"
+        );
+    } else {
+        // Every step the plant ran is in the file; a plant stopped while it waited for
+        // the dead node's sample had published the truth of one step more than it ran.
+        assert!(
+            n == plant_steps || n == plant_steps + 1,
+            "{what}: {n} steps recorded, the plant ran {plant_steps}"
+        );
+    }
+
+    // A controller died: in real time the plant's watchdog put every axle into safe stop
+    // before the plant was stopped; in lockstep the plant waited for the missing command
+    // and never integrated a step without it.
+    if mode == "realtime" && matches!(victim, "kinematic" | "axle") {
+        let plant_exit = rec
+            .events
+            .iter()
+            .position(|e| e["kind"] == "node_exit" && e["node"] == "plant");
+        for axle in ["axle1", "axle2"] {
+            let stop = rec
+                .events
+                .iter()
+                .rposition(|e| e["kind"] == "safe_stop" && e["node"] == axle);
+            assert!(
+                stop.is_some() && stop < plant_exit,
+                "{what}: no safe stop of {axle} before the plant stopped: {:?}",
+                rec.events
+            );
+        }
+    }
+    (n, plant_steps, unrecorded_before_fault_ms)
 }
 
 /// Drill 2: an axle controller frozen for 0.5 s (SIGSTOP, then SIGCONT).
@@ -375,7 +396,7 @@ fn drill_sigstop_of_an_axle_trips_the_watchdog_and_it_recovers() {
 }
 
 /// A test-only publisher on `topic` of a live run.
-fn forger<T>(ports: &cfmmr_runtime::ports::Ports, topic: &str) -> cfmmr_runtime::ports::Pub<T>
+fn forger<T>(ports: &cfmmr_runtime::ipc::Ports, topic: &str) -> cfmmr_runtime::ipc::Pub<T>
 where
     T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static,
 {
@@ -399,7 +420,7 @@ fn drill_forged_samples_are_refused_counted_and_logged() {
     let pgid = child.id();
     wait_for_nodes(&run_id, 5, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(1000));
-    let ports = match cfmmr_runtime::ports::Ports::new(&run_id, &format!("{run_id}-forger")) {
+    let ports = match cfmmr_runtime::ipc::Ports::new(&run_id, &format!("{run_id}-forger")) {
         Ok(p) => p,
         Err(e) => panic!("{e}"),
     };

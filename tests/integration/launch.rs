@@ -410,7 +410,7 @@ fn kill_9_of_launch_stops_its_nodes_and_a_relaunch_works() {
     assert_eq!(v["outcome"], "completed");
     // Whoever cleaned them (this launch, or another test's running beside it), nothing of the
     // killed run is left.
-    let left: Vec<_> = cfmmr_runtime::ports::list_nodes()
+    let left: Vec<_> = cfmmr_runtime::ipc::list_nodes()
         .into_iter()
         .filter(|(name, _)| name.starts_with(&format!("cfmmr-{run_id}-")))
         .collect();

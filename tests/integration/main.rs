@@ -52,11 +52,11 @@ pub fn cfmmr_json(args: &[&str]) -> (Option<i32>, serde_json::Value) {
 pub fn listen<T>(
     run_id: &str,
     topic: &str,
-) -> (cfmmr_runtime::ports::Ports, cfmmr_runtime::ports::Sub<T>)
+) -> (cfmmr_runtime::ipc::Ports, cfmmr_runtime::ipc::Sub<T>)
 where
     T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static,
 {
-    let ports = match cfmmr_runtime::ports::Ports::new(run_id, &format!("{run_id}-test")) {
+    let ports = match cfmmr_runtime::ipc::Ports::new(run_id, &format!("{run_id}-test")) {
         Ok(p) => p,
         Err(e) => panic!("{e}"),
     };

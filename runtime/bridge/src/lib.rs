@@ -1,0 +1,456 @@
+//! The Zenoh bridge (layer 2): `cfmmr bridge --prefix RUN` relays the topics of a run between this host's iceoryx2 and Zenoh,
+//! in both directions, so that a process on another host (telemetry, a replay, an axle
+//! controller) takes part in the run through a bridge of its own.
+//!
+//! - **Out to Zenoh**: every few hundred ms the bridge lists this host's iceoryx2 services under
+//!   `cfmmr/<RUN>/`; for each topic it relays it opens a queue subscriber and a Zenoh publisher on
+//!   the key of the same name (`cfmmr/<RUN>/<topic>`). Samples are put with the bytes MCAP holds:
+//!   the CDR header and the struct (encoding `application/cdr;<schema name>`), so their stamps
+//!   travel untouched and a Zenoh tool decodes them as the recording's readers do.
+//! - **In from Zenoh**: one Zenoh subscriber on `cfmmr/<RUN>/**` that takes only other sessions'
+//!   samples; a topic's iceoryx2 publisher is opened at its first sample.
+//! - **No echo**: samples the bridge published itself into iceoryx2 are told apart by their
+//!   publisher id and never sent back out; its Zenoh publishers reach only remote subscribers.
+//!
+//! The bridge is not a control loop: it polls every `poll_us` and wakes at once for a sample
+//! from Zenoh. Zenoh puts allocate; no real-time node ever runs this code.
+//!
+//! It uses only the runtime's wire protocol (the topic table), its shared-memory ports and its
+//! clock, and Zenoh.
+
+mod links;
+
+use cfmmr_runtime::ipc::{PortCreateError, Ports, list_services, run_prefix};
+use cfmmr_runtime::wire::Topic;
+use cfmmr_runtime::wire::topics::topic_selected;
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use links::{InLink, OpenIn, OpenOut, OutLink, zenoh_err};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use thiserror::Error;
+use zenoh::Wait;
+use zenoh::sample::Locality;
+
+/// What to relay and how.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BridgeOptions {
+    /// The run id whose topics are relayed (`cfmmr/<run_id>/...` on both sides).
+    pub run_id: String,
+    /// Topic patterns (`*` matches any run of characters); empty: every topic of the run.
+    pub topics: Vec<String>,
+    /// A Zenoh config file (JSON5); none: Zenoh's defaults (peer mode, multicast scouting).
+    pub zenoh_config: Option<PathBuf>,
+    /// Period of the poll of this host's iceoryx2 subscribers (us).
+    pub poll_us: u64,
+    /// Period of the search for new local topics (ms).
+    pub discover_ms: u64,
+    /// Stop after this long (s); none: until SIGINT or SIGTERM.
+    pub duration_s: Option<f64>,
+}
+
+/// Allowed range of [`BridgeOptions::poll_us`].
+pub const POLL_US_RANGE: std::ops::RangeInclusive<u64> = 10..=100_000;
+/// Allowed range of [`BridgeOptions::discover_ms`].
+pub const DISCOVER_MS_RANGE: std::ops::RangeInclusive<u64> = 10..=60_000;
+
+/// Samples from Zenoh that may wait for the bridge's loop: at 20 topics of 1 kHz, 3 s.
+const INBOX_DEPTH: usize = 65_536;
+
+/// The bridge could not run.
+#[derive(Debug, Error)]
+pub enum BridgeError {
+    /// The Zenoh config file could not be read or is not a valid config.
+    #[error("--zenoh-config {file}: {message}")]
+    ZenohConfig {
+        /// The file.
+        file: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The Zenoh session or one of its entities could not be opened.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// An iceoryx2 port could not be created.
+    #[error(transparent)]
+    Port(#[from] PortCreateError),
+    /// An option is out of range.
+    #[error("{key} = {value} {allowed}")]
+    Invalid {
+        /// The flag.
+        key: &'static str,
+        /// Its value.
+        value: String,
+        /// The allowed range.
+        allowed: &'static str,
+    },
+}
+
+/// One topic's traffic in one direction.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct TopicTraffic {
+    /// Samples relayed.
+    pub messages: u64,
+    /// Payload bytes relayed.
+    pub bytes: u64,
+    /// Samples that could not be relayed (a put that failed, a payload of the wrong size).
+    pub failed: u64,
+    /// Out only: samples put while no remote subscriber matched the key (no peer connected yet,
+    /// or the link down). Zenoh keeps no history: they reached nobody.
+    pub unmatched: u64,
+}
+
+/// What a bridge did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BridgeReport {
+    /// The run id.
+    pub run_id: String,
+    /// This bridge's Zenoh session id.
+    pub zenoh_id: String,
+    /// Zenoh peers connected at the end.
+    pub peers: Vec<String>,
+    /// iceoryx2 to Zenoh, per topic.
+    pub to_zenoh: BTreeMap<String, TopicTraffic>,
+    /// Zenoh to iceoryx2, per topic.
+    pub from_zenoh: BTreeMap<String, TopicTraffic>,
+    /// Samples from Zenoh dropped because the bridge's inbox was full.
+    pub inbox_dropped: u64,
+    /// Samples from Zenoh on keys that are not a known topic of a run.
+    pub unknown_keys: u64,
+    /// Wall time the bridge ran (s).
+    pub wall_s: f64,
+    /// Stopped by a signal.
+    pub interrupted: bool,
+}
+
+/// Checks the options' ranges.
+pub fn validate(options: &BridgeOptions) -> Result<(), BridgeError> {
+    if !POLL_US_RANGE.contains(&options.poll_us) {
+        return Err(BridgeError::Invalid {
+            key: "--poll-us",
+            value: options.poll_us.to_string(),
+            allowed: "must be in 10..=100000",
+        });
+    }
+    if !DISCOVER_MS_RANGE.contains(&options.discover_ms) {
+        return Err(BridgeError::Invalid {
+            key: "--discover-ms",
+            value: options.discover_ms.to_string(),
+            allowed: "must be in 10..=60000",
+        });
+    }
+    if let Some(d) = options.duration_s
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(BridgeError::Invalid {
+            key: "--duration-s",
+            value: d.to_string(),
+            allowed: "must be a finite number > 0",
+        });
+    }
+    Ok(())
+}
+
+/// The Zenoh config: the file's, or Zenoh's defaults.
+fn zenoh_config(options: &BridgeOptions) -> Result<zenoh::Config, BridgeError> {
+    match &options.zenoh_config {
+        None => Ok(zenoh::Config::default()),
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| BridgeError::ZenohConfig {
+            file: path.display().to_string(),
+            message: e.to_string(),
+        }),
+    }
+}
+
+/// The relayed topic of a name: a topic of a run that crosses hosts.
+fn relayed(name: &str) -> Option<Topic> {
+    Topic::parse(name).filter(|t| t.relayed())
+}
+
+/// Counters the Zenoh callback shares with the bridge's loop.
+#[derive(Default)]
+struct Inbox {
+    dropped: AtomicU64,
+    unknown: AtomicU64,
+}
+
+/// The Zenoh subscriber on `cfmmr/<run>/**`: other sessions' samples of the selected topics go
+/// to the bridge's loop through a bounded queue (Zenoh's callback runs on its own threads).
+fn subscribe(
+    session: &zenoh::Session,
+    options: &BridgeOptions,
+    prefix: &str,
+    tx: Sender<(String, Vec<u8>)>,
+    inbox: &Arc<Inbox>,
+) -> Result<zenoh::pubsub::Subscriber<()>, BridgeError> {
+    let prefix = prefix.to_owned();
+    let topics = options.topics.clone();
+    let inbox = Arc::clone(inbox);
+    session
+        .declare_subscriber(format!("{prefix}**"))
+        .allowed_origin(Locality::Remote)
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let Some(topic) = key.strip_prefix(prefix.as_str()) else {
+                return;
+            };
+            if relayed(topic).is_none() {
+                inbox.unknown.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+            if !topic_selected(&topics, topic) {
+                return;
+            }
+            let item = (topic.to_owned(), sample.payload().to_bytes().into_owned());
+            if let Err(TrySendError::Full(_)) = tx.try_send(item) {
+                inbox.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(zenoh_err)
+}
+
+/// Both directions' links, by topic name.
+#[derive(Default)]
+struct Links {
+    outbound: BTreeMap<String, Box<dyn OutLink>>,
+    inbound: BTreeMap<String, Box<dyn InLink>>,
+}
+
+impl Links {
+    /// Opens an outbound link for every selected topic of the run this host's iceoryx2 has and
+    /// the bridge does not relay yet.
+    fn discover(
+        &mut self,
+        ports: &Ports,
+        session: &zenoh::Session,
+        prefix: &str,
+        options: &BridgeOptions,
+    ) -> Result<(), BridgeError> {
+        for service in list_services() {
+            let Some(name) = service.strip_prefix(prefix) else {
+                continue;
+            };
+            let Some(topic) = relayed(name) else {
+                continue;
+            };
+            if self.outbound.contains_key(name) || !topic_selected(&options.topics, name) {
+                continue;
+            }
+            let open = OpenOut {
+                ports,
+                session,
+                key: format!("{prefix}{name}"),
+                topic: name,
+            };
+            let Some(link) = topic.message().visit(open) else {
+                continue;
+            };
+            let mut link = link?;
+            if let Some(own) = self.inbound.get(name) {
+                link.set_own(own.id());
+            }
+            self.outbound.insert(name.to_owned(), link);
+        }
+        Ok(())
+    }
+
+    /// Publishes a sample from Zenoh, opening the topic's inbound link at its first.
+    fn take_in(&mut self, ports: &Ports, topic: String, payload: &[u8]) -> Result<(), BridgeError> {
+        if !self.inbound.contains_key(&topic)
+            && let Some(t) = relayed(&topic)
+            && let Some(link) = t.message().visit(OpenIn {
+                ports,
+                topic: &topic,
+            })
+        {
+            let link = link?;
+            if let Some(out) = self.outbound.get_mut(&topic) {
+                out.set_own(link.id());
+            }
+            self.inbound.insert(topic.clone(), link);
+        }
+        if let Some(link) = self.inbound.get_mut(&topic) {
+            link.publish(payload);
+        }
+        Ok(())
+    }
+
+    fn pump(&mut self) {
+        for link in self.outbound.values_mut() {
+            link.pump();
+        }
+    }
+}
+
+/// Runs the bridge until `stop` (or `duration_s`); `ready` is called with the Zenoh session id
+/// once both directions are open.
+pub fn run_bridge(
+    options: &BridgeOptions,
+    stop: &AtomicBool,
+    ready: impl FnOnce(&str),
+) -> Result<BridgeReport, BridgeError> {
+    validate(options)?;
+    let config = zenoh_config(options)?;
+    let began = Instant::now();
+    let prefix = run_prefix(&options.run_id);
+    let ports = Ports::new(
+        &options.run_id,
+        &format!("cfmmr-{}-bridge-{}", options.run_id, std::process::id()),
+    )?;
+    let session = zenoh::open(config).wait().map_err(zenoh_err)?;
+    let zenoh_id = session.zid().to_string();
+    let (tx, rx): (Sender<(String, Vec<u8>)>, Receiver<_>) =
+        crossbeam_channel::bounded(INBOX_DEPTH);
+    let inbox = Arc::new(Inbox::default());
+    let subscriber = subscribe(&session, options, &prefix, tx, &inbox)?;
+    let mut links = Links::default();
+    let mut next_discovery = Instant::now();
+    let discover_every = Duration::from_millis(options.discover_ms);
+    let poll = Duration::from_micros(options.poll_us);
+    let deadline = options
+        .duration_s
+        .map(|d| began + Duration::from_secs_f64(d));
+    let mut ready = Some(ready);
+    while !stop.load(Ordering::Relaxed) && deadline.is_none_or(|d| Instant::now() < d) {
+        if Instant::now() >= next_discovery {
+            next_discovery = Instant::now() + discover_every;
+            links.discover(&ports, &session, &prefix, options)?;
+            if let Some(ready) = ready.take() {
+                ready(&zenoh_id);
+            }
+        }
+        links.pump();
+        // Wait for Zenoh's samples up to one poll period, then take all that are waiting.
+        let mut next = match rx.recv_timeout(poll) {
+            Ok(item) => Some(item),
+            Err(RecvTimeoutError::Timeout) => None,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        while let Some((topic, payload)) = next {
+            links.take_in(&ports, topic, &payload)?;
+            next = rx.try_recv().ok();
+        }
+    }
+    // What was on its way out goes before the bridge does.
+    links.pump();
+    let peers = session
+        .info()
+        .peers_zid()
+        .wait()
+        .map(|z| z.to_string())
+        .collect();
+    drop(subscriber);
+    let traffic = |links: &BTreeMap<String, Box<dyn OutLink>>| {
+        links
+            .iter()
+            .map(|(t, l)| (t.clone(), l.traffic().clone()))
+            .collect()
+    };
+    let report = BridgeReport {
+        run_id: options.run_id.clone(),
+        zenoh_id,
+        peers,
+        to_zenoh: traffic(&links.outbound),
+        from_zenoh: links
+            .inbound
+            .iter()
+            .map(|(t, l)| (t.clone(), l.traffic().clone()))
+            .collect(),
+        inbox_dropped: inbox.dropped.load(Ordering::Relaxed),
+        unknown_keys: inbox.unknown.load(Ordering::Relaxed),
+        wall_s: began.elapsed().as_secs_f64(),
+        interrupted: stop.load(Ordering::Relaxed),
+    };
+    drop(links);
+    let _ = session.close().wait();
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_shared_memory_topic_of_a_run_is_relayed_as_its_message() {
+        use cfmmr_runtime::wire::Message;
+        for (topic, message) in [
+            ("sensors/0", Message::Sensor),
+            ("sensors/15", Message::Sensor),
+            ("truth", Message::Truth),
+            ("reference/3", Message::Reference),
+            ("kinematic", Message::Kinematic),
+            ("torque/1", Message::Torque),
+            ("timing/axle2", Message::Timing),
+            ("timing/os_baseline", Message::Timing),
+            ("summary/ack", Message::Timing),
+            ("supervisor/exits", Message::Exit),
+            ("summary", Message::Summary),
+        ] {
+            assert_eq!(relayed(topic).map(Topic::message), Some(message), "{topic}");
+        }
+        for topic in [
+            "sensors/",
+            "sensors/x",
+            "torque/1/2",
+            "timing/",
+            "timing/a/b",
+            "other",
+            "telemetry/ready",
+            "events",
+        ] {
+            assert_eq!(relayed(topic), None, "{topic}");
+        }
+    }
+
+    #[test]
+    fn out_of_range_options_are_refused_by_name() {
+        let ok = BridgeOptions {
+            run_id: "r".into(),
+            topics: vec![],
+            zenoh_config: None,
+            poll_us: 100,
+            discover_ms: 200,
+            duration_s: None,
+        };
+        assert!(validate(&ok).is_ok());
+        for (bad, key) in [
+            (
+                BridgeOptions {
+                    poll_us: 0,
+                    ..ok.clone()
+                },
+                "--poll-us",
+            ),
+            (
+                BridgeOptions {
+                    discover_ms: 1,
+                    ..ok.clone()
+                },
+                "--discover-ms",
+            ),
+            (
+                BridgeOptions {
+                    duration_s: Some(f64::NAN),
+                    ..ok.clone()
+                },
+                "--duration-s",
+            ),
+        ] {
+            let e = validate(&bad).expect_err("refused").to_string();
+            assert!(e.starts_with(key), "{e}");
+        }
+        let missing = BridgeOptions {
+            zenoh_config: Some("/nonexistent/zenoh.json5".into()),
+            ..ok
+        };
+        let e = zenoh_config(&missing).expect_err("refused").to_string();
+        assert!(
+            e.starts_with("--zenoh-config /nonexistent/zenoh.json5"),
+            "{e}"
+        );
+    }
+}

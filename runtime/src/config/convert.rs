@@ -1,0 +1,178 @@
+//! The config seen by the pure crates: plant parameters, the kinematic law's limits, the
+//! supervisor's parameters, the axle gains and model, poses and step counts.
+
+use super::{Config, ConfigLoadError, invalid};
+use cfmmr_controllers::Pose;
+use cfmmr_controllers::axle::{AxleGains, AxleModel};
+use cfmmr_controllers::interaction::Case;
+use cfmmr_controllers::kinematic::KinematicLimits;
+use cfmmr_controllers::supervisor::SupervisorParams;
+use cfmmr_plant::{PlantParams, PlantParamsError};
+
+impl Config {
+    /// The interaction case.
+    pub fn case(&self) -> Option<Case> {
+        Case::from_number(self.scenario.case)
+    }
+
+    /// Plant parameters from `[robot]`, `[frame]`, `[disturbance]`, `[slip]`, `[plant]` and `rates.plant_hz`.
+    pub fn plant_params(&self) -> PlantParams {
+        let r = &self.robot;
+        let f = &self.frame;
+        let d = &self.disturbance;
+        let s = &self.slip;
+        PlantParams {
+            n_axles: r.n_axles,
+            axle: cfmmr_plant::AxleParams {
+                mass_kg: r.mass_kg,
+                inertia_kgm2: r.inertia_kgm2,
+                wheel_radius_m: r.wheel_radius_m,
+                half_track_m: r.half_track_m,
+                viscous_force_per_mps: r.viscous_force_per_mps,
+                viscous_torque_per_radps: r.viscous_torque_per_radps,
+                coulomb_force_n: r.coulomb_force_n,
+                coulomb_torque_nm: r.coulomb_torque_nm,
+                coulomb_smoothing_mps: r.coulomb_smoothing_mps,
+                torque_max_nm: r.torque_max_nm,
+            },
+            frame: cfmmr_plant::FrameParams {
+                length_m: f.length_m,
+                bending_stiffness_nm2: f.bending_stiffness_nm2,
+                axial_stiffness_n_per_m: f.axial_stiffness_n_per_m,
+                axial_damping_ns_per_m: f.axial_damping_ns_per_m,
+            },
+            disturbance: cfmmr_plant::DisturbanceParams {
+                force_max_n: d.force_max_n,
+                torque_max_nm: d.torque_max_nm,
+                time_constant_s: d.time_constant_s,
+            },
+            slip: cfmmr_plant::SlipParams {
+                enabled: s.enabled,
+                longitudinal_mps_per_n: s.longitudinal_mps_per_n,
+                lateral_mps_per_n: s.lateral_mps_per_n,
+                max_slip_mps: s.max_slip_mps,
+            },
+            encoder: cfmmr_plant::EncoderParams {
+                counts_per_rev: self.plant.encoder_counts_per_rev,
+            },
+            dt_s: self.plant_dt_s(),
+            substeps: self.plant.substeps,
+        }
+    }
+
+    /// The plant period (s).
+    pub fn plant_dt_s(&self) -> f64 {
+        1.0 / f64::from(self.rates.plant_hz)
+    }
+
+    /// The axle controllers' period (s).
+    pub fn axle_dt_s(&self) -> f64 {
+        1.0 / f64::from(self.rates.axle_hz)
+    }
+
+    /// The kinematic controller's period (s).
+    pub fn kinematic_dt_s(&self) -> f64 {
+        1.0 / f64::from(self.rates.kinematic_hz)
+    }
+
+    /// The kinematic law's limits.
+    pub fn kinematic_limits(&self) -> KinematicLimits {
+        let k = &self.kinematic;
+        KinematicLimits {
+            v_max_mps: k.v_max_mps,
+            kappa_max_per_m: k.kappa_max_per_m,
+            radius_m: k.radius_m,
+            epsilon: k.epsilon,
+            v_des_mps: k.v_des_mps,
+            kappa_des_per_m: k.kappa_des_per_m,
+        }
+    }
+
+    /// The supervisor's parameters.
+    pub fn supervisor_params(&self) -> SupervisorParams {
+        let k = &self.kinematic;
+        SupervisorParams {
+            enabled: k.supervisor,
+            standoff_m: k.supervisor_standoff_m,
+            progress_window_s: k.supervisor_progress_window_s,
+            progress_min_m: k.supervisor_progress_min_m,
+            done_radius_m: k.supervisor_done_radius_m,
+            speed_mps: k.supervisor_speed_mps,
+            max_manoeuvres: k.supervisor_max_manoeuvres,
+        }
+    }
+
+    /// The axle controllers' gains.
+    pub fn axle_gains(&self) -> AxleGains {
+        let a = &self.axle_controller;
+        AxleGains {
+            k_x: a.k_x,
+            k_y: a.k_y,
+            k_phi: a.k_phi,
+            k1: a.k1,
+            k2: a.k2,
+            reference_filter_s: a.reference_filter_s,
+            use_frame_load: a.use_frame_load,
+        }
+    }
+
+    /// What the axle controllers know of an axle: the nominal `[robot]` values.
+    pub fn axle_model(&self) -> AxleModel {
+        let r = &self.robot;
+        AxleModel {
+            mass_kg: r.mass_kg,
+            inertia_kgm2: r.inertia_kgm2,
+            wheel_radius_m: r.wheel_radius_m,
+            half_track_m: r.half_track_m,
+            torque_max_nm: r.torque_max_nm,
+        }
+    }
+
+    /// Start pose of O.
+    pub fn start_pose(&self) -> Pose {
+        let [x, y, h] = self.scenario.start;
+        Pose::new(x, y, h)
+    }
+
+    /// Target pose of O.
+    pub fn target_pose(&self) -> Pose {
+        let [x, y, h] = self.scenario.target;
+        Pose::new(x, y, h)
+    }
+
+    /// Number of plant steps of a run of `duration_s`.
+    pub fn steps_for(&self, duration_s: f64) -> u64 {
+        (duration_s * f64::from(self.rates.plant_hz)).round() as u64
+    }
+}
+
+/// Renames the plant's parameter keys to the config's.
+pub(super) fn plant_error(e: PlantParamsError) -> ConfigLoadError {
+    match e {
+        PlantParamsError::Invalid { key, value, rule } => {
+            let key = match key {
+                "n_axles" => "robot.n_axles".to_owned(),
+                "dt_s" => "rates.plant_hz".to_owned(),
+                "substeps" => "plant.substeps".to_owned(),
+                "encoder.counts_per_rev" => "plant.encoder_counts_per_rev".to_owned(),
+                k => k
+                    .strip_prefix("axle.")
+                    .map_or_else(|| k.to_owned(), |rest| format!("robot.{rest}")),
+            };
+            invalid(&key, value, format!("must be {rule}"))
+        }
+        PlantParamsError::Unstable {
+            substeps,
+            needed,
+            omega_h,
+            limit,
+        } => invalid(
+            "plant.substeps",
+            substeps,
+            format!(
+                "is too few for RK4 on the stiffest mode (omega h = {omega_h:.3}, must be < {limit}): must be >= {needed}"
+            ),
+        ),
+        other => invalid("robot", "?", other.to_string()),
+    }
+}

@@ -1,0 +1,428 @@
+//! The tables of a scenario config, each a struct with the scout's values as defaults.
+
+use cfmmr_controllers::axle::AxleGains;
+use cfmmr_controllers::kinematic::KinematicLimits;
+use cfmmr_controllers::supervisor::SupervisorParams;
+use cfmmr_plant::PlantParams;
+use serde::{Deserialize, Serialize};
+
+/// `[robot]`: the axle modules (identical for every axle).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotConfig {
+    /// Number of axles n >= 2 (axle 1 is the front).
+    pub n_axles: usize,
+    /// Axle mass m of (4) (kg).
+    pub mass_kg: f64,
+    /// Axle yaw inertia J of (4) (kg m^2).
+    pub inertia_kgm2: f64,
+    /// Wheel radius r_w (m).
+    pub wheel_radius_m: f64,
+    /// Half the axle length d (m).
+    pub half_track_m: f64,
+    /// Viscous friction on v (N s/m).
+    pub viscous_force_per_mps: f64,
+    /// Viscous friction on omega (N m s/rad).
+    pub viscous_torque_per_radps: f64,
+    /// Coulomb friction force (N).
+    pub coulomb_force_n: f64,
+    /// Coulomb friction moment (N m).
+    pub coulomb_torque_nm: f64,
+    /// Speed over which Coulomb friction is smoothed (m/s).
+    pub coulomb_smoothing_mps: f64,
+    /// Motor torque limit per wheel (N m).
+    pub torque_max_nm: f64,
+}
+
+/// `[frame]`: the compliant frame between neighbouring axles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FrameConfig {
+    /// Frame length L (m).
+    pub length_m: f64,
+    /// Bending stiffness EI (N m^2).
+    pub bending_stiffness_nm2: f64,
+    /// Axial stiffness against deviation from the pure-bending chord (N/m).
+    pub axial_stiffness_n_per_m: f64,
+    /// Axial damping (N s/m).
+    pub axial_damping_ns_per_m: f64,
+}
+
+/// `[disturbance]`: bounded, seeded disturbances tau_d.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DisturbanceConfig {
+    /// Bound on the disturbance force per axle (N).
+    pub force_max_n: f64,
+    /// Bound on the disturbance moment per axle (N m).
+    pub torque_max_nm: f64,
+    /// Correlation time of the disturbance (s).
+    pub time_constant_s: f64,
+}
+
+/// `[slip]`: optional wheel slip (lagged one step).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlipConfig {
+    /// Slip on or off.
+    pub enabled: bool,
+    /// Longitudinal slip per wheel force (m/s per N).
+    pub longitudinal_mps_per_n: f64,
+    /// Lateral slip per lateral frame force (m/s per N).
+    pub lateral_mps_per_n: f64,
+    /// Bound on either slip speed (m/s).
+    pub max_slip_mps: f64,
+}
+
+/// `[plant]`: integration and sensors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantConfig {
+    /// Encoder counts per wheel revolution.
+    pub encoder_counts_per_rev: u64,
+    /// RK4 substeps per plant step.
+    pub substeps: u32,
+    /// The watchdog puts an axle into safe stop when its torque command is older than this many
+    /// axle periods.
+    pub watchdog_periods: u32,
+}
+
+/// `[rates]`: loop rates. The controllers' rates must divide the plant's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RatesConfig {
+    /// Plant rate (Hz).
+    pub plant_hz: u32,
+    /// Kinematic controller rate (Hz).
+    pub kinematic_hz: u32,
+    /// Axle controller rate (Hz).
+    pub axle_hz: u32,
+}
+
+/// `[kinematic]`: the law (13)-(14), the cascade filter and the supervisor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KinematicConfig {
+    /// v_max (m/s).
+    pub v_max_mps: f64,
+    /// kappa_max (1/m).
+    pub kappa_max_per_m: f64,
+    /// r of (7) (m), >= 1/kappa_max.
+    pub radius_m: f64,
+    /// epsilon of (10).
+    pub epsilon: f64,
+    /// v_des of (14) (m/s).
+    pub v_des_mps: f64,
+    /// kappa_des of (14) (1/m).
+    pub kappa_des_per_m: f64,
+    /// Time constant of the cascade's psi_dot filter (s).
+    pub psi_filter_s: f64,
+    /// The supervisor on or off.
+    pub supervisor: bool,
+    /// Staging distance behind the target (m).
+    pub supervisor_standoff_m: f64,
+    /// No-progress window (s).
+    pub supervisor_progress_window_s: f64,
+    /// Progress expected per window (m).
+    pub supervisor_progress_min_m: f64,
+    /// No intervention within this distance of the target (m).
+    pub supervisor_done_radius_m: f64,
+    /// Manoeuvre speed (m/s).
+    pub supervisor_speed_mps: f64,
+    /// Manoeuvres allowed per run.
+    pub supervisor_max_manoeuvres: u32,
+}
+
+/// `[axle_controller]`: the robust law (21), (29).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AxleControllerConfig {
+    /// k_X of (21) (1/s).
+    pub k_x: f64,
+    /// k_Y of (21) (1/m^2).
+    pub k_y: f64,
+    /// k_phi of (21) (1/m).
+    pub k_phi: f64,
+    /// K_1 of (29).
+    pub k1: f64,
+    /// K_2 of (29).
+    pub k2: f64,
+    /// Time constant of the v_r_dot filter (s).
+    pub reference_filter_s: f64,
+    /// Put the frame load into xi (28).
+    pub use_frame_load: bool,
+}
+
+/// `[scenario]`: what the run does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScenarioConfig {
+    /// Start pose of O: [x_m, y_m, heading_rad].
+    pub start: [f64; 3],
+    /// Target pose of O: [x_m, y_m, heading_rad].
+    pub target: [f64; 3],
+    /// Interaction structure, 1, 2 or 3 (Sect. V.B).
+    pub case: u8,
+    /// Run length (s).
+    pub duration_s: f64,
+    /// Seed of the disturbances.
+    pub seed: u64,
+}
+
+/// What a real-time loop does after a cycle that ended past its deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OverrunPolicy {
+    /// Skip the missed periods and wake at the next future one (the skipped cycles are counted).
+    Skip,
+    /// Run the missed cycles back to back until the schedule is caught up.
+    CatchUp,
+}
+
+/// `[realtime]`: how `cfmmr launch` runs its processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority 1-99 in real-time mode; 0 keeps SCHED_OTHER. Refusal is a warning.
+    pub priority: u8,
+    /// CPUs to pin the nodes to, handed out round-robin (plant, kinematic, axle 1, ...); empty: none.
+    pub cpus: Vec<u32>,
+    /// Lock every node's pages in memory (mlockall). Refusal is a warning.
+    pub mlockall: bool,
+    /// `skip` or `catch_up`.
+    pub overrun: OverrunPolicy,
+    /// Phase of the kinematic node's loop after the plant's, as a fraction of the plant period.
+    pub kinematic_phase: f64,
+    /// Phase of the axle nodes' loops after the plant's, as a fraction of the plant period.
+    pub axle_phase: f64,
+    /// Time from launch to the common epoch at which every loop starts (ms).
+    pub startup_ms: u32,
+    /// A lockstep node that hears nothing from its peers for this long gives up (s).
+    pub lockstep_timeout_s: f64,
+    /// Run the OS baseline probe (a cyclictest-style thread in the telemetry process at the
+    /// plant's rate and priority) beside the nodes in real-time mode.
+    pub os_baseline: bool,
+    /// Nice value of the telemetry process and its writer thread in real-time mode, 0-19: under
+    /// SCHED_OTHER the control loops then win the CPU over recording.
+    pub telemetry_nice: i32,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            priority: 0,
+            cpus: Vec::new(),
+            mlockall: false,
+            overrun: OverrunPolicy::Skip,
+            kinematic_phase: 0.3,
+            axle_phase: 0.6,
+            startup_ms: 500,
+            lockstep_timeout_s: 10.0,
+            os_baseline: true,
+            telemetry_nice: 10,
+        }
+    }
+}
+
+/// `[scan]`: the start-pose sweep of `cfmmr scan`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScanConfig {
+    /// Smallest and largest start distance from the target (m).
+    pub distance_range_m: [f64; 2],
+    /// Number of distances.
+    pub distances: u32,
+    /// Number of bearings of the start position seen from the target.
+    pub bearings: u32,
+    /// Number of start headings.
+    pub headings: u32,
+    /// Run length of each pose (s).
+    pub duration_s: f64,
+    /// Worker threads (0: one per core).
+    pub threads: u32,
+}
+
+/// The compression of a recording's chunks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordCompression {
+    /// zstd (smaller files).
+    Zstd,
+    /// lz4 (less CPU).
+    Lz4,
+    /// None.
+    None,
+}
+
+/// `[record]`: how `launch --record` writes its MCAP file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecordConfig {
+    /// `zstd`, `lz4` or `none`.
+    pub compression: RecordCompression,
+    /// zstd level, 1-19 (ignored by the others).
+    pub zstd_level: u32,
+    /// Uncompressed size at which a chunk is closed (KiB).
+    pub chunk_kib: u32,
+    /// A chunk is also closed and written out this often (ms; 0: only at `chunk_kib`): what a
+    /// recorder killed by SIGKILL loses at most, since `launch` recovers the file up to its last
+    /// whole chunk.
+    pub flush_ms: u32,
+    /// Samples the queue to the writer thread holds (each slot holds the largest message).
+    pub queue_len: u32,
+    /// Write a message index after every chunk (16 bytes a message; readers seek by time within
+    /// a chunk with it; the chunk indexes in the summary are written in any case).
+    pub message_indexes: bool,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            compression: RecordCompression::Zstd,
+            zstd_level: 1,
+            chunk_kib: 768,
+            flush_ms: 50,
+            queue_len: 4096,
+            message_indexes: true,
+        }
+    }
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        let p = PlantParams::default();
+        let a = p.axle;
+        Self {
+            n_axles: p.n_axles,
+            mass_kg: a.mass_kg,
+            inertia_kgm2: a.inertia_kgm2,
+            wheel_radius_m: a.wheel_radius_m,
+            half_track_m: a.half_track_m,
+            viscous_force_per_mps: a.viscous_force_per_mps,
+            viscous_torque_per_radps: a.viscous_torque_per_radps,
+            coulomb_force_n: a.coulomb_force_n,
+            coulomb_torque_nm: a.coulomb_torque_nm,
+            coulomb_smoothing_mps: a.coulomb_smoothing_mps,
+            torque_max_nm: a.torque_max_nm,
+        }
+    }
+}
+
+impl Default for FrameConfig {
+    fn default() -> Self {
+        let f = PlantParams::default().frame;
+        Self {
+            length_m: f.length_m,
+            bending_stiffness_nm2: f.bending_stiffness_nm2,
+            axial_stiffness_n_per_m: f.axial_stiffness_n_per_m,
+            axial_damping_ns_per_m: f.axial_damping_ns_per_m,
+        }
+    }
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        let d = PlantParams::default().disturbance;
+        Self {
+            force_max_n: d.force_max_n,
+            torque_max_nm: d.torque_max_nm,
+            time_constant_s: d.time_constant_s,
+        }
+    }
+}
+
+impl Default for SlipConfig {
+    fn default() -> Self {
+        let s = PlantParams::default().slip;
+        Self {
+            enabled: s.enabled,
+            longitudinal_mps_per_n: s.longitudinal_mps_per_n,
+            lateral_mps_per_n: s.lateral_mps_per_n,
+            max_slip_mps: s.max_slip_mps,
+        }
+    }
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        let p = PlantParams::default();
+        Self {
+            encoder_counts_per_rev: p.encoder.counts_per_rev,
+            substeps: p.substeps,
+            watchdog_periods: 5,
+        }
+    }
+}
+
+impl Default for RatesConfig {
+    fn default() -> Self {
+        Self {
+            plant_hz: 1000,
+            kinematic_hz: 1000,
+            axle_hz: 1000,
+        }
+    }
+}
+
+impl Default for KinematicConfig {
+    fn default() -> Self {
+        let l = KinematicLimits::default();
+        let s = SupervisorParams::default();
+        Self {
+            v_max_mps: l.v_max_mps,
+            kappa_max_per_m: l.kappa_max_per_m,
+            radius_m: l.radius_m,
+            epsilon: l.epsilon,
+            v_des_mps: l.v_des_mps,
+            kappa_des_per_m: l.kappa_des_per_m,
+            psi_filter_s: 0.05,
+            supervisor: s.enabled,
+            supervisor_standoff_m: s.standoff_m,
+            supervisor_progress_window_s: s.progress_window_s,
+            supervisor_progress_min_m: s.progress_min_m,
+            supervisor_done_radius_m: s.done_radius_m,
+            supervisor_speed_mps: s.speed_mps,
+            supervisor_max_manoeuvres: s.max_manoeuvres,
+        }
+    }
+}
+
+impl Default for AxleControllerConfig {
+    fn default() -> Self {
+        let g = AxleGains::default();
+        Self {
+            k_x: g.k_x,
+            k_y: g.k_y,
+            k_phi: g.k_phi,
+            k1: g.k1,
+            k2: g.k2,
+            reference_filter_s: g.reference_filter_s,
+            use_frame_load: g.use_frame_load,
+        }
+    }
+}
+
+impl Default for ScenarioConfig {
+    fn default() -> Self {
+        Self {
+            start: [0.0, 0.0, 0.0],
+            target: [1.0, 0.5, 0.0],
+            case: 1,
+            duration_s: 30.0,
+            seed: 1,
+        }
+    }
+}
+
+impl Default for ScanConfig {
+    fn default() -> Self {
+        Self {
+            distance_range_m: [0.5, 3.0],
+            distances: 6,
+            bearings: 16,
+            headings: 16,
+            duration_s: 90.0,
+            threads: 0,
+        }
+    }
+}

@@ -1,0 +1,276 @@
+//! Every value's range, one function per table; the error names the key, the value and the
+//! allowed range. The plant and the controllers check their own parameters (RK4 stability and
+//! the sampled-stability bound of the axle gains included); their keys are renamed to ours.
+
+use super::{
+    Config, ConfigLoadError, RealtimeConfig, RecordConfig, ScanConfig, ScenarioConfig, invalid,
+};
+use crate::wire::MAX_AXLES;
+use cfmmr_controllers::Pose;
+use cfmmr_controllers::axle::{AxleController, AxleGainsError};
+
+/// `Ok` when `value` lies in `range`, else the error naming `key`.
+fn within<T: PartialOrd + std::fmt::Display>(
+    key: &str,
+    value: T,
+    range: std::ops::RangeInclusive<T>,
+    allowed: &str,
+) -> Result<(), ConfigLoadError> {
+    if range.contains(&value) {
+        Ok(())
+    } else {
+        Err(invalid(key, value, allowed))
+    }
+}
+
+/// `Ok` when `value` is finite and in `(0, max]`, else the error naming `key`.
+fn positive_up_to(key: &str, value: f64, max: f64, allowed: &str) -> Result<(), ConfigLoadError> {
+    if value.is_finite() && value > 0.0 && value <= max {
+        Ok(())
+    } else {
+        Err(invalid(key, value, allowed))
+    }
+}
+
+impl Config {
+    /// Checks every value's range; the error names the key, the value and the allowed range.
+    pub fn validate(&self) -> Result<(), ConfigLoadError> {
+        within(
+            "robot.n_axles",
+            self.robot.n_axles,
+            2..=MAX_AXLES,
+            &format!("must be in [2, {MAX_AXLES}] (the wire messages hold {MAX_AXLES} axles)"),
+        )?;
+        self.validate_rates()?;
+        // The plant checks its own parameters, RK4 stability included.
+        self.plant_params()
+            .validate()
+            .map_err(super::convert::plant_error)?;
+        self.validate_kinematic()?;
+        within(
+            "plant.watchdog_periods",
+            self.plant.watchdog_periods,
+            1..=100_000,
+            "must be in [1, 100000]",
+        )?;
+        self.validate_axle_controller()?;
+        self.scenario.validate(self)?;
+        self.realtime.validate()?;
+        self.record.validate()?;
+        self.scan.validate()
+    }
+
+    /// `[rates]`: the controllers' rates divide the plant's.
+    fn validate_rates(&self) -> Result<(), ConfigLoadError> {
+        let rates = &self.rates;
+        within(
+            "rates.plant_hz",
+            rates.plant_hz,
+            1..=100_000,
+            "must be in [1, 100000]",
+        )?;
+        for (key, hz) in [
+            ("rates.kinematic_hz", rates.kinematic_hz),
+            ("rates.axle_hz", rates.axle_hz),
+        ] {
+            if hz == 0 || hz > rates.plant_hz || !rates.plant_hz.is_multiple_of(hz) {
+                return Err(invalid(
+                    key,
+                    hz,
+                    format!(
+                        "must divide rates.plant_hz = {} (controllers run every k-th plant step)",
+                        rates.plant_hz
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// `[kinematic]`: the law's limits, the supervisor and the cascade filter.
+    fn validate_kinematic(&self) -> Result<(), ConfigLoadError> {
+        let limits = self.kinematic_limits();
+        limits
+            .validate()
+            .map_err(|e| invalid(&format!("kinematic.{}", e.key), e.value, e.allowed))?;
+        self.supervisor_params()
+            .validate(&limits)
+            .map_err(|e| invalid(&format!("kinematic.{}", e.key), e.value, e.allowed))?;
+        let psi = self.kinematic.psi_filter_s;
+        if !(psi.is_finite() && (0.0..=10.0).contains(&psi)) {
+            return Err(invalid("kinematic.psi_filter_s", psi, "must be in [0, 10]"));
+        }
+        Ok(())
+    }
+
+    /// `[axle_controller]`: checked against the sampled-stability bound by constructing one.
+    fn validate_axle_controller(&self) -> Result<(), ConfigLoadError> {
+        AxleController::new(
+            self.axle_gains(),
+            self.axle_model(),
+            self.axle_dt_s(),
+            Pose::default(),
+        )
+        .map(|_| ())
+        .map_err(|e| {
+            let (key, value) = match &e {
+                AxleGainsError::NotPositive { key, value } => (*key, *value),
+                AxleGainsError::TooStiff { key, value, .. } => (*key, *value),
+            };
+            let text = e.to_string();
+            let allowed = text
+                .split_once(&format!("= {value} "))
+                .map_or(text.clone(), |(_, rest)| rest.to_owned());
+            invalid(&format!("axle_controller.{key}"), value, allowed)
+        })
+    }
+}
+
+impl ScenarioConfig {
+    /// `[scenario]`: poses, the case and the run length.
+    fn validate(&self, config: &Config) -> Result<(), ConfigLoadError> {
+        for (key, pose) in [
+            ("scenario.start", self.start),
+            ("scenario.target", self.target),
+        ] {
+            if pose.iter().any(|v| !v.is_finite() || v.abs() > 1e6) {
+                return Err(invalid(
+                    key,
+                    format!("{pose:?}"),
+                    "must be [x_m, y_m, heading_rad], finite, |value| <= 1e6",
+                ));
+            }
+        }
+        if config.case().is_none() {
+            return Err(invalid("scenario.case", self.case, "must be 1, 2 or 3"));
+        }
+        positive_up_to(
+            "scenario.duration_s",
+            self.duration_s,
+            86_400.0,
+            "must be in (0, 86400]",
+        )
+    }
+}
+
+impl RealtimeConfig {
+    /// `[realtime]`: scheduling, phases and timeouts.
+    fn validate(&self) -> Result<(), ConfigLoadError> {
+        within(
+            "realtime.priority",
+            self.priority,
+            0..=99,
+            "must be in [0, 99] (0: SCHED_OTHER)",
+        )?;
+        if let Some(cpu) = self.cpus.iter().find(|c| **c >= 1024) {
+            return Err(invalid(
+                "realtime.cpus",
+                cpu,
+                "must hold CPU indices in [0, 1023]",
+            ));
+        }
+        for (key, phase) in [
+            ("realtime.kinematic_phase", self.kinematic_phase),
+            ("realtime.axle_phase", self.axle_phase),
+        ] {
+            if !(phase.is_finite() && (0.0..1.0).contains(&phase)) {
+                return Err(invalid(
+                    key,
+                    phase,
+                    "must be in [0, 1) (a fraction of the plant period)",
+                ));
+            }
+        }
+        if self.axle_phase < self.kinematic_phase {
+            return Err(invalid(
+                "realtime.axle_phase",
+                self.axle_phase,
+                format!(
+                    "must be >= realtime.kinematic_phase = {} (the axles act on the kinematic reference)",
+                    self.kinematic_phase
+                ),
+            ));
+        }
+        within(
+            "realtime.startup_ms",
+            self.startup_ms,
+            0..=60_000,
+            "must be in [0, 60000]",
+        )?;
+        positive_up_to(
+            "realtime.lockstep_timeout_s",
+            self.lockstep_timeout_s,
+            3600.0,
+            "must be in (0, 3600]",
+        )?;
+        within(
+            "realtime.telemetry_nice",
+            self.telemetry_nice,
+            0..=19,
+            "must be in [0, 19]",
+        )
+    }
+}
+
+impl RecordConfig {
+    /// `[record]`: compression, chunks and the queue.
+    fn validate(&self) -> Result<(), ConfigLoadError> {
+        within(
+            "record.zstd_level",
+            self.zstd_level,
+            1..=19,
+            "must be in [1, 19]",
+        )?;
+        within(
+            "record.chunk_kib",
+            self.chunk_kib,
+            16..=65_536,
+            "must be in [16, 65536]",
+        )?;
+        within(
+            "record.flush_ms",
+            self.flush_ms,
+            0..=60_000,
+            "must be in [0, 60000] (0: only when a chunk is full)",
+        )?;
+        within(
+            "record.queue_len",
+            self.queue_len,
+            64..=1_048_576,
+            "must be in [64, 1048576]",
+        )
+    }
+}
+
+impl ScanConfig {
+    /// `[scan]`: the grid of start poses.
+    fn validate(&self) -> Result<(), ConfigLoadError> {
+        let [lo, hi] = self.distance_range_m;
+        if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && hi >= lo && hi <= 1e3) {
+            return Err(invalid(
+                "scan.distance_range_m",
+                format!("{:?}", self.distance_range_m),
+                "must be [lo, hi] with 0 < lo <= hi <= 1000",
+            ));
+        }
+        for (key, n) in [
+            ("scan.distances", self.distances),
+            ("scan.bearings", self.bearings),
+            ("scan.headings", self.headings),
+        ] {
+            within(key, n, 1..=10_000, "must be in [1, 10000]")?;
+        }
+        positive_up_to(
+            "scan.duration_s",
+            self.duration_s,
+            86_400.0,
+            "must be in (0, 86400]",
+        )?;
+        within(
+            "scan.threads",
+            self.threads,
+            0..=256,
+            "must be in [0, 256] (0: one per core)",
+        )
+    }
+}

@@ -1,0 +1,83 @@
+//! One axle's robust controller as a node step: its sensor sample and its newest reference in,
+//! its wheel torques out.
+
+use super::{pose, xyh};
+use crate::config::{Config, ConfigLoadError};
+use crate::wire::{AxleReferenceMsg, SensorSample, TorqueCommand};
+use cfmmr_controllers::Pose;
+use cfmmr_controllers::axle::{AxleController, AxleMeasurement};
+use cfmmr_controllers::cascade::AxleReference;
+
+/// One axle's robust controller as a node step.
+#[derive(Debug)]
+pub struct AxleStep {
+    index: usize,
+    controller: AxleController,
+    reference: AxleReference,
+    reference_stamp_ns: u64,
+    started: bool,
+}
+
+impl AxleStep {
+    /// Axle `index` (0 = front) of a validated config.
+    pub fn new(config: &Config, index: usize) -> Result<Self, ConfigLoadError> {
+        let controller = AxleController::new(
+            config.axle_gains(),
+            config.axle_model(),
+            config.axle_dt_s(),
+            Pose::default(),
+        )
+        .map_err(|e| ConfigLoadError::Invalid {
+            key: "axle_controller".into(),
+            value: "?".into(),
+            allowed: e.to_string(),
+        })?;
+        Ok(Self {
+            index,
+            controller,
+            reference: AxleReference::default(),
+            reference_stamp_ns: 0,
+            started: false,
+        })
+    }
+
+    /// Takes a new reference; the first of a run (or the first this axle hears) also restarts (18)
+    /// at its bent-shape pose.
+    pub fn on_reference(&mut self, r: &AxleReferenceMsg) {
+        if r.init != 0 || !self.started {
+            self.controller.set_reference(pose(r.init_pose));
+            self.started = true;
+        }
+        self.reference = AxleReference {
+            v_mps: r.v_mps,
+            omega_radps: r.omega_radps,
+        };
+        self.reference_stamp_ns = r.stamp_ns;
+    }
+
+    /// One step from the axle's own sensor sample, at monotonic time `now_ns` (0 in-process).
+    pub fn step(&mut self, s: &SensorSample, now_ns: u64) -> TorqueCommand {
+        let m = AxleMeasurement {
+            pose: pose(s.odometry),
+            speed_mps: s.speed_mps,
+            yaw_rate_radps: s.yaw_rate_radps,
+            frame_load: s.frame_load,
+        };
+        let (cmd, diag) = self.controller.step(&self.reference, &m);
+        let c = self.controller.counters();
+        TorqueCommand {
+            step: s.step,
+            sim_time_s: s.sim_time_s,
+            stamp_ns: s.stamp_ns.min(self.reference_stamp_ns),
+            axle: self.index as u64,
+            left_nm: cmd.left_nm,
+            right_nm: cmd.right_nm,
+            reference_after: xyh(self.controller.reference()),
+            error: diag.error,
+            velocity_error: diag.velocity_error,
+            xi_sq: diag.xi_sq,
+            counters: [c.torque_saturations, c.xi_clamps, c.rejected_inputs],
+            acted_ns: now_ns,
+        }
+    }
+}

@@ -1,0 +1,235 @@
+//! The in-process closed loop: plant, kinematic layer and one robust controller per axle stepped in
+//! one fixed order, deterministic (the same config and seed give bit-identical results on any
+//! machine and load). This is `cfmmr simulate`, the reference the multi-process lockstep run must
+//! equal, and the engine of `cfmmr scan`. It calls the same step functions (`step`) over the same
+//! wire messages as the node processes.
+//!
+//! Order within plant step k (t_k = k / plant_hz):
+//! 1. the plant's sensor samples at t_k;
+//! 2. if k is a multiple of plant_hz / kinematic_hz: the kinematic layer steps (pose per case,
+//!    supervised law (13), cascade (35)-(36)) and sends every axle its reference; the first
+//!    reference of a run starts each axle's (18) in the bent shape of psi(0);
+//! 3. if k is a multiple of plant_hz / axle_hz: each axle controller steps, front to rear;
+//! 4. the plant observes step k for the summary and integrates t_k -> t_k+1 under the held torques.
+//!
+//! Nothing here allocates after construction.
+
+use super::{AxleStep, KinematicStep, PlantStep, SimulationReport};
+use crate::config::{Config, ConfigLoadError};
+use crate::wire::{AxleReferenceMsg, KinematicStatus, SensorSample};
+use cfmmr_controllers::Pose;
+
+/// A closed loop ready to step.
+#[derive(Debug)]
+pub struct ClosedLoop {
+    plant: PlantStep,
+    kinematic: KinematicStep,
+    axles: Vec<AxleStep>,
+    sensors: Vec<SensorSample>,
+    references: Vec<AxleReferenceMsg>,
+    kinematic_every: u64,
+    axle_every: u64,
+    last_speed_mps: f64,
+    case: u8,
+}
+
+impl ClosedLoop {
+    /// Builds the loop for a validated config.
+    pub fn new(config: &Config) -> Result<Self, ConfigLoadError> {
+        Self::with_start(config, config.start_pose())
+    }
+
+    /// Builds the loop for a validated config from another start pose (the scan uses it).
+    pub fn with_start(config: &Config, start: Pose) -> Result<Self, ConfigLoadError> {
+        let n = config.robot.n_axles;
+        let axles = (0..n)
+            .map(|i| AxleStep::new(config, i))
+            .collect::<Result<Vec<_>, _>>()?;
+        let plant_hz = u64::from(config.rates.plant_hz);
+        Ok(Self {
+            plant: PlantStep::new(config, start)?,
+            kinematic: KinematicStep::new(config)?,
+            axles,
+            sensors: vec![SensorSample::default(); n],
+            references: vec![AxleReferenceMsg::default(); n],
+            kinematic_every: plant_hz / u64::from(config.rates.kinematic_hz),
+            axle_every: plant_hz / u64::from(config.rates.axle_hz),
+            last_speed_mps: 0.0,
+            case: config.scenario.case,
+        })
+    }
+
+    /// One plant step in the fixed order of the module doc.
+    pub fn step(&mut self) {
+        let k = self.plant.step_count();
+        self.plant.sensors(0, &mut self.sensors);
+        if k.is_multiple_of(self.kinematic_every) {
+            let status = self.kinematic.step(&self.sensors, &mut self.references);
+            self.last_speed_mps = status.v_mps;
+            self.plant.on_kinematic(&status);
+            for (axle, r) in self.axles.iter_mut().zip(&self.references) {
+                axle.on_reference(r);
+            }
+        }
+        if k.is_multiple_of(self.axle_every) {
+            for (axle, s) in self.axles.iter_mut().zip(&self.sensors) {
+                let t = axle.step(s, 0);
+                self.plant.on_torque(&t);
+            }
+        }
+        self.plant.advance();
+    }
+
+    /// Runs `steps` plant steps.
+    pub fn run(&mut self, steps: u64) {
+        for _ in 0..steps {
+            self.step();
+        }
+    }
+
+    /// The plant step function (ground truth and sensors through `plant()`).
+    pub fn plant(&self) -> &cfmmr_plant::Plant {
+        self.plant.plant()
+    }
+
+    /// The newest kinematic status the plant has taken (that of the last kinematic step).
+    pub fn status(&self) -> Option<&KinematicStatus> {
+        self.plant.kinematic()
+    }
+
+    /// The kinematic layer.
+    pub fn kinematic(&self) -> &KinematicStep {
+        &self.kinematic
+    }
+
+    /// The newest commanded speed of O (m/s).
+    pub fn last_speed_mps(&self) -> f64 {
+        self.last_speed_mps
+    }
+
+    /// The report of the run so far.
+    pub fn report(&self) -> SimulationReport {
+        SimulationReport::from_plant(&self.plant, self.case)
+    }
+}
+
+/// Runs the scenario of `config` for its duration and returns the report.
+pub fn simulate(config: &Config) -> Result<SimulationReport, ConfigLoadError> {
+    let mut run = ClosedLoop::new(config)?;
+    run.run(config.steps_for(config.scenario.duration_s));
+    Ok(run.report())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scout(sets: &[&str]) -> Config {
+        let text = include_str!("../../../configs/scout.toml");
+        let sets: Vec<String> = sets.iter().map(|s| (*s).to_owned()).collect();
+        match Config::from_toml_str(text, "scout.toml", &sets) {
+            Ok(c) => c,
+            Err(e) => panic!("scout.toml with {sets:?}: {e}"),
+        }
+    }
+
+    fn run(sets: &[&str]) -> SimulationReport {
+        match simulate(&scout(sets)) {
+            Ok(r) => r,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    fn assert_converged_within_bounds(r: &SimulationReport, what: &str) {
+        let s = &r.summary;
+        assert!(s.converged, "{what} did not converge: {r:?}");
+        assert_eq!(s.bound_violations, 0, "{what}: {r:?}");
+        assert!(
+            s.max_speed_mps <= 0.5 && s.max_abs_curvature_per_m <= 3.0,
+            "{what}: {r:?}"
+        );
+        assert!(s.time_to_5cm_s.is_some(), "{what}: {r:?}");
+    }
+
+    #[test]
+    fn scout_converges_in_every_case_with_the_bounds_held() {
+        for case in ["scenario.case=1", "scenario.case=2", "scenario.case=3"] {
+            let r = run(&[case]);
+            assert_converged_within_bounds(&r, case);
+            assert_eq!(r.manoeuvres, 0, "{case}: the scout starts conforming");
+            assert_eq!(r.summary.steps, 30_000);
+        }
+    }
+
+    #[test]
+    fn the_same_config_gives_bit_identical_results() {
+        let a = serde_json::to_string(&run(&["scenario.case=3"])).unwrap_or_default();
+        let b = serde_json::to_string(&run(&["scenario.case=3"])).unwrap_or_default();
+        assert!(!a.is_empty());
+        assert_eq!(a, b);
+        let other_seed = serde_json::to_string(&run(&["scenario.case=3", "scenario.seed=2"]))
+            .unwrap_or_default();
+        assert_ne!(a, other_seed, "the seed drives the disturbances");
+    }
+
+    #[test]
+    fn four_axle_train_converges_in_case_1() {
+        // Cases 2 and 3 with four axles do not converge yet: the inner axles' references drift
+        // from the frame's shape and the frame loads up (see the issue notes).
+        let r = run(&[
+            "robot.n_axles=4",
+            "scenario.duration_s=60.0",
+            "scenario.target=[3.0, 1.0, 0.0]",
+        ]);
+        assert_eq!(r.n_axles, 4);
+        assert_converged_within_bounds(&r, "four axles, Case 1");
+    }
+
+    #[test]
+    fn slower_controllers_than_the_plant_still_converge() {
+        let r = run(&["rates.kinematic_hz=100", "rates.axle_hz=500"]);
+        assert_converged_within_bounds(&r, "100 Hz kinematic, 500 Hz axles");
+    }
+
+    #[test]
+    fn a_start_inside_the_circles_is_rescued_by_the_supervisor() {
+        // Beside the target, facing along it: inside the convergence circle of radius 0.4 m.
+        let start = "scenario.start=[1.0, 0.85, 0.0]";
+        let bare = run(&[
+            start,
+            "kinematic.supervisor=false",
+            "scenario.duration_s=60.0",
+        ]);
+        assert!(
+            !bare.summary.converged,
+            "the bare law should stall here: {bare:?}"
+        );
+        assert_eq!(bare.manoeuvres, 0);
+        assert_eq!(bare.summary.bound_violations, 0);
+        let r = run(&[start, "scenario.duration_s=60.0"]);
+        assert!(
+            r.manoeuvres >= 1 && r.counters.manoeuvres_non_conforming >= 1,
+            "{r:?}"
+        );
+        assert_converged_within_bounds(&r, "rescued start");
+    }
+
+    #[test]
+    fn zero_error_start_stays_put() {
+        let r = run(&[
+            "scenario.start=[1.0, 0.5, 0.0]",
+            "disturbance.force_max_n=0.0",
+            "disturbance.torque_max_nm=0.0",
+        ]);
+        assert!(r.summary.converged);
+        assert_eq!(r.summary.max_speed_mps, 0.0);
+        assert!(
+            r.summary
+                .final_errors
+                .actual_x_m
+                .hypot(r.summary.final_errors.actual_y_m)
+                < 1e-6,
+            "{r:?}"
+        );
+    }
+}

@@ -1,0 +1,213 @@
+//! The live view: a run served to Foxglove over its WebSocket protocol (the `foxglove` SDK's
+//! server), with every wire topic as a `cdr` channel with its `ros2msg` schema (the bytes the
+//! MCAP recording holds, so every field is plottable), and the robot as a 3D scene (`scene`,
+//! `foxglove.SceneUpdate`: each axle a box at its true pose, the frame a line through the axles,
+//! the target a sphere) at up to 30 Hz.
+//!
+//! `launch --live` runs it in a node process of its own (`cfmmr node live`) that follows every
+//! topic of the run like telemetry does, so the control loops never wait on a viewer;
+//! `replay --live` feeds it from the file as it replays. The SDK's `log` is not for real-time
+//! threads, and neither process is one.
+
+mod node;
+mod scene;
+
+pub use node::{LiveRunError, run};
+
+use cfmmr_runtime::config::Config;
+use cfmmr_runtime::node::report::LiveReport;
+use cfmmr_runtime::wire::{CDR_HEADER, TruthSample, WireMessage};
+use foxglove::messages::SceneUpdate;
+use foxglove::{Channel, ChannelBuilder, Context, PartialMetadata, RawChannel, Schema};
+use std::sync::Arc;
+use thiserror::Error;
+
+/// The live server could not start.
+#[derive(Debug, Error)]
+pub enum LiveError {
+    /// `--live` is not `HOST:PORT`.
+    #[error("--live {0}: must be HOST:PORT, e.g. 127.0.0.1:8765 (port 0: any free port)")]
+    Address(String),
+    /// The server or a channel could not be created.
+    #[error("cannot serve Foxglove on {addr}: {message}")]
+    Start {
+        /// The address.
+        addr: String,
+        /// Why.
+        message: String,
+    },
+}
+
+/// Splits `HOST:PORT`.
+pub fn parse_addr(addr: &str) -> Result<(String, u16), LiveError> {
+    let bad = || LiveError::Address(addr.to_owned());
+    let (host, port) = addr.rsplit_once(':').ok_or_else(bad)?;
+    let port = port.parse::<u16>().map_err(|_| bad())?;
+    if host.is_empty() {
+        return Err(bad());
+    }
+    Ok((host.to_owned(), port))
+}
+
+/// Messages the server queues per client before it drops the oldest.
+const BACKLOG: usize = 32_768;
+
+/// Least time between two scene updates (30 Hz).
+const SCENE_PERIOD_NS: u64 = 33_333_333;
+
+/// A running Foxglove server and its channels.
+pub struct LiveSink {
+    server: Option<foxglove::WebSocketServerHandle>,
+    ctx: Arc<Context>,
+    channels: Vec<Arc<RawChannel>>,
+    scene: Channel<SceneUpdate>,
+    target: [f64; 3],
+    half_track_m: f64,
+    last_scene_ns: Option<u64>,
+    buf: Vec<u8>,
+    report: LiveReport,
+}
+
+impl std::fmt::Debug for LiveSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveSink")
+            .field("url", &self.report.url)
+            .finish()
+    }
+}
+
+impl LiveSink {
+    /// Serves on `addr` (`HOST:PORT`), for a robot of `config`.
+    pub fn start(addr: &str, config: &Config) -> Result<Self, LiveError> {
+        let (host, port) = parse_addr(addr)?;
+        let ctx = Context::new();
+        let server = foxglove::WebSocketServer::new()
+            .name("cfmmr")
+            // A second and a half of every topic at 1 kHz per client before the server drops.
+            .message_backlog_size(BACKLOG)
+            .context(&ctx)
+            .bind(host.clone(), port)
+            .start_blocking()
+            .map_err(|e| LiveError::Start {
+                addr: addr.to_owned(),
+                message: e.to_string(),
+            })?;
+        let url = format!("ws://{host}:{}", server.port());
+        let scene = ChannelBuilder::new("scene")
+            .context(&ctx)
+            .build::<SceneUpdate>();
+        Ok(Self {
+            server: Some(server),
+            ctx,
+            channels: Vec::new(),
+            scene,
+            target: config.scenario.target,
+            half_track_m: config.robot.half_track_m,
+            last_scene_ns: None,
+            buf: Vec::with_capacity(4096),
+            report: LiveReport {
+                url,
+                channels: 1,
+                ..LiveReport::default()
+            },
+        })
+    }
+
+    /// `ws://HOST:PORT`.
+    pub fn url(&self) -> &str {
+        &self.report.url
+    }
+
+    /// The port it listens on.
+    pub fn port(&self) -> u16 {
+        self.server.as_ref().map_or(0, |s| s.port())
+    }
+
+    /// Advertises a `cdr` channel on `topic` with a `ros2msg` schema; returns its index for
+    /// [`Self::log`].
+    pub fn declare(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: &[u8],
+    ) -> Result<usize, LiveError> {
+        let channel = ChannelBuilder::new(topic)
+            .context(&self.ctx)
+            .message_encoding("cdr")
+            .schema(Schema::new(schema_name, "ros2msg", schema.to_vec()))
+            .build_raw()
+            .map_err(|e| LiveError::Start {
+                addr: self.report.url.clone(),
+                message: format!("channel {topic}: {e}"),
+            })?;
+        self.channels.push(channel);
+        self.report.channels += 1;
+        Ok(self.channels.len() - 1)
+    }
+
+    /// Logs one recorded CDR payload (header included) on channel `index`.
+    pub fn log(&mut self, index: usize, log_time_ns: u64, cdr: &[u8]) {
+        if let Some(ch) = self.channels.get(index) {
+            ch.log_with_meta(cdr, PartialMetadata::with_log_time(log_time_ns));
+            self.report.messages += 1;
+        }
+    }
+
+    /// Logs a wire message on channel `index`.
+    pub(crate) fn log_message<T: WireMessage>(&mut self, index: usize, log_time_ns: u64, v: &T) {
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        buf.extend_from_slice(&CDR_HEADER);
+        buf.extend_from_slice(v.as_bytes());
+        self.log(index, log_time_ns, &buf);
+        self.buf = buf;
+    }
+
+    /// Updates the 3D scene from a truth sample, at most 30 times a second of its stamps.
+    pub fn on_truth(&mut self, t: &TruthSample) {
+        // (A looped replay starts its stamps over: a stamp before the last one starts a new pass.)
+        if self
+            .last_scene_ns
+            .is_some_and(|last| t.stamp_ns >= last && t.stamp_ns - last < SCENE_PERIOD_NS)
+        {
+            return;
+        }
+        self.last_scene_ns = Some(t.stamp_ns);
+        let update = scene::scene(t, self.target, self.half_track_m);
+        self.scene
+            .log_with_meta(&update, PartialMetadata::with_log_time(t.stamp_ns));
+        self.report.scenes += 1;
+    }
+
+    /// Counts the clients now connected (for the report).
+    pub fn note_clients(&mut self) {
+        let n = self.server.as_ref().map_or(0, |s| s.client_count()) as u64;
+        self.report.max_clients = self.report.max_clients.max(n);
+    }
+
+    /// Stops the server; returns what it did.
+    pub fn finish(mut self) -> LiveReport {
+        self.note_clients();
+        if let Some(server) = self.server.take() {
+            let _ = server.stop();
+        }
+        self.report.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn addresses_are_host_and_port() {
+        assert_eq!(
+            parse_addr("127.0.0.1:8765").unwrap(),
+            ("127.0.0.1".into(), 8765)
+        );
+        assert_eq!(parse_addr("[::1]:0").unwrap(), ("[::1]".into(), 0));
+        for bad in ["8765", "host:", ":80", "h:99999", "h:x"] {
+            assert!(parse_addr(bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,106 @@
+//! The MCAP file of a recording: its channels, one per recorded topic of the table in the
+//! table's order, and its metadata (`config`: the resolved TOML; `run`: versions, id, mode,
+//! epoch, host).
+
+use super::follow::Follow;
+use cfmmr_runtime::config::RecordCompression;
+use cfmmr_runtime::node::RunArgs;
+use cfmmr_runtime::wire::{Message, TimingSource, Topic};
+use cfmmr_telemetry::record::{Compression, RecordError, RecordOptions, Recorder};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The channels of the topics telemetry writes itself (not followed over shared memory).
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct OwnChannels {
+    /// `timing/os_baseline`, when the probe runs.
+    pub(super) baseline: Option<u16>,
+    /// `events`.
+    pub(super) events: Option<u16>,
+    /// `telemetry/histograms`.
+    pub(super) snapshots: Option<u16>,
+    /// `summary`.
+    pub(super) summary: Option<u16>,
+}
+
+/// Adds `topic`'s channel, with its message's schema and encoding.
+fn add(rec: &mut Recorder, topic: Topic) -> Result<u16, RecordError> {
+    let m: Message = topic.message();
+    let name = topic.name();
+    if m.is_json() {
+        rec.add_json_channel(&name, m.schema_name(), m.schema())
+    } else {
+        rec.add_channel(&name, m.schema_name(), m.schema())
+    }
+}
+
+/// Creates the recording at `path`: a channel per followed topic (each told its channel), then
+/// the OS baseline's timing (`with_baseline`), the events, the histogram snapshots and the
+/// summary; then the metadata.
+pub(super) fn create(
+    path: &Path,
+    run: &RunArgs,
+    followed: &mut [Box<dyn Follow>],
+    with_baseline: bool,
+) -> Result<(Recorder, OwnChannels), RecordError> {
+    let r = &run.config.record;
+    let options = RecordOptions {
+        compression: match r.compression {
+            RecordCompression::Zstd => Some(Compression::Zstd),
+            RecordCompression::Lz4 => Some(Compression::Lz4),
+            RecordCompression::None => None,
+        },
+        zstd_level: r.zstd_level,
+        chunk_bytes: u64::from(r.chunk_kib) * 1024,
+        message_indexes: r.message_indexes,
+    };
+    let mut rec = Recorder::create_with(path, &options)?;
+    for f in followed.iter_mut() {
+        let channel = add(&mut rec, f.topic())?;
+        f.record_on(channel);
+    }
+    let baseline = match with_baseline {
+        true => Some(add(&mut rec, Topic::Timing(TimingSource::OsBaseline))?),
+        false => None,
+    };
+    let own = OwnChannels {
+        baseline,
+        events: Some(add(&mut rec, Topic::Events)?),
+        snapshots: Some(add(&mut rec, Topic::Histograms)?),
+        summary: Some(add(&mut rec, Topic::Summary)?),
+    };
+    write_metadata(&mut rec, run)?;
+    Ok((rec, own))
+}
+
+/// The `config` (the resolved TOML) and `run` (versions, id, mode, host) metadata records.
+fn write_metadata(rec: &mut Recorder, run: &RunArgs) -> Result<(), RecordError> {
+    let c = &run.config;
+    let meta = |pairs: &[(&str, String)]| -> BTreeMap<String, String> {
+        pairs
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), v.clone()))
+            .collect()
+    };
+    let config = c.to_toml().unwrap_or_default();
+    rec.metadata("config", meta(&[("toml", config)]))?;
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let entries = meta(&[
+        ("cfmmr", env!("CARGO_PKG_VERSION").to_owned()),
+        ("run_id", run.run_id.clone()),
+        ("mode", run.mode.name().to_owned()),
+        ("n_axles", c.robot.n_axles.to_string()),
+        ("epoch_ns", run.epoch_ns.to_string()),
+        ("steps", run.steps.to_string()),
+        ("host", host.trim().to_owned()),
+        ("kernel", kernel.trim().to_owned()),
+        (
+            "cpus",
+            std::thread::available_parallelism()
+                .map_or(0, |n| n.get())
+                .to_string(),
+        ),
+    ]);
+    rec.metadata("run", entries)
+}

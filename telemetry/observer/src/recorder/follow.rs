@@ -1,0 +1,118 @@
+//! A topic telemetry follows: a queue subscriber that takes every sample in order, counts the
+//! samples received and lost (a gap in the step or cycle sequence), and queues each for the
+//! recording. One generic type serves every topic of the table, opened by a visit of its
+//! message type.
+
+use super::writer::{Rec, Sink};
+use cfmmr_runtime::ipc::{PortCreateError, Ports, Sub};
+use cfmmr_runtime::node::report::TopicStats;
+use cfmmr_runtime::wire::topics::WireVisitor;
+use cfmmr_runtime::wire::{AnySample, Topic, WireMessage};
+
+/// A followed topic, whatever its message type.
+pub(super) trait Follow {
+    /// Drains the topic: every waiting sample, oldest first, to `on` and (with a sink and a
+    /// channel) to the recording.
+    fn drain(&mut self, on: &mut dyn FnMut(Topic, AnySample<'_>), sink: Option<&Sink>);
+    /// The topic.
+    fn topic(&self) -> Topic;
+    /// Its counts.
+    fn stats(&self) -> &TopicStats;
+    /// The newest sequence number seen (step or cycle), if the topic has one.
+    fn last(&self) -> Option<u64>;
+    /// Records it on MCAP channel `channel`.
+    fn record_on(&mut self, channel: u16);
+}
+
+/// A followed topic of message type `T`.
+struct Followed<T: WireMessage> {
+    topic: Topic,
+    sub: Sub<T>,
+    stats: TopicStats,
+    /// The MCAP channel of this topic, when recording.
+    channel: Option<u16>,
+    /// The last sequence number seen; it starts one before the first expected (step 0, cycle 1),
+    /// so samples missed at the start count as drops too.
+    last: Option<u64>,
+}
+
+impl<T: WireMessage> Follow for Followed<T> {
+    fn drain(&mut self, on: &mut dyn FnMut(Topic, AnySample<'_>), sink: Option<&Sink>) {
+        let Self {
+            topic,
+            sub,
+            stats,
+            channel,
+            last,
+        } = self;
+        let topic = *topic;
+        sub.drain(|v| {
+            stats.received += 1;
+            if let (Some(sink), Some(channel)) = (sink, *channel)
+                && !sink.push(Rec::wire(channel, v.any().stamp_ns(), v))
+            {
+                stats.record_dropped += 1;
+            }
+            let any = v.any();
+            if let Some(n) = topic.sequence(any) {
+                match *last {
+                    Some(prev) if n > prev + 1 => stats.dropped += n - prev - 1,
+                    // Expected to start at 0: everything before n was missed.
+                    None if stats.received == 1 => stats.dropped += n,
+                    _ => {}
+                }
+                *last = Some(n);
+            }
+            on(topic, any);
+        });
+    }
+
+    fn topic(&self) -> Topic {
+        self.topic
+    }
+
+    fn stats(&self) -> &TopicStats {
+        &self.stats
+    }
+
+    fn last(&self) -> Option<u64> {
+        self.last
+    }
+
+    fn record_on(&mut self, channel: u16) {
+        self.channel = Some(channel);
+    }
+}
+
+/// Opens a followed topic for the message type the visit is for.
+struct Open<'a> {
+    ports: &'a Ports,
+    topic: Topic,
+}
+
+impl WireVisitor for Open<'_> {
+    type Output = Result<Box<dyn Follow>, PortCreateError>;
+    fn visit<T: WireMessage>(self) -> Self::Output {
+        let name = self.topic.name();
+        Ok(Box::new(Followed::<T> {
+            topic: self.topic,
+            sub: self.ports.queue_subscriber(&name)?,
+            stats: TopicStats {
+                topic: name,
+                received: 0,
+                dropped: 0,
+                record_dropped: 0,
+            },
+            channel: None,
+            last: self.topic.first_sequence().checked_sub(1),
+        }))
+    }
+}
+
+/// Follows `topic` (a topic of the table with a wire message type), `None` for one without.
+pub(super) fn follow(
+    ports: &Ports,
+    topic: Topic,
+) -> Option<Result<Box<dyn Follow>, PortCreateError>> {
+    topic.message().visit_wire(Open { ports, topic })
+}
