@@ -14,6 +14,27 @@ pub(crate) fn run_with_timeout(args: &[String], limit: Duration) -> Output {
     wait_with_timeout(child, limit)
 }
 
+/// `name:wchan` of every thread of process `pid` (what the kernel says each waits in).
+fn where_threads_wait(pid: u32) -> String {
+    let read = |p: std::path::PathBuf| std::fs::read_to_string(p).unwrap_or_default();
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return "?".into();
+    };
+    let mut out: Vec<String> = tasks
+        .flatten()
+        .map(|t| {
+            let dir = t.path();
+            format!(
+                "{}:{}",
+                read(dir.join("comm")).trim(),
+                read(dir.join("wchan")).trim()
+            )
+        })
+        .collect();
+    out.sort();
+    out.join(", ")
+}
+
 pub(crate) fn spawn(args: &[String]) -> Child {
     match Command::new(env!("CARGO_BIN_EXE_cfmmr"))
         .args(args)
@@ -32,9 +53,11 @@ pub(crate) fn wait_with_timeout(mut child: Child, limit: Duration) -> Output {
         match child.try_wait() {
             Ok(Some(_)) => break,
             Ok(None) if began.elapsed() > limit => {
+                // Where each thread of the stuck process waits, for the failure message.
+                let threads = where_threads_wait(child.id());
                 let _ = child.kill();
                 let out = child.wait_with_output();
-                panic!("timed out after {limit:?}: {out:?}");
+                panic!("timed out after {limit:?}; its threads wait in {threads}: {out:?}");
             }
             Ok(None) => std::thread::sleep(Duration::from_millis(20)),
             Err(e) => panic!("wait failed: {e}"),
@@ -567,9 +590,10 @@ fn signals_at_any_moment_stop_the_run_cleanly() {
         ]));
         let pgid = child.id();
         std::thread::sleep(Duration::from_millis(delay_ms));
+        let what = format!("SIG{sig} after {delay_ms} ms");
+        eprintln!("signals: {what}");
         kill(child.id(), sig);
         let out = wait_with_timeout(child, Duration::from_secs(30));
-        let what = format!("SIG{sig} after {delay_ms} ms");
         // A signal that lands before `launch` has installed its handlers (the process is still
         // starting, no node exists yet) ends it by the default action: the shell still sees
         // 128 + the signal, and nothing is left behind (checked below).
