@@ -32,7 +32,9 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("cfmmr: {e:#}");
+            use std::io::Write;
+            // Standard error may be gone with whoever started this process: no panic then.
+            let _ = writeln!(std::io::stderr(), "cfmmr: {e:#}");
             ExitCode::FAILURE
         }
     }

@@ -7,7 +7,9 @@ use anyhow::Context;
 use cfmmr_runtime::Config;
 use cfmmr_runtime::node::report::TelemetryReport;
 use cfmmr_runtime::rt::signal_name;
-use cfmmr_runtime::supervise::{LaunchOptions, LaunchReport, Outcome, current_exe, prepare};
+use cfmmr_runtime::supervise::{
+    LaunchError, LaunchOptions, LaunchReport, Outcome, current_exe, prepare,
+};
 use cfmmr_runtime::wire::NodeKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -29,9 +31,10 @@ pub struct Args {
     /// The run's id, the service-name prefix `cfmmr/<RUN_ID>/` (default: from pid and time).
     #[arg(long = "run-id", value_name = "RUN_ID", value_parser = parse_run_id)]
     run_id: Option<String>,
-    /// Record every topic to an MCAP file (default: `<run_id>.mcap` in the working directory).
-    #[arg(long, value_name = "PATH", num_args = 0..=1, default_missing_value = "")]
-    record: Option<PathBuf>,
+    /// Record every topic to an MCAP file (without PATH: `<run_id>.mcap` in the working
+    /// directory).
+    #[arg(long, value_name = "PATH", num_args = 0..=1)]
+    record: Option<Option<PathBuf>>,
     /// Serve the run live to Foxglove over its WebSocket protocol on HOST:PORT (default
     /// 127.0.0.1:8765; port 0 picks a free one).
     #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765", value_parser = parse_live)]
@@ -69,12 +72,21 @@ pub fn run(mut a: Args) -> anyhow::Result<ExitCode> {
         mode: a.mode.into(),
         exe: current_exe(),
         run_id: a.run_id,
-        record: a.record,
+        // `--record` without a path: the supervisor names the file after the run.
+        record: a.record.map(Option::unwrap_or_default),
         live: a.live,
         remote: a.remote,
         recover: |path| cfmmr_telemetry::recover::recover(path).map_err(|e| e.to_string()),
     };
-    let prepared = prepare(&cfg, options).context("launching the run")?;
+    let prepared = match prepare(&cfg, options) {
+        Ok(p) => p,
+        // Another live run's id or recording: bad input, named.
+        Err(e @ LaunchError::Claimed(_)) => {
+            eprintln!("cfmmr launch: {e}");
+            return Ok(bad_input());
+        }
+        Err(e) => return Err(e).context("launching the run"),
+    };
     // A remote node runs on another host, over a bridge: say how to start it there.
     for (kind, command) in prepared.remote_commands() {
         eprintln!(
@@ -163,6 +175,10 @@ fn print_ending(report: &LaunchReport, signal: Option<i32>) {
         Outcome::NodeFailed => eprintln!(
             "cfmmr launch: node {}",
             report.failure.as_deref().unwrap_or("failed")
+        ),
+        Outcome::RecordingFailed => eprintln!(
+            "cfmmr launch: {}",
+            report.failure.as_deref().unwrap_or("the recording failed")
         ),
     }
 }

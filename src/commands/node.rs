@@ -4,7 +4,8 @@
 use super::print::print_json;
 use super::{Mode, bad_input, load};
 use anyhow::Context;
-use cfmmr_runtime::node::{self, RunArgs};
+use cfmmr_runtime::node::report::NodeFailure;
+use cfmmr_runtime::node::{self, NodeRunError, RunArgs};
 use cfmmr_runtime::wire::NodeKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -52,6 +53,25 @@ pub struct Args {
     /// For `live`: serve Foxglove on HOST:PORT.
     #[arg(long)]
     live: Option<String>,
+    /// The run's roster (from `launch`): who may publish each input. Without it a node takes
+    /// its inputs from any publisher (a node started by hand on another host).
+    #[arg(long)]
+    roster: Option<PathBuf>,
+}
+
+/// A control node's result; when it could not run, what it says of why goes to the supervisor
+/// first (a line of JSON: the peer it waited for, when one fell silent).
+fn failed<T>(kind: NodeKind, r: Result<T, NodeRunError>) -> anyhow::Result<T> {
+    r.map_err(|e| {
+        let failure = NodeFailure {
+            node: kind.name(),
+            error: e.to_string(),
+            silent: e.silence(),
+            recording: None,
+        };
+        let _ = print_json(&failure);
+        anyhow::Error::new(e).context(format!("node {}", kind.name()))
+    })
 }
 
 /// Runs the node to its end and prints its report.
@@ -79,16 +99,25 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         mode: a.mode.into(),
         epoch_ns: a.epoch_ns,
         steps: a.steps,
+        roster: a.roster,
     };
     let context = || format!("node {}", kind.name());
     match kind {
-        NodeKind::Plant => {
-            print_json(&node::run_plant(&run, a.with_telemetry).with_context(context)?)
-        }
-        NodeKind::Kinematic => print_json(&node::run_kinematic(&run).with_context(context)?),
-        NodeKind::Axle(i) => print_json(&node::run_axle(&run, i).with_context(context)?),
+        NodeKind::Plant => print_json(&failed(kind, node::run_plant(&run, a.with_telemetry))?),
+        NodeKind::Kinematic => print_json(&failed(kind, node::run_kinematic(&run))?),
+        NodeKind::Axle(i) => print_json(&failed(kind, node::run_axle(&run, i))?),
         NodeKind::Telemetry => {
-            let r = cfmmr_observer::recorder::run(&run, a.record.as_deref());
+            let r = cfmmr_observer::recorder::run(&run, a.record.as_deref()).inspect_err(|e| {
+                // A recording that cannot even begin is said as such to the supervisor.
+                if let Some(recording) = e.recording().cloned() {
+                    let _ = print_json(&NodeFailure {
+                        node: kind.name(),
+                        error: e.to_string(),
+                        silent: None,
+                        recording: Some(recording),
+                    });
+                }
+            });
             print_json(&r.with_context(context)?)
         }
         NodeKind::Live => {

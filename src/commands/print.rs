@@ -8,13 +8,19 @@ use cfmmr_runtime::step::SimulationReport;
 use cfmmr_telemetry::timing::Percentiles;
 use std::path::Path;
 
-/// Prints `report` as one line of JSON (what every `--json` gives).
+/// Prints `report` as one line of JSON (what every `--json` gives, and a node's report). When
+/// whoever reads it is gone (a supervisor killed by SIGKILL), there is nobody to tell: that is no
+/// failure, and no panic.
 pub fn print_json(report: &impl serde::Serialize) -> anyhow::Result<()> {
-    println!(
-        "{}",
-        serde_json::to_string(report).context("encoding the report")?
-    );
-    Ok(())
+    use std::io::Write;
+    let text = serde_json::to_string(report).context("encoding the report")?;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(e).context("printing the report")
+        }
+        _ => Ok(()),
+    }
 }
 
 /// The run summary a `simulate`, `launch` or `report` prints: the verdict, the bounds, the

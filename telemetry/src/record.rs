@@ -62,6 +62,21 @@ impl Default for RecordOptions {
     }
 }
 
+/// An error's message with the innermost cause it carries: the OS's own words (`No space left on
+/// device (os error 28)`) rather than only the library's ("I/O error from writing").
+fn with_cause(e: &dyn std::error::Error) -> String {
+    let mut cause = e.source();
+    let mut innermost = None;
+    while let Some(c) = cause {
+        innermost = Some(c);
+        cause = c.source();
+    }
+    match innermost {
+        Some(c) => format!("{e}: {c}"),
+        None => e.to_string(),
+    }
+}
+
 /// An MCAP file being written.
 pub struct Recorder {
     writer: Writer<BufWriter<File>>,
@@ -102,7 +117,7 @@ impl Recorder {
             .create(BufWriter::new(file))
             .map_err(|e| RecordError::Write {
                 path: shown.clone(),
-                message: e.to_string(),
+                message: with_cause(&e),
             })?;
         Ok(Self {
             writer,
@@ -112,10 +127,10 @@ impl Recorder {
         })
     }
 
-    fn fail(&self, e: impl std::fmt::Display) -> RecordError {
+    fn fail(&self, e: impl std::error::Error) -> RecordError {
         RecordError::Write {
             path: self.path.clone(),
-            message: e.to_string(),
+            message: with_cause(&e),
         }
     }
 

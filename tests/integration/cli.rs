@@ -274,7 +274,7 @@ fn a_matrix_of_bad_configs_is_refused_naming_the_key() {
         ),
         (
             vec![dir.display().to_string()],
-            "cannot read config file".into(),
+            "is not a regular file".into(),
         ),
         (
             vec![dir.join("missing.toml").display().to_string()],

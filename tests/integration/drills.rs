@@ -76,7 +76,7 @@ pub(crate) fn assert_nothing_left(what: &str, pgid: u32, run_id: &str) {
 }
 
 /// Sends `sig` to `pid` and returns the monotonic time just before.
-fn signal_now(pid: u32, sig: i32) -> u64 {
+pub(crate) fn signal_now(pid: u32, sig: i32) -> u64 {
     let t = now_ns();
     assert!(
         cfmmr_runtime::rt::send_signal(pid, sig),
@@ -96,7 +96,8 @@ struct Recorded {
     plant_timing: Option<LoopTiming>,
     /// The events, in file order.
     events: Vec<Value>,
-    /// Torque messages on `torque/0` with a non-finite torque (forgeries, recorded as they were).
+    /// Torque messages on `forged/torque/0` with a non-finite torque (forgeries, recorded apart
+    /// as they were sent).
     forged_torques: u64,
     /// What stopped the read, if anything.
     damage: Option<String>,
@@ -123,7 +124,8 @@ fn read_recording(path: &Path) -> Recorded {
                 r.events.push(v);
             }
         }
-        "torque/0" => {
+        // Forged samples are recorded apart from the genuine stream.
+        "forged/torque/0" => {
             if let Some(t) = TorqueCommand::from_cdr(m.data) {
                 r.forged_torques += u64::from(!t.left_nm.is_finite());
             }
@@ -137,7 +139,7 @@ fn read_recording(path: &Path) -> Recorded {
     r
 }
 
-fn node<'a>(v: &'a Value, name: &str) -> &'a Value {
+pub(crate) fn node<'a>(v: &'a Value, name: &str) -> &'a Value {
     match v["nodes"]
         .as_array()
         .and_then(|n| n.iter().find(|n| n["node"] == name))
@@ -408,8 +410,8 @@ where
 
 /// Drill 4: forged samples injected on a live run's topics by a test-only publisher under the
 /// run's prefix: NaN and infinite values, a step out of order, a step from the future, the wrong
-/// axle. Each consumer refuses and counts them, keeps its last good value, the event is in the
-/// log, and the plant never applies a non-finite torque.
+/// axle. Each consumer refuses them by origin and counts them, keeps its last good value, the event
+/// is in the log, the forgeries are recorded apart, and the plant never applies a non-finite torque.
 #[test]
 fn drill_forged_samples_are_refused_counted_and_logged() {
     let _machine = crate::shared_machine();
@@ -465,20 +467,15 @@ fn drill_forged_samples_are_refused_counted_and_logged() {
     assert_eq!(v["outcome"], "completed");
     let rejected = |n: &str| node(&v, n)["report"]["stats"]["rejected"].clone();
     let count = |r: &Value, k: &str| r[k].as_u64().unwrap_or(0);
+    // The forger is no node of the run: every consumer refuses its samples by origin, before
+    // their values are looked at (the guard's checks of values, steps and axles hold for the
+    // genuine publishers; the unit tests of `step::guard` try each).
+    for n in ["plant", "axle1", "axle2", "kinematic"] {
+        let r = rejected(n);
+        assert!(count(&r, "unknown_publisher") > 0, "{n}: {r}");
+    }
     let plant = rejected("plant");
-    assert!(
-        count(&plant, "non_finite") > 0
-            && count(&plant, "out_of_order") + count(&plant, "from_the_future") > 0
-            && count(&plant, "wrong_axle") > 0,
-        "plant: {plant}"
-    );
-    let axle1 = rejected("axle1");
-    assert!(count(&axle1, "non_finite") > 0, "axle1: {axle1}");
-    let axle2 = rejected("axle2");
-    assert!(
-        count(&axle2, "non_finite") > 0 && count(&axle2, "from_the_future") > 0,
-        "axle2: {axle2}"
-    );
+    let (axle1, axle2) = (rejected("axle1"), rejected("axle2"));
     // The controllers kept working on their last good values: the run still met its bounds.
     assert_eq!(v["bound_violations"], 0, "{v}");
     assert!(

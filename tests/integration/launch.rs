@@ -93,6 +93,14 @@ pub(crate) fn json(out: &Output) -> Value {
     }
 }
 
+/// Two `--json` outputs print the same bytes for `final` (Table 1's errors).
+pub(crate) fn assert_same_final(a: &Output, b: &Output, what: &str) {
+    let (a, b) = (stdout(a), stdout(b));
+    let fa = crate::json_field_text(&a, "final");
+    assert!(fa.is_some(), "{what}: no final in {a}");
+    assert_eq!(fa, crate::json_field_text(&b, "final"), "{what}");
+}
+
 pub(crate) fn scout_arg() -> String {
     scout().display().to_string()
 }
@@ -175,10 +183,8 @@ fn lockstep_launch_equals_simulate_bit_for_bit() {
         ],
     ];
     for sets in cases {
-        let sim = json(&cfmmr(with_sets(
-            args(&["simulate", &scout_arg(), "--json"]),
-            sets,
-        )));
+        let sim_out = cfmmr(with_sets(args(&["simulate", &scout_arg(), "--json"]), sets));
+        let sim = json(&sim_out);
         let run_id = unique(&format!("eq{}", sets.join("").len()));
         let out = run_with_timeout(
             &with_sets(
@@ -198,12 +204,8 @@ fn lockstep_launch_equals_simulate_bit_for_bit() {
         assert!(out.status.success(), "{sets:?}: {}", stderr(&out));
         let launched = json(&out);
         assert_eq!(launched["outcome"], "completed", "{launched}");
-        // Bit for bit: serde_json prints the shortest representation that round-trips each f64.
-        assert_eq!(
-            launched["final"].to_string(),
-            sim["final"].to_string(),
-            "{sets:?}"
-        );
+        // Bit for bit: the printed text of the final errors, which no parser has rounded.
+        assert_same_final(&out, &sim_out, &format!("{sets:?}"));
         for key in [
             "converged",
             "time_to_5cm_s",
@@ -371,9 +373,13 @@ fn ctrl_c_stops_every_node_cleanly() {
 /// Decodes a recording with the official `mcap` reader and ROS 2 decoder (Python).
 pub(crate) fn decode_mcap(path: &std::path::Path) -> Value {
     let script = crate::root().join("tests/integration/py/decode_mcap.py");
-    let decoded = match Command::new("python3").arg(&script).arg(path).output() {
+    let decoded = match Command::new(crate::python())
+        .arg(&script)
+        .arg(path)
+        .output()
+    {
         Ok(o) => o,
-        Err(e) => panic!("cannot run python3: {e}"),
+        Err(e) => panic!("cannot run the readers' python: {e}"),
     };
     assert!(
         decoded.status.success(),
@@ -473,15 +479,11 @@ fn two_runs_at_once_do_not_interfere() {
     );
     for (out, case) in [(a, "scenario.case=1"), (b, "scenario.case=3")] {
         assert!(out.status.success(), "{case}: {}", stderr(&out));
-        let sim = json(&cfmmr(with_sets(
+        let sim = cfmmr(with_sets(
             args(&["simulate", &scout_arg(), "--json"]),
             &[case, "scenario.duration_s=10.0"],
-        )));
-        assert_eq!(
-            json(&out)["final"].to_string(),
-            sim["final"].to_string(),
-            "{case}"
-        );
+        ));
+        assert_same_final(&out, &sim, case);
     }
 }
 

@@ -6,6 +6,7 @@ mod cli;
 mod drills;
 mod fox;
 mod hosts;
+mod integrity;
 mod launch;
 mod live;
 mod record;
@@ -64,6 +65,95 @@ where
         Ok(s) => (ports, s),
         Err(e) => panic!("{e}"),
     }
+}
+
+/// The text of the JSON value of top-level key `key` in the one-line JSON object `json`, as it
+/// was printed (no parser touches it: a float that a parser would round stays as it was).
+pub fn json_field_text(json: &str, key: &str) -> Option<String> {
+    let start = json.find(&format!("\"{key}\":"))? + key.len() + 3;
+    let rest = &json[start..];
+    let (mut depth, mut in_string, mut escaped) = (0i32, false, false);
+    for (i, c) in rest.char_indices() {
+        match c {
+            _ if escaped => escaped = false,
+            '\\' if in_string => escaped = true,
+            '"' => in_string = !in_string,
+            '{' | '[' if !in_string => depth += 1,
+            '}' | ']' if !in_string => {
+                depth -= 1;
+                if depth == 0 {
+                    return Some(rest[..=i].to_owned());
+                }
+                if depth < 0 {
+                    return Some(rest[..i].to_owned());
+                }
+            }
+            ',' if !in_string && depth == 0 => return Some(rest[..i].to_owned()),
+            _ => {}
+        }
+    }
+    None
+}
+
+/// The official Python MCAP readers the tests check recordings with, pinned.
+const PY_READERS: [&str; 2] = ["mcap==1.6.0", "mcap-ros2-support==0.6.0"];
+
+/// A Python with the official MCAP readers: a virtual environment under `target/`, made the first
+/// time a test needs it (under a file lock, so tests and test runs in parallel do not race) and
+/// reused after. A fresh machine needs only `python3`, with `venv` and `pip`, and PyPI.
+pub fn python() -> PathBuf {
+    static PYTHON: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    PYTHON.get_or_init(provision_python).clone()
+}
+
+fn provision_python() -> PathBuf {
+    let target = root().join("target");
+    let venv = target.join("py-readers");
+    let py = venv.join("bin/python");
+    let ready = |py: &Path| {
+        Command::new(py)
+            .args(["-c", "import mcap, mcap_ros2"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if let Err(e) = std::fs::create_dir_all(&target) {
+        panic!("cannot make {}: {e}", target.display());
+    }
+    let lock = match std::fs::File::create(target.join("py-readers.lock")) {
+        Ok(f) => f,
+        Err(e) => panic!("cannot make the venv's lock: {e}"),
+    };
+    // Blocks until the lock is ours; it goes with the file when this returns.
+    if let Err(e) = lock.lock() {
+        panic!("cannot lock the venv: {e}");
+    }
+    if !ready(&py) {
+        let run = |cmd: &mut Command, what: &str| match cmd.output() {
+            Ok(o) if o.status.success() => {}
+            Ok(o) => panic!("{what}: {}", String::from_utf8_lossy(&o.stderr)),
+            Err(e) => panic!("{what}: {e}"),
+        };
+        run(
+            Command::new("python3")
+                .args(["-m", "venv", "--clear"])
+                .arg(&venv),
+            "python3 -m venv (the tests' MCAP readers need python3 with venv)",
+        );
+        run(
+            Command::new(&py)
+                .args([
+                    "-m",
+                    "pip",
+                    "install",
+                    "--quiet",
+                    "--disable-pip-version-check",
+                ])
+                .args(PY_READERS),
+            "pip install of the official MCAP readers",
+        );
+        assert!(ready(&py), "the readers do not import after their install");
+    }
+    py
 }
 
 /// A TCP port free on this machine at the time of asking.

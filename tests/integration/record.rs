@@ -56,8 +56,9 @@ fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
     );
     assert!(recording["error"].is_null(), "{recording}");
     let d = decode_mcap(&path);
-    // 12 CDR topics, the supervisor's exits, events, histogram snapshots and the summary.
-    assert_eq!(d["summary_channels"], 16, "{d}");
+    // 12 CDR topics, the supervisor's exits, events, histogram snapshots, the summary and the
+    // run's outcome.
+    assert_eq!(d["summary_channels"], 17, "{d}");
     // The plant's summary is the one `launch` printed.
     for key in ["final", "converged", "counters", "steps", "manoeuvres"] {
         assert_eq!(d["summary"][key], v[key], "{key}");
@@ -268,7 +269,7 @@ fn damaged_empty_and_foreign_files_give_clear_errors() {
         noise.extend_from_slice(&x.to_le_bytes());
     }
     let foreign = dir.join("foreign.mcap");
-    let made = std::process::Command::new("python3")
+    let made = std::process::Command::new(crate::python())
         .arg("-c")
         .arg(
             "import sys\nfrom mcap.writer import Writer\nw = Writer(open(sys.argv[1], 'wb'))\n\
@@ -376,7 +377,7 @@ fn replay_verify_is_identical_for_lockstep_and_names_a_changed_byte() {
     // Python writer: the replay names that step, topic and field.
     let altered = dir.join("altered.mcap");
     let script = crate::root().join("tests/integration/py/alter_mcap.py");
-    let out = std::process::Command::new("python3")
+    let out = std::process::Command::new(crate::python())
         .arg(&script)
         .arg(&path)
         .arg(&altered)

@@ -17,7 +17,7 @@ fn config(path: &str) -> String {
     root().join(path).display().to_string()
 }
 
-fn launch(path: &str, mode: &str) -> Value {
+fn launch(path: &str, mode: &str) -> (Value, std::process::Output) {
     let run_id = unique(&format!("tr{mode}"));
     let out = run_with_timeout(
         &args(&[
@@ -32,23 +32,20 @@ fn launch(path: &str, mode: &str) -> Value {
         Duration::from_secs(180),
     );
     assert!(out.status.success(), "{path} {mode}: {}", stderr(&out));
-    json(&out)
+    (json(&out), out)
 }
 
 #[test]
 fn trains_converge_in_lockstep_equal_to_simulate() {
     let _machine = crate::shared_machine();
     for (n, path) in TRAINS {
-        let sim = json(&cfmmr(args(&["simulate", &config(path), "--json"])));
+        let sim_out = cfmmr(args(&["simulate", &config(path), "--json"]));
+        let sim = json(&sim_out);
         assert_eq!(sim["n_axles"], n, "{path}");
         assert_eq!(sim["converged"], true, "{path}: {sim}");
-        let launched = launch(path, "lockstep");
+        let (launched, out) = launch(path, "lockstep");
         assert_eq!(launched["outcome"], "completed", "{launched}");
-        assert_eq!(
-            launched["final"].to_string(),
-            sim["final"].to_string(),
-            "{path}"
-        );
+        crate::launch::assert_same_final(&out, &sim_out, path);
         assert_eq!(launched["time_to_5cm_s"], sim["time_to_5cm_s"], "{path}");
         let nodes = launched["nodes"].as_array().map_or(0, Vec::len);
         assert_eq!(nodes, 3 + n, "one process per axle: {path}");
@@ -64,7 +61,7 @@ fn trains_converge_in_real_time() {
     // Eleven processes at 1 kHz on two cores: the machine to itself.
     let _machine = crate::whole_machine();
     for (n, path) in TRAINS {
-        let v = launch(path, "realtime");
+        let (v, _) = launch(path, "realtime");
         assert_eq!(v["outcome"], "completed", "{path}: {v}");
         let misses: Vec<u64> = v["telemetry"]["nodes"]
             .as_array()

@@ -34,6 +34,20 @@ pub enum ConfigLoadError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// The path is not a regular file (a FIFO, a device, a directory).
+    #[error("{path} is not a regular file: a config is a TOML file")]
+    NotRegular {
+        /// The path as given.
+        path: String,
+    },
+    /// The file is too large to be a config.
+    #[error("{path} is {bytes} bytes, larger than 1 MiB: not a config file")]
+    TooLarge {
+        /// The path as given.
+        path: String,
+        /// Its size.
+        bytes: u64,
+    },
     /// The file holds no table and no key.
     #[error("{path} is empty (no table, no key): say at least which scenario to run")]
     Empty {
@@ -122,10 +136,7 @@ impl Config {
     /// Loads `path`, applies `overrides` (each `KEY=VALUE`, VALUE in TOML syntax) and validates.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigLoadError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigLoadError::Read {
-            path: shown.clone(),
-            source,
-        })?;
+        let text = read_config_file(path, &shown)?;
         // Every table may be left out, but a file that says nothing at all is taken for a
         // mistake (a truncated copy, the wrong path), not for "all defaults".
         if text.parse::<toml::Table>().is_ok_and(|t| t.is_empty()) {
@@ -171,6 +182,42 @@ impl Config {
     pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
         toml::to_string(self)
     }
+}
+
+/// The largest config file read (a scenario is a few KiB).
+const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// The text of a config file: a regular file of at most [`MAX_CONFIG_BYTES`] (a FIFO would block
+/// for ever, a device such as `/dev/zero` never end), read without trusting its size.
+fn read_config_file(path: &Path, shown: &str) -> Result<String, ConfigLoadError> {
+    use std::io::Read;
+    let read_error = |source| ConfigLoadError::Read {
+        path: shown.to_owned(),
+        source,
+    };
+    let meta = std::fs::metadata(path).map_err(read_error)?;
+    if !meta.is_file() {
+        return Err(ConfigLoadError::NotRegular {
+            path: shown.to_owned(),
+        });
+    }
+    let too_large = |bytes| ConfigLoadError::TooLarge {
+        path: shown.to_owned(),
+        bytes,
+    };
+    if meta.len() > MAX_CONFIG_BYTES {
+        return Err(too_large(meta.len()));
+    }
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .map_err(read_error)?
+        .take(MAX_CONFIG_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(read_error)?;
+    if text.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(too_large(text.len() as u64));
+    }
+    Ok(text)
 }
 
 /// Applies one `KEY=VALUE` override to the table.

@@ -151,6 +151,9 @@ pub struct AxleControllerConfig {
     pub reference_filter_s: f64,
     /// Put the frame load into xi (28).
     pub use_frame_load: bool,
+    /// An axle whose newest reference is older than this many kinematic periods holds zero
+    /// torque (a safe stop) until a fresh one comes.
+    pub reference_timeout_periods: u32,
 }
 
 /// `[scenario]`: what the run does.
@@ -254,6 +257,16 @@ pub enum RecordCompression {
     None,
 }
 
+/// What a run does when its recording cannot be written (a full disk, an I/O error).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordOnError {
+    /// Stop the run: its outcome is `recording_failed` and `launch` exits 1.
+    Stop,
+    /// Stop recording, go on with the run, and report the error.
+    Continue,
+}
+
 /// `[record]`: how `launch --record` writes its MCAP file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -273,6 +286,8 @@ pub struct RecordConfig {
     /// Write a message index after every chunk (16 bytes a message; readers seek by time within
     /// a chunk with it; the chunk indexes in the summary are written in any case).
     pub message_indexes: bool,
+    /// `stop` (the default: a recording that fails fails the run) or `continue`.
+    pub on_error: RecordOnError,
 }
 
 impl Default for RecordConfig {
@@ -284,6 +299,7 @@ impl Default for RecordConfig {
             flush_ms: 50,
             queue_len: 4096,
             message_indexes: true,
+            on_error: RecordOnError::Stop,
         }
     }
 }
@@ -398,6 +414,7 @@ impl Default for AxleControllerConfig {
             k2: g.k2,
             reference_filter_s: g.reference_filter_s,
             use_frame_load: g.use_frame_load,
+            reference_timeout_periods: 10,
         }
     }
 }

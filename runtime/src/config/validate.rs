@@ -105,6 +105,12 @@ impl Config {
 
     /// `[axle_controller]`: checked against the sampled-stability bound by constructing one.
     fn validate_axle_controller(&self) -> Result<(), ConfigLoadError> {
+        within(
+            "axle_controller.reference_timeout_periods",
+            self.axle_controller.reference_timeout_periods,
+            1..=100_000,
+            "must be in [1, 100000] (kinematic periods)",
+        )?;
         AxleController::new(
             self.axle_gains(),
             self.axle_model(),
@@ -149,7 +155,18 @@ impl ScenarioConfig {
             self.duration_s,
             86_400.0,
             "must be in (0, 86400]",
-        )
+        )?;
+        if config.steps_for(self.duration_s) == 0 {
+            return Err(invalid(
+                "scenario.duration_s",
+                self.duration_s,
+                format!(
+                    "is shorter than one plant step: must be at least 1 / rates.plant_hz = {} s",
+                    1.0 / f64::from(config.rates.plant_hz)
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -8,10 +8,13 @@
 //! A lockstep driver waits on a port by polling it with back-off ([`Sub::wait_for_step`]):
 //! one node of the chain works at a time, so the waiters yield their core to it.
 
+pub mod claim;
 pub mod cleanup;
+mod origin;
 
 pub use cleanup::{clean_stale_resources, list_nodes, list_services};
 pub use iceoryx2::identifiers::UniquePublisherId as PublisherId;
+pub use origin::Origin;
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -53,6 +56,27 @@ pub const QUEUE_DEPTH: usize = 512;
 pub trait Payload: Debug + ZeroCopySend + Copy + 'static {}
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Payload for T {}
+
+/// An error of opening or creating a service that a moment later may be gone.
+fn transient(
+    e: &iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+) -> bool {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError as Create;
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeOpenError as Open, PublishSubscribeOpenOrCreateError as Either,
+    };
+    matches!(
+        e,
+        Either::SystemInFlux
+            | Either::PublishSubscribeOpenError(
+                Open::HangsInCreation
+                    | Open::ServiceInCorruptedState
+                    | Open::IsMarkedForDestruction
+                    | Open::Interrupt
+            )
+            | Either::PublishSubscribeCreateError(Create::Interrupt)
+    )
+}
 
 /// One process's iceoryx2 node and the run it belongs to.
 pub struct Ports {
@@ -107,17 +131,34 @@ impl Ports {
         let full = self.service_name(topic);
         let name =
             ServiceName::new(&full).map_err(|e| failed(format!("service name {full}"), e))?;
-        self.node
-            .service_builder(&name)
-            .publish_subscribe::<T>()
-            .history_size(1)
-            .subscriber_max_buffer_size(QUEUE_DEPTH)
-            .enable_safe_overflow(true)
-            .max_publishers(2)
-            .max_subscribers(MAX_SUBSCRIBERS_PER_SERVICE)
-            .max_nodes(MAX_NODES_PER_SERVICE)
-            .open_or_create()
-            .map_err(|e| failed(format!("service {full}"), e))
+        // A service another process is creating or removing while this one opens it (a cleanup
+        // of stale nodes running at that moment) reads as "hangs in creation", "corrupted" or
+        // "in flux" for a moment, and a signal that interrupts iceoryx2's wait for it reads as
+        // "interrupt" (the node is stopping, but it finishes its setup and stops cleanly): those
+        // are tried again, a few times, before they are an error. (iceoryx2 itself waits up to
+        // its creation timeout, 1 s, before it says a service hangs in creation.)
+        let mut attempts = 0;
+        loop {
+            let opened = self
+                .node
+                .service_builder(&name)
+                .publish_subscribe::<T>()
+                .history_size(1)
+                .subscriber_max_buffer_size(QUEUE_DEPTH)
+                .enable_safe_overflow(true)
+                .max_publishers(2)
+                .max_subscribers(MAX_SUBSCRIBERS_PER_SERVICE)
+                .max_nodes(MAX_NODES_PER_SERVICE)
+                .open_or_create();
+            match opened {
+                Ok(service) => return Ok(service),
+                Err(e) if attempts < 3 && transient(&e) => {
+                    attempts += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                Err(e) => return Err(failed(format!("service {full}"), e)),
+            }
+        }
     }
 
     /// A publisher on `topic`.
@@ -157,6 +198,8 @@ impl Ports {
             .map_err(|e| failed(format!("subscriber {topic} (buffer {depth})"), e))?;
         Ok(Sub {
             subscriber,
+            service,
+            origin: origin::OriginFilter::any(),
             receive_failures: 0,
         })
     }
@@ -201,6 +244,10 @@ impl<T: Payload> Pub<T> {
 /// A latest-value subscriber.
 pub struct Sub<T: Payload> {
     subscriber: Subscriber<ipc::Service, T, ()>,
+    /// Its service, whose dynamic config names each publisher's process.
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    /// Who may publish to it.
+    origin: origin::OriginFilter,
     receive_failures: u64,
 }
 
@@ -214,30 +261,50 @@ pub enum WaitError {
 }
 
 impl<T: Payload> Sub<T> {
-    /// The newest sample, if one arrived since the last call.
+    /// Takes samples from `origin` alone from now on; any other publisher's are refused and
+    /// counted ([`Sub::refused_origin`]).
+    pub fn restrict_to(&mut self, origin: Origin) {
+        self.origin = origin::OriginFilter::new(origin);
+    }
+
+    /// Samples refused so far because their publisher is not the topic's origin.
+    pub fn refused_origin(&self) -> u64 {
+        self.origin.refused
+    }
+
+    /// The newest genuine sample, if one arrived since the last call.
     ///
-    /// Invariant: the subscriber's buffer holds one sample (`buffer_size(1)` with safe overflow),
-    /// so a single receive returns the newest.
+    /// Invariant: the subscriber's buffer holds one sample per publisher (`buffer_size(1)` with
+    /// safe overflow), so the first genuine sample received is the newest.
     pub fn latest(&mut self) -> Option<T> {
-        match self.subscriber.receive() {
-            Ok(sample) => sample.map(|s| *s),
-            Err(_) => {
-                self.receive_failures += 1;
-                None
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    let id = sample.header().publisher_id();
+                    if self.origin.genuine(id, &self.service) {
+                        return Some(*sample);
+                    }
+                }
+                Ok(None) => return None,
+                Err(_) => {
+                    self.receive_failures += 1;
+                    return None;
+                }
             }
         }
     }
 
     /// Receives every waiting sample (one per publisher at most: each has a buffer of 1) and
-    /// returns the last for which `accept` holds. A control loop passes its input guard: a
-    /// second publisher on the topic (a forger, a replay) cannot hide behind the genuine one,
-    /// and a refused sample never displaces a good one.
+    /// returns the last genuine one for which `accept` holds. A control loop passes its input
+    /// guard: a second publisher on the topic (a forger, a replay) is refused by origin and
+    /// cannot hide behind the genuine one, and a refused sample never displaces a good one.
     pub fn newest(&mut self, mut accept: impl FnMut(&T) -> bool) -> Option<T> {
         let mut newest = None;
         loop {
             match self.subscriber.receive() {
                 Ok(Some(sample)) => {
-                    if accept(&sample) {
+                    let id = sample.header().publisher_id();
+                    if self.origin.genuine(id, &self.service) && accept(&sample) {
                         newest = Some(*sample);
                     }
                 }
@@ -253,6 +320,28 @@ impl<T: Payload> Sub<T> {
     /// Hands every waiting sample, oldest first, to `f` (a queue subscriber); returns how many.
     pub fn drain(&mut self, mut f: impl FnMut(&T)) -> usize {
         self.drain_from(|_, v| f(v))
+    }
+
+    /// [`Sub::drain`], telling of each sample whether its publisher is the topic's origin (a
+    /// queue subscriber that keeps the genuine stream apart from the forged traffic).
+    pub fn drain_checked(&mut self, mut f: impl FnMut(bool, &T)) -> usize {
+        let mut n = 0;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    let genuine = self
+                        .origin
+                        .genuine(sample.header().publisher_id(), &self.service);
+                    f(genuine, &sample);
+                    n += 1;
+                }
+                Ok(None) => return n,
+                Err(_) => {
+                    self.receive_failures += 1;
+                    return n;
+                }
+            }
+        }
     }
 
     /// [`Sub::drain`], with the id of the publisher of each sample.

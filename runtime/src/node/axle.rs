@@ -3,8 +3,7 @@
 
 use super::report::{ControllerReport, NoDetail};
 use super::schedule::{
-    Lockstep, Schedule, Started, await_step, controller_done, controller_end_ns, every, report,
-    start,
+    ControllerEnd, Lockstep, RunEnd, Schedule, Started, await_step, every, input, report, start,
 };
 use super::{DriveMode, NodeRunError, RunArgs};
 use crate::ipc::{Pub, Sub};
@@ -22,20 +21,24 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
         rt: granted,
         ports,
         mut timer,
+        origins,
     } = start(run, kind)?;
     let c = &run.config;
     let name = kind.name();
     let mut axle = AxleStep::new(c, index)?;
-    let mut sensor_sub: Sub<SensorSample> = ports.subscriber(&Topic::Sensors(index).name())?;
+    let mut sensor_sub: Sub<SensorSample> = input(&ports, &origins, Topic::Sensors(index))?;
     let mut reference_sub: Sub<AxleReferenceMsg> =
-        ports.subscriber(&Topic::Reference(index).name())?;
+        input(&ports, &origins, Topic::Reference(index))?;
     let mut torque_pub: Pub<TorqueCommand> = ports.publisher(&Topic::Torque(index).name())?;
     let (kin_every, axle_every) = (every(c, c.rates.kinematic_hz), every(c, c.rates.axle_hz));
     let mut schedule = Schedule::new(run, c.realtime.axle_phase, axle_every);
-    let end_ns = controller_end_ns(run);
+    let mut run_end = RunEnd::new(run);
     let mut completed = true;
     let mut sensor = SensorSample::default();
     let mut have_reference = false;
+    // The plant step of the newest reference, and how old it may get (plant steps).
+    let mut reference_step = 0u64;
+    let stale_after = u64::from(c.axle_controller.reference_timeout_periods) * kin_every;
     let mut last_reference: Option<u64> = None;
     let (mut sensor_guard, mut reference_guard) = (Guard::for_axle(index), Guard::for_axle(index));
     let ls = Lockstep {
@@ -50,10 +53,16 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
             break;
         }
         let (woke, latency) = schedule.tick(run.mode);
-        if controller_done(run, sensor.step, woke, end_ns) {
-            break;
+        match run_end.check(sensor.step, woke) {
+            Some(ControllerEnd::LastStep) => break,
+            Some(ControllerEnd::PlantSilent) => {
+                completed = false;
+                break;
+            }
+            None => {}
         }
         let mut act = true;
+        let mut held = false;
         match run.mode {
             DriveMode::Lockstep => {
                 let Some(s) = await_step(
@@ -63,7 +72,7 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
                     &mut sensor_guard,
                     &mut timer.stats.rejected,
                     || torque_pub.refresh(),
-                    || "sensors".into(),
+                    Topic::Sensors(index),
                 )?
                 else {
                     completed = false;
@@ -76,9 +85,9 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
                 if last_reference.is_none_or(|last| last < kk) {
                     let refresh = || torque_pub.refresh();
                     let (guard, rejected) = (&mut reference_guard, &mut timer.stats.rejected);
-                    let what = || "reference".into();
+                    let topic = Topic::Reference(index);
                     let Some(r) =
-                        await_step(&mut reference_sub, kk, &ls, guard, rejected, refresh, what)?
+                        await_step(&mut reference_sub, kk, &ls, guard, rejected, refresh, topic)?
                     else {
                         completed = false;
                         break;
@@ -98,14 +107,22 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
                 {
                     axle.on_reference(&r);
                     have_reference = true;
+                    reference_step = r.step;
                 }
                 // No torque before the first reference (the plant's watchdog holds the axle).
                 act = have_reference && sensor.stamp_ns != 0;
+                // A reference older than the timeout: hold the axle safe until a fresh one.
+                held = act && sensor.step.saturating_sub(reference_step) > stale_after;
             }
         }
-        if act {
+        if held {
+            timer.stats.stale_reference_cycles += 1;
+            torque_pub.send(&axle.hold(&sensor, rt::now_ns()));
+        } else if act {
             torque_pub.send(&axle.step(&sensor, rt::now_ns()));
         }
+        timer.stats.rejected.unknown_publisher =
+            sensor_sub.refused_origin() + reference_sub.refused_origin();
         let end = rt::now_ns();
         timer.record(sensor.step, woke, latency, end.saturating_sub(woke));
         match run.mode {
@@ -114,7 +131,7 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
         }
     }
     let stats = timer.finish(torque_pub.send_failures());
-    // A real-time controller runs until the supervisor stops it: that is its normal end.
-    let completed = completed || run.mode == DriveMode::Realtime;
+    // Complete: a lockstep controller ran all its steps, a real-time one saw the plant's last;
+    // one stopped by a signal before that is not.
     Ok(report(kind, stats, granted, completed, NoDetail {}))
 }

@@ -3,11 +3,10 @@
 
 use super::report::{ControllerReport, NoDetail};
 use super::schedule::{
-    Lockstep, Schedule, Started, await_step, controller_done, controller_end_ns, every, report,
-    start,
+    ControllerEnd, Lockstep, RunEnd, Schedule, Started, await_step, every, input, report, start,
 };
 use super::{DriveMode, NodeRunError, RunArgs};
-use crate::ipc::Pub;
+use crate::ipc::{Pub, Sub};
 use crate::rt;
 use crate::step::KinematicStep;
 use crate::step::guard::{Guard, newest_step};
@@ -21,12 +20,13 @@ pub fn run_kinematic(run: &RunArgs) -> Result<ControllerReport, NodeRunError> {
         rt: granted,
         ports,
         mut timer,
+        origins,
     } = start(run, NodeKind::Kinematic)?;
     let c = &run.config;
     let n = c.robot.n_axles;
     let mut kinematic = KinematicStep::new(c)?;
     let mut sensor_subs = (0..n)
-        .map(|i| ports.subscriber::<SensorSample>(&Topic::Sensors(i).name()))
+        .map(|i| input::<SensorSample>(&ports, &origins, Topic::Sensors(i)))
         .collect::<Result<Vec<_>, _>>()?;
     let mut reference_pubs = (0..n)
         .map(|i| ports.publisher::<AxleReferenceMsg>(&Topic::Reference(i).name()))
@@ -42,7 +42,7 @@ pub fn run_kinematic(run: &RunArgs) -> Result<ControllerReport, NodeRunError> {
     };
     let kin_every = every(c, c.rates.kinematic_hz);
     let mut schedule = Schedule::new(run, c.realtime.kinematic_phase, kin_every);
-    let end_ns = controller_end_ns(run);
+    let mut run_end = RunEnd::new(run);
     let mut completed = true;
     let mut have_all = false;
     let mut k = 0;
@@ -52,8 +52,13 @@ pub fn run_kinematic(run: &RunArgs) -> Result<ControllerReport, NodeRunError> {
             break;
         }
         let (woke, latency) = schedule.tick(run.mode);
-        if controller_done(run, sensors[0].step, woke, end_ns) {
-            break;
+        match run_end.check(sensors[0].step, woke) {
+            Some(ControllerEnd::LastStep) => break,
+            Some(ControllerEnd::PlantSilent) => {
+                completed = false;
+                break;
+            }
+            None => {}
         }
         let mut fresh = true;
         match run.mode {
@@ -63,9 +68,9 @@ pub fn run_kinematic(run: &RunArgs) -> Result<ControllerReport, NodeRunError> {
                         reference_pubs.iter().for_each(Pub::refresh);
                         status_pub.refresh();
                     };
-                    let what = || format!("sensors of axle{}", i + 1);
+                    let topic = Topic::Sensors(i);
                     let rejected = &mut timer.stats.rejected;
-                    let Some(s) = await_step(sub, k, &ls, guard, rejected, refresh, what)? else {
+                    let Some(s) = await_step(sub, k, &ls, guard, rejected, refresh, topic)? else {
                         completed = false;
                         break;
                     };
@@ -98,6 +103,7 @@ pub fn run_kinematic(run: &RunArgs) -> Result<ControllerReport, NodeRunError> {
             }
             status_pub.send(&status);
         }
+        timer.stats.rejected.unknown_publisher = sensor_subs.iter().map(Sub::refused_origin).sum();
         let end = rt::now_ns();
         timer.record(sensors[0].step, woke, latency, end.saturating_sub(woke));
         match run.mode {
@@ -108,8 +114,8 @@ pub fn run_kinematic(run: &RunArgs) -> Result<ControllerReport, NodeRunError> {
     let send_failures =
         reference_pubs.iter().map(Pub::send_failures).sum::<u64>() + status_pub.send_failures();
     let stats = timer.finish(send_failures);
-    // A real-time controller runs until the supervisor stops it: that is its normal end.
-    let completed = completed || run.mode == DriveMode::Realtime;
+    // Complete: a lockstep controller ran all its steps, a real-time one saw the plant's last;
+    // one stopped by a signal before that is not.
     Ok(report(
         NodeKind::Kinematic,
         stats,

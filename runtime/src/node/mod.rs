@@ -20,6 +20,7 @@ mod axle;
 mod kinematic;
 mod plant;
 pub mod report;
+pub mod roster;
 mod schedule;
 
 pub use axle::run_axle;
@@ -65,6 +66,38 @@ pub struct RunArgs {
     pub epoch_ns: u64,
     /// Plant steps of the run.
     pub steps: u64,
+    /// The run's roster (written by the supervisor once every node is started); `None` for a
+    /// node started without one, which then takes its inputs from any publisher.
+    pub roster: Option<std::path::PathBuf>,
+}
+
+impl NodeRunError {
+    /// What the node reports when it gives up because a peer fell silent.
+    pub fn silence(&self) -> Option<report::SilentPeer> {
+        match self {
+            Self::PeerSilent {
+                what,
+                peer,
+                step,
+                timeout_s,
+                ..
+            } => Some(report::SilentPeer {
+                peer: peer.clone(),
+                what: what.clone(),
+                step: *step,
+                waited_s: *timeout_s,
+            }),
+            _ => None,
+        }
+    }
+}
+
+/// The name of whoever publishes `topic`.
+pub(crate) fn publisher_name(topic: crate::wire::Topic) -> String {
+    match topic.publisher() {
+        crate::wire::topics::Publisher::Node(n) => n.name(),
+        crate::wire::topics::Publisher::Supervisor => "supervisor".into(),
+    }
 }
 
 impl RunArgs {
@@ -92,12 +125,14 @@ pub enum NodeRunError {
     #[error(transparent)]
     Port(#[from] PortCreateError),
     /// A lockstep peer fell silent.
-    #[error("{node}: no {what} for step {step} within {timeout_s} s (a peer is gone)")]
+    #[error("{node}: no {what} for step {step} within {timeout_s} s: {peer} is silent")]
     PeerSilent {
         /// This node.
         node: String,
-        /// The input it waited for.
+        /// The input it waited for (its topic).
         what: String,
+        /// Who publishes that input: `kinematic`, `axle2`, `telemetry`, `supervisor`.
+        peer: String,
         /// The step.
         step: u64,
         /// The timeout.
@@ -106,4 +141,12 @@ pub enum NodeRunError {
     /// Installing the signal handlers failed.
     #[error("cannot install signal handlers: {0}")]
     Signals(std::io::Error),
+    /// The run's roster could not be read.
+    #[error("the run's roster {path}: {message}")]
+    Roster {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
 }

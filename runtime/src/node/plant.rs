@@ -3,7 +3,10 @@
 //! step k in lockstep), integrates, and at its end hands the run summary to telemetry.
 
 use super::report::{PlantDetail, PlantReport};
-use super::schedule::{Lockstep, Schedule, Started, await_step, every, report, start, timeout};
+use super::roster::Origins;
+use super::schedule::{
+    Lockstep, Schedule, Started, await_step, every, input, report, start, timeout,
+};
 use super::{DriveMode, NodeRunError, RunArgs};
 use crate::config::Config;
 use crate::ipc::{Ports, Pub, Sub, WaitError};
@@ -36,7 +39,12 @@ struct PlantPorts {
 }
 
 impl PlantPorts {
-    fn open(ports: &Ports, run: &RunArgs, with_telemetry: bool) -> Result<Self, NodeRunError> {
+    fn open(
+        ports: &Ports,
+        origins: &Origins,
+        run: &RunArgs,
+        with_telemetry: bool,
+    ) -> Result<Self, NodeRunError> {
         let n = run.config.robot.n_axles;
         let lockstep = run.mode == DriveMode::Lockstep;
         Ok(Self {
@@ -44,20 +52,20 @@ impl PlantPorts {
                 .map(|i| ports.publisher(&Topic::Sensors(i).name()))
                 .collect::<Result<_, _>>()?,
             truth: ports.publisher(&Topic::Truth.name())?,
-            kinematic: ports.subscriber(&Topic::Kinematic.name())?,
+            kinematic: input(ports, origins, Topic::Kinematic)?,
             torques: (0..n)
-                .map(|i| ports.subscriber(&Topic::Torque(i).name()))
+                .map(|i| input(ports, origins, Topic::Torque(i)))
                 .collect::<Result<_, _>>()?,
             kinematic_guard: Guard::new(),
             torque_guards: (0..n).map(Guard::for_axle).collect(),
             progress: match with_telemetry && lockstep {
-                true => Some((ports.subscriber(&Topic::TelemetryReady.name())?, 0)),
+                true => Some((input(ports, origins, Topic::TelemetryReady)?, 0)),
                 false => None,
             },
             summary: match with_telemetry {
                 true => Some((
                     ports.publisher(&Topic::Summary.name())?,
-                    ports.subscriber(&Topic::SummaryAck.name())?,
+                    input(ports, origins, Topic::SummaryAck)?,
                 )),
                 false => None,
             },
@@ -95,8 +103,8 @@ impl PlantPorts {
                 truth.refresh();
             };
             let guard = &mut self.kinematic_guard;
-            let what = || "kinematic status".into();
-            match await_step(&mut self.kinematic, k, ls, guard, rejected, refresh, what)? {
+            let topic = Topic::Kinematic;
+            match await_step(&mut self.kinematic, k, ls, guard, rejected, refresh, topic)? {
                 Some(s) => plant.on_kinematic(&s),
                 None => return Ok(false),
             }
@@ -109,8 +117,8 @@ impl PlantPorts {
                 .enumerate()
             {
                 let refresh = || sensors.iter().for_each(Pub::refresh);
-                let what = || format!("torque of axle{}", i + 1);
-                match await_step(sub, k, ls, guard, rejected, refresh, what)? {
+                let topic = Topic::Torque(i);
+                match await_step(sub, k, ls, guard, rejected, refresh, topic)? {
                     Some(t) => plant.on_torque(&t),
                     None => return Ok(false),
                 }
@@ -145,7 +153,7 @@ impl PlantPorts {
                 Ok(true)
             }
             Err(WaitError::Stopped) => Ok(false),
-            Err(WaitError::TimedOut) => Err(silent("telemetry progress", k, c)),
+            Err(WaitError::TimedOut) => Err(silent(Topic::TelemetryReady, k, c)),
         }
     }
 
@@ -164,15 +172,21 @@ impl PlantPorts {
         let _ = ack.wait_for_step(|a| a.cycle >= 1, &never, Duration::from_secs(1), refresh);
     }
 
+    /// Input samples refused so far because they came from another publisher than the topic's.
+    fn refused_origin(&self) -> u64 {
+        self.kinematic.refused_origin() + self.torques.iter().map(Sub::refused_origin).sum::<u64>()
+    }
+
     fn send_failures(&self) -> u64 {
         self.sensors.iter().map(Pub::send_failures).sum::<u64>() + self.truth.send_failures()
     }
 }
 
-fn silent(what: &str, step: u64, c: &Config) -> NodeRunError {
+fn silent(topic: Topic, step: u64, c: &Config) -> NodeRunError {
     NodeRunError::PeerSilent {
         node: "plant".into(),
-        what: what.into(),
+        what: topic.name(),
+        peer: super::publisher_name(topic),
         step,
         timeout_s: c.realtime.lockstep_timeout_s,
     }
@@ -182,16 +196,17 @@ fn silent(what: &str, step: u64, c: &Config) -> NodeRunError {
 /// steps is missed; `Ok(false)` when a stop was requested.
 fn wait_for_telemetry(
     ports: &Ports,
+    origins: &Origins,
     io: &PlantPorts,
     stop: &AtomicBool,
     c: &Config,
 ) -> Result<bool, NodeRunError> {
-    let mut ready = ports.subscriber::<LoopTiming>(&Topic::TelemetryReady.name())?;
+    let mut ready = input::<LoopTiming>(ports, origins, Topic::TelemetryReady)?;
     let refresh = || io.sensors.iter().for_each(Pub::refresh);
     match ready.wait_for_step(|_| true, stop, timeout(c), refresh) {
         Ok(_) => Ok(true),
         Err(WaitError::Stopped) => Ok(false),
-        Err(WaitError::TimedOut) => Err(silent("telemetry ready", 0, c)),
+        Err(WaitError::TimedOut) => Err(silent(Topic::TelemetryReady, 0, c)),
     }
 }
 
@@ -204,14 +219,15 @@ pub fn run_plant(run: &RunArgs, with_telemetry: bool) -> Result<PlantReport, Nod
         rt: granted,
         ports,
         mut timer,
+        origins,
     } = start(run, NodeKind::Plant)?;
     let c = &run.config;
     let mut plant = PlantStep::new(c, c.start_pose())?;
-    let mut io = PlantPorts::open(&ports, run, with_telemetry)?;
+    let mut io = PlantPorts::open(&ports, &origins, run, with_telemetry)?;
     let summary = |plant: &PlantStep| PlantDetail {
         summary: SimulationReport::from_plant(plant, c.scenario.case),
     };
-    if with_telemetry && !wait_for_telemetry(&ports, &io, &stop, c)? {
+    if with_telemetry && !wait_for_telemetry(&ports, &origins, &io, &stop, c)? {
         let detail = summary(&plant);
         return Ok(report(
             NodeKind::Plant,
@@ -254,6 +270,7 @@ pub fn run_plant(run: &RunArgs, with_telemetry: bool) -> Result<PlantReport, Nod
             break;
         }
         plant.advance();
+        timer.stats.rejected.unknown_publisher = io.refused_origin();
         let end = rt::now_ns();
         timer.record(k, woke, latency, end.saturating_sub(woke));
         if run.mode == DriveMode::Realtime {

@@ -60,6 +60,10 @@ pub type PlantReport = NodeReport<PlantDetail>;
 pub struct LoopStats {
     /// Cycles run.
     pub loops: u64,
+    /// The plant step of the newest input the node used (the plant: the last step it ran;
+    /// telemetry: the newest it took in).
+    #[serde(default)]
+    pub last_step: u64,
     /// Cycles that ended past their deadline (real-time only).
     pub overruns: u64,
     /// Cycles skipped by the `skip` policy.
@@ -74,6 +78,9 @@ pub struct LoopStats {
     pub mean_exec_ns: f64,
     /// Sends that failed.
     pub send_failures: u64,
+    /// Cycles held safe because an input was stale (an axle without a fresh reference).
+    #[serde(default)]
+    pub stale_reference_cycles: u64,
     /// Input samples refused by the node's guard (the last good value was kept), by reason.
     pub rejected: Rejections,
     /// CPU time the process used, user plus system (s).
@@ -100,7 +107,7 @@ pub struct NodeTiming {
 }
 
 /// One topic as telemetry saw it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct TopicStats {
     /// The topic, e.g. `sensors/0`.
     pub topic: String,
@@ -110,6 +117,10 @@ pub struct TopicStats {
     pub dropped: u64,
     /// Samples received but not recorded (the recorder's queue was full).
     pub record_dropped: u64,
+    /// Samples from a publisher that is not the topic's (forged traffic, recorded apart on
+    /// `forged/<topic>`).
+    #[serde(default)]
+    pub forged: u64,
 }
 
 /// What the recording held.
@@ -121,8 +132,12 @@ pub struct RecordingReport {
     pub messages: u64,
     /// Size of the file (bytes).
     pub bytes: u64,
-    /// The first write error, if any (the file is still finalised).
+    /// The first write error, if any (with the OS's own words); nothing was written after it,
+    /// and the file was finished as far as the disk let it.
     pub error: Option<String>,
+    /// Messages not written because writing had failed.
+    #[serde(default)]
+    pub unwritten: u64,
 }
 
 /// What the telemetry process measured over a run.
@@ -161,6 +176,33 @@ pub struct LiveReport {
     pub scenes: u64,
     /// Most clients connected at once.
     pub max_clients: u64,
+}
+
+/// A lockstep peer that fell silent, as the node that waited for it saw it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SilentPeer {
+    /// Who publishes the input it waited for: `kinematic`, `axle2`, `telemetry`, `supervisor`.
+    pub peer: String,
+    /// The input's topic.
+    pub what: String,
+    /// The plant step it waited for.
+    pub step: u64,
+    /// How long it waited (s).
+    pub waited_s: f64,
+}
+
+/// What a node that could not run prints instead of its report (and then exits 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeFailure {
+    /// The node.
+    pub node: String,
+    /// Why, in words.
+    pub error: String,
+    /// The peer it gave up waiting for, when that is why.
+    pub silent: Option<SilentPeer>,
+    /// The recording it could not write, when that is why (telemetry): the file and the error.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<RecordingReport>,
 }
 
 /// Telemetry's report.
@@ -204,6 +246,16 @@ impl AnyNodeReport {
             Self::Controller(r) => &r.stats,
             Self::Telemetry(r) => &r.stats,
             Self::Live(r) => &r.stats,
+        }
+    }
+
+    /// The node ran its whole part of the run.
+    pub fn completed(&self) -> bool {
+        match self {
+            Self::Plant(r) => r.completed,
+            Self::Controller(r) => r.completed,
+            Self::Telemetry(r) => r.completed,
+            Self::Live(r) => r.completed,
         }
     }
 

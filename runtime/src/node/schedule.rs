@@ -8,7 +8,7 @@ use crate::config::{Config, OverrunPolicy};
 use crate::ipc::{Payload, Pub, Sub, WaitError};
 use crate::rt::{self, RtRequest};
 use crate::step::guard::{Checked, Guard, Rejections};
-use crate::wire::{LoopTiming, NodeKind};
+use crate::wire::{LoopTiming, NodeKind, Topic};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
@@ -26,6 +26,7 @@ impl Timer {
         s.loops += 1;
         s.max_wake_latency_ns = s.max_wake_latency_ns.max(latency_ns);
         s.max_exec_ns = s.max_exec_ns.max(exec_ns);
+        s.last_step = step;
         self.sum_latency += latency_ns as f64;
         self.sum_exec += exec_ns as f64;
         self.timing.send(&LoopTiming {
@@ -37,6 +38,7 @@ impl Timer {
             overruns: s.overruns,
             skipped: s.skipped,
             rejected: s.rejected.total(),
+            stale_inputs: s.stale_reference_cycles,
         });
     }
 
@@ -113,24 +115,57 @@ pub(super) fn rt_request(config: &Config, kind: NodeKind, mode: DriveMode) -> Rt
     }
 }
 
-/// How long after the plant's last step on time a real-time controller that never saw it runs on.
-const CONTROLLER_OVERRUN_NS: u64 = 5_000_000_000;
+/// How long a real-time controller waits on a plant that sends no new step before it gives up.
+const PLANT_SILENCE_NS: u64 = 5_000_000_000;
 
-/// When a real-time controller gives up waiting for the plant's last step: 5 s after it was due
-/// (a plant that skipped cycles ends later than epoch + steps x period).
-pub(super) fn controller_end_ns(args: &RunArgs) -> u64 {
-    let run_ns = args.steps.saturating_mul(args.plant_period_ns());
-    args.epoch_ns
-        .saturating_add(run_ns)
-        .saturating_add(CONTROLLER_OVERRUN_NS)
+/// Why a real-time controller's run is over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum ControllerEnd {
+    /// It has seen the plant's last step: its run is complete.
+    LastStep,
+    /// The plant has sent no new step for [`PLANT_SILENCE_NS`]: it gives up (an incomplete run).
+    PlantSilent,
 }
 
-/// A real-time controller's run is over: it has seen the plant's last step (`plant_step`, guarded,
-/// so never one the plant cannot have reached), or that step is long overdue. One started by
-/// `launch` is stopped by it about then anyway; a remote one (on another host, over a bridge)
-/// has no supervisor to stop it.
-pub(super) fn controller_done(args: &RunArgs, plant_step: u64, woke_ns: u64, end_ns: u64) -> bool {
-    args.mode == DriveMode::Realtime && (plant_step + 1 >= args.steps || woke_ns >= end_ns)
+/// When a real-time controller's run is over: it has seen the plant's last step (a guarded
+/// input, so never one the plant cannot have reached), or the plant has sent no new step for
+/// 5 s. One started by `launch` is stopped by it about then anyway; a remote one (on another
+/// host, over a bridge) has no supervisor to stop it. A plant that runs late (skipped cycles on
+/// a loaded machine) is waited for as long as its steps keep coming. A lockstep controller ends
+/// with its steps.
+#[derive(Debug)]
+pub(super) struct RunEnd {
+    realtime: bool,
+    steps: u64,
+    newest_step: u64,
+    newest_at_ns: u64,
+}
+
+impl RunEnd {
+    pub(super) fn new(run: &RunArgs) -> Self {
+        Self {
+            realtime: run.mode == DriveMode::Realtime,
+            steps: run.steps,
+            newest_step: 0,
+            newest_at_ns: run.epoch_ns,
+        }
+    }
+
+    /// The end, if this cycle (woken at `woke_ns`, on plant step `plant_step`) is past it.
+    pub(super) fn check(&mut self, plant_step: u64, woke_ns: u64) -> Option<ControllerEnd> {
+        if !self.realtime {
+            return None;
+        }
+        if plant_step + 1 >= self.steps {
+            return Some(ControllerEnd::LastStep);
+        }
+        if plant_step > self.newest_step {
+            self.newest_step = plant_step;
+            self.newest_at_ns = woke_ns;
+        }
+        (woke_ns.saturating_sub(self.newest_at_ns) >= PLANT_SILENCE_NS)
+            .then_some(ControllerEnd::PlantSilent)
+    }
 }
 
 pub(super) fn every(config: &Config, hz: u32) -> u64 {
@@ -149,7 +184,7 @@ pub(super) struct Lockstep<'a> {
 }
 
 /// The lockstep wait for the sample of `step`: `Ok(None)` when a stop was requested, an error
-/// naming `what` when the peer stayed silent for `realtime.lockstep_timeout_s`. A sample that
+/// naming `topic` and its publisher when the peer stayed silent for `realtime.lockstep_timeout_s`. A sample that
 /// fails its guard (non-finite, wrong axle, a step before the last one taken or after `step`) is
 /// counted in `rejected` and skipped. A sound sample of an earlier step is skipped silently: a
 /// node slower than the plant finds the steps it does not run in its buffer.
@@ -160,7 +195,7 @@ pub(super) fn await_step<T: Checked + Payload>(
     guard: &mut Guard,
     rejected: &mut Rejections,
     idle: impl FnMut(),
-    what: impl FnOnce() -> String,
+    topic: Topic,
 ) -> Result<Option<T>, NodeRunError> {
     let is_step = |v: &T| match guard.judge(v, step) {
         Ok(()) => v.step() == step,
@@ -174,7 +209,8 @@ pub(super) fn await_step<T: Checked + Payload>(
         Err(WaitError::Stopped) => Ok(None),
         Err(WaitError::TimedOut) => Err(NodeRunError::PeerSilent {
             node: ls.node.into(),
-            what: what(),
+            what: topic.name(),
+            peer: super::publisher_name(topic),
             step,
             timeout_s: ls.config.realtime.lockstep_timeout_s,
         }),
@@ -191,6 +227,8 @@ pub(super) struct Started {
     pub(super) ports: crate::ipc::Ports,
     /// The loop's counters, published on `timing/<node>`.
     pub(super) timer: Timer,
+    /// Who may publish each input (from the run's roster).
+    pub(super) origins: super::roster::Origins,
 }
 
 /// Installs the stop flag, applies the real-time request (a refusal is a warning), and opens the
@@ -199,6 +237,7 @@ pub(super) fn start(run: &RunArgs, kind: NodeKind) -> Result<Started, NodeRunErr
     let stop = rt::stop_on_signals().map_err(NodeRunError::Signals)?;
     let granted = rt::apply(&rt_request(&run.config, kind, run.mode));
     let ports = run.ports(kind)?;
+    let origins = super::roster::Origins::of(run)?;
     let topic = crate::wire::Topic::Timing(crate::wire::TimingSource::Node(kind));
     let timer = Timer {
         stats: LoopStats::default(),
@@ -211,7 +250,19 @@ pub(super) fn start(run: &RunArgs, kind: NodeKind) -> Result<Started, NodeRunErr
         rt: granted,
         ports,
         timer,
+        origins,
     })
+}
+
+/// A latest-value subscriber on `topic` that takes samples of its legitimate publisher alone.
+pub(super) fn input<T: Payload>(
+    ports: &crate::ipc::Ports,
+    origins: &super::roster::Origins,
+    topic: Topic,
+) -> Result<Sub<T>, crate::ipc::PortCreateError> {
+    let mut sub = ports.subscriber(&topic.name())?;
+    sub.restrict_to(origins.of_topic(topic));
+    Ok(sub)
 }
 
 /// The report of a node that ran, with its process's CPU time.

@@ -46,24 +46,11 @@ pub fn apply(req: &RtRequest) -> RtGranted {
         }
     }
     if let Some(cpu) = req.cpu {
-        // SAFETY: `set` is a zeroed cpu_set_t, CPU_SET writes inside it for cpu < CPU_SETSIZE
-        // (checked), and sched_setaffinity reads size_of::<cpu_set_t>() bytes of it.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            if cpu < libc::CPU_SETSIZE as usize {
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set)
-            } else {
-                -1
-            }
-        };
-        if rc == 0 {
-            granted.cpu = Some(cpu);
-        } else {
-            granted.warnings.push(format!(
-                "pinning to CPU {cpu} refused: {}",
-                std::io::Error::last_os_error()
-            ));
+        match pin_to(cpu) {
+            Ok(()) => granted.cpu = Some(cpu),
+            Err(why) => granted
+                .warnings
+                .push(format!("pinning to CPU {cpu} refused: {why}")),
         }
     }
     if req.priority > 0 {
@@ -89,6 +76,50 @@ pub fn apply(req: &RtRequest) -> RtGranted {
         }
     }
     granted
+}
+
+/// Pins the calling thread to `cpu`; why not, in words, when the OS refuses.
+fn pin_to(cpu: usize) -> Result<(), String> {
+    if cpu >= libc::CPU_SETSIZE as usize {
+        return Err(format!(
+            "a CPU set holds CPUs 0-{} only",
+            libc::CPU_SETSIZE - 1
+        ));
+    }
+    // SAFETY: `set` is a zeroed cpu_set_t, CPU_SET writes inside it for cpu < CPU_SETSIZE
+    // (checked above), and sched_setaffinity reads size_of::<cpu_set_t>() bytes of it.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc == 0 {
+        return Ok(());
+    }
+    let err = std::io::Error::last_os_error();
+    Err(match allowed_cpus() {
+        Some(allowed) if !allowed.contains(&cpu) => {
+            format!("this process may run on CPUs {allowed:?} only ({err})")
+        }
+        _ => err.to_string(),
+    })
+}
+
+/// The CPUs the calling thread may run on.
+fn allowed_cpus() -> Option<Vec<usize>> {
+    // SAFETY: `set` is a zeroed cpu_set_t that sched_getaffinity fills (size given), and
+    // CPU_ISSET reads inside it for indices below CPU_SETSIZE.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        Some(
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect(),
+        )
+    }
 }
 
 /// Sets the calling thread's nice value (threads it spawns afterwards inherit it).
@@ -132,5 +163,16 @@ mod tests {
         });
         assert_eq!(g.cpu, None);
         assert_eq!(g.warnings.len(), 1, "{g:?}");
+        assert!(!g.warnings[0].contains("os error 0"), "{g:?}");
+        // A CPU a set can hold that this machine does not have: the allowed ones are named.
+        let g = apply(&RtRequest {
+            priority: 0,
+            cpu: Some(1000),
+            mlockall: false,
+        });
+        assert!(
+            g.warnings[0].contains("may run on CPUs"),
+            "the cause is named: {g:?}"
+        );
     }
 }

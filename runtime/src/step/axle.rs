@@ -55,6 +55,25 @@ impl AxleStep {
         self.reference_stamp_ns = r.stamp_ns;
     }
 
+    /// A cycle held safe, when the reference is stale (the kinematic node is late or gone): zero
+    /// torque, so friction brakes the axle, and the reference (18) not advanced on old
+    /// velocities. The command is fresh, so the plant's watchdog does not also trip.
+    pub fn hold(&self, s: &SensorSample, now_ns: u64) -> TorqueCommand {
+        let c = self.controller.counters();
+        TorqueCommand {
+            step: s.step,
+            sim_time_s: s.sim_time_s,
+            stamp_ns: s.stamp_ns.min(self.reference_stamp_ns),
+            axle: self.index as u64,
+            left_nm: 0.0,
+            right_nm: 0.0,
+            reference_after: xyh(self.controller.reference()),
+            counters: [c.torque_saturations, c.xi_clamps, c.rejected_inputs],
+            acted_ns: now_ns,
+            ..TorqueCommand::default()
+        }
+    }
+
     /// One step from the axle's own sensor sample, at monotonic time `now_ns` (0 in-process).
     pub fn step(&mut self, s: &SensorSample, now_ns: u64) -> TorqueCommand {
         let m = AxleMeasurement {

@@ -118,12 +118,19 @@ pub struct Rejections {
     pub from_the_future: u64,
     /// Samples addressed to another axle.
     pub wrong_axle: u64,
+    /// Samples from a publisher that is not the topic's (a forged controller, a stray replay).
+    #[serde(default)]
+    pub unknown_publisher: u64,
 }
 
 impl Rejections {
     /// All rejected samples.
     pub fn total(&self) -> u64 {
-        self.non_finite + self.out_of_order + self.from_the_future + self.wrong_axle
+        self.non_finite
+            + self.out_of_order
+            + self.from_the_future
+            + self.wrong_axle
+            + self.unknown_publisher
     }
 
     /// Counts one.

@@ -4,9 +4,9 @@
 use crate::config::Config;
 use crate::ipc::Pub;
 use crate::node::DriveMode;
-use crate::node::report::AnyNodeReport;
+use crate::node::report::{AnyNodeReport, NodeFailure};
 use crate::rt;
-use crate::wire::{NodeExit, NodeKind};
+use crate::wire::{NodeExit, NodeKind, TextBlob};
 use std::io::Read;
 use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
@@ -30,16 +30,33 @@ pub(super) struct NodeCommand<'a> {
     pub(super) steps: u64,
     /// A telemetry process runs (the plant waits for it).
     pub(super) with_telemetry: bool,
+    /// The run's roster, which every node on this host reads before its first input.
+    pub(super) roster: &'a Path,
 }
 
 impl NodeCommand<'_> {
-    /// The command line of node `kind` of the run; `record` and `live` go to the observers.
+    /// The command line of node `kind` of the run, started here; `record` and `live` go to the
+    /// observers.
     pub(super) fn command(
         &self,
         kind: NodeKind,
         record: Option<&Path>,
         live: Option<&str>,
     ) -> Command {
+        let mut cmd = self.remote_command(kind);
+        cmd.arg("--roster").arg(self.roster);
+        if let Some(path) = record.filter(|_| kind == NodeKind::Telemetry) {
+            cmd.arg("--record").arg(path);
+        }
+        if let Some(addr) = live.filter(|_| kind == NodeKind::Live) {
+            cmd.arg("--live").arg(addr);
+        }
+        cmd
+    }
+
+    /// The command line of node `kind` as another host runs it (no roster there: its inputs
+    /// come through that host's bridge).
+    fn remote_command(&self, kind: NodeKind) -> Command {
         let mut cmd = Command::new(self.exe);
         cmd.arg("node");
         match kind {
@@ -62,18 +79,12 @@ impl NodeCommand<'_> {
         if kind == NodeKind::Plant && self.with_telemetry {
             cmd.arg("--with-telemetry");
         }
-        if let Some(path) = record.filter(|_| kind == NodeKind::Telemetry) {
-            cmd.arg("--record").arg(path);
-        }
-        if let Some(addr) = live.filter(|_| kind == NodeKind::Live) {
-            cmd.arg("--live").arg(addr);
-        }
         cmd
     }
 
     /// The command line of node `kind` as one line of words, to print.
     pub(super) fn words(&self, kind: NodeKind) -> String {
-        let cmd = self.command(kind, None, None);
+        let cmd = self.remote_command(kind);
         let words: Vec<String> = std::iter::once(cmd.get_program())
             .chain(cmd.get_args())
             .map(|w| w.to_string_lossy().into_owned())
@@ -88,6 +99,12 @@ pub(super) struct Running {
     pub(super) child: Child,
     stdout: Option<JoinHandle<String>>,
     pub(super) status: Option<ExitStatus>,
+    /// The report it printed, once it has ended.
+    pub(super) report: Option<AnyNodeReport>,
+    /// What it printed instead when it could not run.
+    pub(super) failure: Option<NodeFailure>,
+    /// The supervisor asked it to stop (SIGTERM, then SIGKILL).
+    pub(super) stopped: bool,
     /// Its exit went out on `supervisor/exits`.
     announced: bool,
 }
@@ -119,34 +136,89 @@ impl Running {
             child,
             stdout,
             status: None,
+            report: None,
+            failure: None,
+            stopped: false,
             announced: false,
         })
     }
 
-    /// The report the node printed (its last line that is one), once it has ended.
-    pub(super) fn take_report(&mut self) -> Option<AnyNodeReport> {
-        let text = self.stdout.take().and_then(|h| h.join().ok())?;
-        text.lines()
-            .rev()
-            .find_map(|l| AnyNodeReport::parse(self.kind, l))
+    /// Notes that the node ended with `status`, and reads the report it printed (its last line
+    /// that is one; its standard output closes when it exits).
+    pub(super) fn ended(&mut self, status: ExitStatus) {
+        self.status = Some(status);
+        let text = self.stdout.take().and_then(|h| h.join().ok());
+        let lines = || text.iter().flat_map(|t| t.lines().rev());
+        self.report = lines().find_map(|l| AnyNodeReport::parse(self.kind, l));
+        self.failure = lines().find_map(|l| serde_json::from_str::<NodeFailure>(l).ok());
     }
 
-    /// `plant (pid 42) exited 1`.
-    pub(super) fn failure(&self, status: ExitStatus) -> String {
-        format!(
-            "{} (pid {}) {}",
-            self.kind.name(),
-            self.child.id(),
-            describe(status)
-        )
+    /// Polls the node: true when it has just ended.
+    pub(super) fn poll(&mut self) -> bool {
+        if self.status.is_some() {
+            return false;
+        }
+        match self.child.try_wait() {
+            Ok(Some(status)) => {
+                self.ended(status);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// The node ended as its part of the run asks: exit 0 with its report saying it ran its
+    /// whole part (the plant every one of `steps`). Telemetry and the live view never end on
+    /// their own.
+    pub(super) fn ended_well(&self, steps: u64) -> bool {
+        let (Some(status), Some(report)) = (self.status, &self.report) else {
+            return false;
+        };
+        let whole = match self.kind {
+            NodeKind::Plant => report.stats().loops >= steps,
+            NodeKind::Kinematic | NodeKind::Axle(_) => true,
+            NodeKind::Telemetry | NodeKind::Live => false,
+        };
+        status.success() && report.completed() && whole
+    }
+
+    /// How the node ended, in words: `plant (pid 42) exited 0 at step 1006 of 6000`,
+    /// `axle1 (pid 43) killed by SIGKILL (signal 9)`.
+    pub(super) fn end(&self, steps: u64) -> String {
+        let end = self.status.map_or_else(|| "ended".into(), describe);
+        let at = self.report.as_ref().map_or(String::new(), |r| {
+            let step = match self.kind {
+                NodeKind::Plant => r.stats().loops,
+                _ => r.stats().last_step,
+            };
+            format!(" at step {step} of {steps}")
+        });
+        format!("{} (pid {}) {end}{at}", self.kind.name(), self.child.id())
     }
 }
 
-/// Where the supervisor tells telemetry of every node's exit (so the recording holds it).
-pub(super) type ExitPub = Option<Pub<NodeExit>>;
+/// What the supervisor tells telemetry, so that the recording holds it: every node's exit
+/// (`supervisor/exits`) and the run's outcome (`supervisor/outcome`). Without its port the run
+/// goes on untold.
+#[derive(Default)]
+pub(super) struct Tell {
+    pub(super) exits: Option<Pub<NodeExit>>,
+    pub(super) outcome: Option<Pub<TextBlob>>,
+}
+
+impl Tell {
+    /// Sends the run's outcome (JSON), before telemetry is stopped.
+    pub(super) fn outcome(&mut self, json: &str) {
+        if let Some(p) = self.outcome.as_mut() {
+            p.refresh();
+            p.send(&TextBlob::new(rt::now_ns(), json));
+        }
+    }
+}
 
 /// Announces on `supervisor/exits` every controller or plant exit not yet announced.
-pub(super) fn announce_exits(running: &mut [Running], exits: &mut ExitPub) {
+pub(super) fn announce_exits(running: &mut [Running], tell: &mut Tell) {
+    let exits = &mut tell.exits;
     for r in running.iter_mut().filter(|r| !r.announced) {
         let (Some(status), Some(node)) = (r.status, r.kind.exit_code()) else {
             continue;
@@ -176,10 +248,8 @@ pub(super) fn describe(status: ExitStatus) -> String {
 
 /// Notes the exit of every child that has ended.
 pub(super) fn reap(running: &mut [Running]) {
-    for r in running.iter_mut().filter(|r| r.status.is_none()) {
-        if let Ok(Some(status)) = r.child.try_wait() {
-            r.status = Some(status);
-        }
+    for r in running.iter_mut() {
+        r.poll();
     }
 }
 
@@ -193,10 +263,16 @@ pub(super) fn watchdog_window(config: &Config) -> Duration {
 }
 
 /// Stops every live child in three groups: the controllers, the plant, then, once their exits
-/// are announced, telemetry (so it records them and finalises its file). With `plant_hold`, the
-/// plant runs that long after the controllers are gone (its watchdog puts the axles into safe
-/// stop). Each gets SIGTERM, then SIGKILL if it is still alive after the grace period.
-pub(super) fn stop_all(running: &mut [Running], exits: &mut ExitPub, plant_hold: Option<Duration>) {
+/// and the run's outcome (`outcome`, JSON) are told, telemetry (so it records them and finalises
+/// its file). With `plant_hold`, the plant runs that long after the controllers are gone (its
+/// watchdog puts the axles into safe stop). Each gets SIGTERM, then SIGKILL if it is still alive
+/// after the grace period.
+pub(super) fn stop_all(
+    running: &mut [Running],
+    tell: &mut Tell,
+    plant_hold: Option<Duration>,
+    outcome: Option<&str>,
+) {
     let groups: [fn(NodeKind) -> bool; 3] = [
         |k| matches!(k, NodeKind::Kinematic | NodeKind::Axle(_)),
         |k| k == NodeKind::Plant,
@@ -209,12 +285,18 @@ pub(super) fn stop_all(running: &mut [Running], exits: &mut ExitPub, plant_hold:
             let began = Instant::now();
             while began.elapsed() < hold {
                 reap(running);
-                announce_exits(running, exits);
+                announce_exits(running, tell);
                 std::thread::sleep(POLL);
             }
         }
+        if g == 2
+            && let Some(json) = outcome
+        {
+            tell.outcome(json);
+        }
         let group = |r: &Running| r.status.is_none() && in_group(r.kind);
-        for r in running.iter().filter(|r| group(r)) {
+        for r in running.iter_mut().filter(|r| group(r)) {
+            r.stopped = true;
             rt::send_signal(r.child.id(), libc::SIGTERM);
         }
         let began = Instant::now();
@@ -224,8 +306,10 @@ pub(super) fn stop_all(running: &mut [Running], exits: &mut ExitPub, plant_hold:
         }
         for r in running.iter_mut().filter(|r| group(r)) {
             let _ = r.child.kill();
-            r.status = r.child.wait().ok();
+            if let Ok(status) = r.child.wait() {
+                r.ended(status);
+            }
         }
-        announce_exits(running, exits);
+        announce_exits(running, tell);
     }
 }

@@ -9,16 +9,18 @@
 
 mod children;
 
-use crate::config::Config;
+use crate::config::{Config, RecordOnError};
+use crate::ipc::claim::{Claim, ClaimError, run_dir, sweep};
 use crate::ipc::{Ports, clean_stale_resources};
 use crate::node::DriveMode;
 use crate::node::report::{AnyNodeReport, TelemetryReport};
+use crate::node::roster::Roster;
 use crate::rt;
 use crate::step::SimulationReport;
-use crate::wire::{NodeExit, NodeKind, Topic};
+use crate::wire::{NodeExit, NodeKind, TextBlob, Topic};
 use cfmmr_telemetry::recover::Recovered;
-use children::{ExitPub, NodeCommand, POLL, Running, announce_exits, reap, stop_all};
-use serde::Serialize;
+use children::{NodeCommand, POLL, Running, Tell, announce_exits, reap, stop_all};
+use serde::{Deserialize, Serialize};
 use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -51,18 +53,35 @@ pub enum LaunchError {
     /// The signal handlers could not be installed.
     #[error("cannot install signal handlers: {0}")]
     Signals(std::io::Error),
+    /// The run id or the recording is another live run's.
+    #[error(transparent)]
+    Claimed(#[from] ClaimError),
 }
 
 /// How a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Outcome {
-    /// The plant ran all its steps.
+    /// The plant ran all its steps, and every node its part.
     Completed,
     /// SIGINT or SIGTERM stopped the run.
     Interrupted,
-    /// A node died or failed.
+    /// A node died, failed, or ended before its part of the run was done.
     NodeFailed,
+    /// The recording could not be written (`record.on_error = "stop"`).
+    RecordingFailed,
+}
+
+/// How a run ended, as the supervisor judged it: what `supervisor/outcome` carries into the
+/// recording (the same fields `launch --json` prints).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunOutcome {
+    /// How it ended.
+    pub outcome: Outcome,
+    /// The node that failed first, and how.
+    pub failure: Option<String>,
+    /// When the supervisor saw that failure (CLOCK_MONOTONIC ns).
+    pub failure_detected_ns: Option<u64>,
 }
 
 /// One node's end.
@@ -129,7 +148,7 @@ impl LaunchReport {
     pub fn exit_code(&self, signal: Option<i32>) -> u8 {
         match self.outcome {
             Outcome::Completed => 0,
-            Outcome::NodeFailed => 1,
+            Outcome::NodeFailed | Outcome::RecordingFailed => 1,
             Outcome::Interrupted => (128 + signal.unwrap_or(libc::SIGTERM)).clamp(0, 255) as u8,
         }
     }
@@ -167,11 +186,14 @@ pub struct Prepared {
     record: Option<PathBuf>,
     dir: PathBuf,
     config_path: PathBuf,
+    roster_path: PathBuf,
     epoch_ns: u64,
     steps: u64,
     stale_nodes_cleaned: u64,
     signal: Arc<AtomicUsize>,
     began: Instant,
+    /// The run id's claim and the recording's: held until the run is over.
+    _claims: Vec<Claim>,
 }
 
 /// A run id unique on this machine: process id and start time.
@@ -196,6 +218,10 @@ pub fn prepare(config: &Config, options: LaunchOptions) -> Result<Prepared, Laun
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let (stale_nodes_cleaned, _) = clean_stale_resources();
     let run_id = options.run_id.clone().unwrap_or_else(new_run_id);
+    // A run id and a recording have one owner: a live run's are refused, a dead run's taken
+    // over (and whatever dead runs left behind is swept).
+    let mut claims = vec![Claim::run_id(&run_id)?];
+    sweep();
     // `--record` without a path: `<run_id>.mcap` in the working directory.
     let record = options.record.clone().map(|p| {
         if p.as_os_str().is_empty() {
@@ -204,7 +230,14 @@ pub fn prepare(config: &Config, options: LaunchOptions) -> Result<Prepared, Laun
             p
         }
     });
-    let dir = std::env::temp_dir().join(format!("cfmmr-{run_id}"));
+    claims.extend(
+        record
+            .as_deref()
+            .map(Claim::recording)
+            .transpose()?
+            .flatten(),
+    );
+    let dir = run_dir(&run_id);
     let dir_err = |source| LaunchError::RunDir {
         path: dir.display().to_string(),
         source,
@@ -216,6 +249,7 @@ pub fn prepare(config: &Config, options: LaunchOptions) -> Result<Prepared, Laun
         .map_err(|e| LaunchError::Encode(e.to_string()))?;
     std::fs::write(&config_path, text).map_err(dir_err)?;
     Ok(Prepared {
+        roster_path: dir.join("roster.json"),
         config: config.clone(),
         steps: config.steps_for(config.scenario.duration_s),
         epoch_ns: rt::now_ns() + u64::from(config.realtime.startup_ms) * 1_000_000,
@@ -227,6 +261,7 @@ pub fn prepare(config: &Config, options: LaunchOptions) -> Result<Prepared, Laun
         stale_nodes_cleaned,
         signal,
         began,
+        _claims: claims,
     })
 }
 
@@ -236,6 +271,54 @@ struct Watched {
     outcome: Option<Outcome>,
     failure: Option<String>,
     failure_detected_ns: Option<u64>,
+}
+
+impl Watched {
+    /// The outcome so far as the JSON `supervisor/outcome` carries.
+    fn json(&self) -> String {
+        let o = RunOutcome {
+            outcome: self.outcome.unwrap_or(Outcome::NodeFailed),
+            failure: self.failure.clone(),
+            failure_detected_ns: self.failure_detected_ns,
+        };
+        serde_json::to_string(&o).unwrap_or_default()
+    }
+
+    /// The first failure of the run: `r` (of `all`) ended before its part was done. A node that
+    /// gave up because a peer fell silent names that peer, and the peer is blamed.
+    fn failed(&mut self, all: &[Running], r: usize, steps: u64) -> NodeKind {
+        self.failure_detected_ns = Some(rt::now_ns());
+        self.outcome = Some(Outcome::NodeFailed);
+        let node = &all[r];
+        if let Some(e) = recording_error(node) {
+            self.outcome = Some(Outcome::RecordingFailed);
+            self.failure = Some(e);
+            return node.kind;
+        }
+        let silent = node.failure.as_ref().and_then(|f| f.silent.as_ref());
+        let peer = silent.and_then(|s| {
+            let kind = NodeKind::parse(&s.peer)?;
+            all.iter().find(|p| p.kind == kind).map(|p| (p, s))
+        });
+        match peer {
+            Some((p, s)) => {
+                self.failure = Some(format!(
+                    "{} (pid {}) fell silent at step {}: {} waited {} s for its {}",
+                    p.kind.name(),
+                    p.child.id(),
+                    s.step,
+                    node.kind.name(),
+                    s.waited_s,
+                    s.what
+                ));
+                p.kind
+            }
+            None => {
+                self.failure = Some(node.end(steps));
+                node.kind
+            }
+        }
+    }
 }
 
 impl Prepared {
@@ -264,20 +347,44 @@ impl Prepared {
             epoch_ns: self.epoch_ns,
             steps: self.steps,
             with_telemetry: true,
+            roster: &self.roster_path,
         }
     }
 
     /// Starts the run's nodes, watches them and stops them; returns the report and the signal
     /// that interrupted the run, if any.
     pub fn run(self) -> Result<(LaunchReport, Option<i32>), LaunchError> {
-        let mut running = self.spawn_all()?;
-        // The supervisor's own port: node exits, for the recording. Without it the run goes on.
+        // The supervisor's own port first (node exits and the outcome, for the recording): it
+        // publishes those services, so it makes them before any node opens them. Without it the
+        // run goes on untold.
         let supervisor_ports =
             Ports::new(&self.run_id, &format!("cfmmr-{}-supervisor", self.run_id)).ok();
-        let mut exits: ExitPub = supervisor_ports
-            .as_ref()
-            .and_then(|p| p.publisher::<NodeExit>(&Topic::Exits.name()).ok());
-        let mut watched = self.watch(&mut running, &mut exits);
+        let mut tell = Tell {
+            exits: supervisor_ports
+                .as_ref()
+                .and_then(|p| p.publisher::<NodeExit>(&Topic::Exits.name()).ok()),
+            outcome: supervisor_ports
+                .as_ref()
+                .and_then(|p| p.publisher::<TextBlob>(&Topic::Outcome.name()).ok()),
+        };
+        let mut running = self.spawn_all()?;
+        // Every node is started: the roster tells each who may publish its inputs.
+        let roster = Roster {
+            supervisor: std::process::id(),
+            nodes: running
+                .iter()
+                .map(|r| (r.kind.name(), r.child.id()))
+                .collect(),
+            remote: self.options.remote.iter().map(|k| k.name()).collect(),
+        };
+        if let Err(source) = roster.write(&self.roster_path) {
+            stop_all(&mut running, &mut tell, None, None);
+            return Err(LaunchError::RunDir {
+                path: self.roster_path.display().to_string(),
+                source,
+            });
+        }
+        let mut watched = self.watch(&mut running, &mut tell);
         let sig = self.signal.load(Ordering::Relaxed);
         if sig != 0 && watched.outcome.is_none() {
             watched.outcome = Some(Outcome::Interrupted);
@@ -289,12 +396,19 @@ impl Prepared {
                 r.status
                     .is_some_and(|s| !s.success() && s.signal() != Some(libc::SIGKILL))
             })
-            && let Some(status) = r.status
         {
             watched.outcome = Some(Outcome::NodeFailed);
-            watched.failure = Some(r.failure(status));
+            watched.failure = Some(r.end(self.steps));
         }
-        let report = self.finish(&mut running, watched, exits, supervisor_ports);
+        // A recording that failed at its very end (the file's summary) still fails the run.
+        if watched.outcome == Some(Outcome::Completed)
+            && self.config.record.on_error == RecordOnError::Stop
+            && let Some(e) = running.iter().find_map(recording_error)
+        {
+            watched.outcome = Some(Outcome::RecordingFailed);
+            watched.failure = Some(e);
+        }
+        let report = self.finish(&mut running, watched, tell, supervisor_ports);
         Ok((report, (sig != 0).then_some(sig as i32)))
     }
 
@@ -315,7 +429,7 @@ impl Prepared {
             match Running::spawn(&cmd, kind, self.record.as_deref(), live) {
                 Ok(r) => running.push(r),
                 Err(source) => {
-                    stop_all(&mut running, &mut None, None);
+                    stop_all(&mut running, &mut Tell::default(), None, None);
                     let _ = std::fs::remove_dir_all(&self.dir);
                     return Err(LaunchError::Spawn {
                         node: kind.name(),
@@ -327,10 +441,12 @@ impl Prepared {
         Ok(running)
     }
 
-    /// Watches the children until the run ends (the plant completed, a node failed, a signal)
-    /// and stops the rest. When a controller dies in real time, the plant runs on until its
-    /// watchdog has put the axles into safe stop (zero torque), and only then is stopped.
-    fn watch(&self, running: &mut [Running], exits: &mut ExitPub) -> Watched {
+    /// Watches the children until the run ends and stops the rest. The run ends when the plant
+    /// has run all its steps, on a signal, or when any node ends before its part of the run is
+    /// done, by any exit status or signal (a node the supervisor did not stop). When a controller
+    /// ends early in real time, the plant runs on until its watchdog has put the axles into safe
+    /// stop (zero torque), and only then is stopped.
+    fn watch(&self, running: &mut [Running], tell: &mut Tell) -> Watched {
         let plant_hold = match self.options.mode {
             DriveMode::Realtime => Some(children::watchdog_window(&self.config)),
             DriveMode::Lockstep => None,
@@ -340,34 +456,30 @@ impl Prepared {
         while running.iter().any(|r| r.status.is_none()) {
             if self.signal.load(Ordering::Relaxed) != 0 && w.outcome.is_none() {
                 w.outcome = Some(Outcome::Interrupted);
-                stop_all(running, exits, None);
+                stop_all(running, tell, None, Some(&w.json()));
                 break;
             }
-            for r in running.iter_mut().filter(|r| r.status.is_none()) {
-                let Ok(Some(status)) = r.child.try_wait() else {
+            for i in 0..running.len() {
+                if !running[i].poll() || w.outcome.is_some() {
                     continue;
-                };
-                r.status = Some(status);
-                let plant_done = r.kind == NodeKind::Plant && status.success();
-                if w.outcome.is_none() && !plant_done && !status.success() {
-                    w.failure_detected_ns = Some(rt::now_ns());
-                    failed_kind = Some(r.kind);
-                    w.outcome = Some(Outcome::NodeFailed);
-                    w.failure = Some(r.failure(status));
-                } else if w.outcome.is_none() && plant_done {
+                }
+                if !running[i].ended_well(self.steps) {
+                    failed_kind = Some(w.failed(running, i, self.steps));
+                } else if running[i].kind == NodeKind::Plant {
                     w.outcome = Some(Outcome::Completed);
                 }
             }
-            announce_exits(running, exits);
+            announce_exits(running, tell);
             match w.outcome {
-                Some(Outcome::NodeFailed) => {
+                Some(Outcome::NodeFailed | Outcome::RecordingFailed) => {
                     let controller =
                         matches!(failed_kind, Some(NodeKind::Kinematic | NodeKind::Axle(_)));
-                    stop_all(running, exits, plant_hold.filter(|_| controller));
+                    let hold = plant_hold.filter(|_| controller);
+                    stop_all(running, tell, hold, Some(&w.json()));
                     break;
                 }
                 Some(Outcome::Completed) => {
-                    end_after_completion(running, exits);
+                    end_after_completion(running, tell, &w.json());
                     break;
                 }
                 _ => std::thread::sleep(POLL),
@@ -381,14 +493,14 @@ impl Prepared {
         self,
         running: &mut [Running],
         watched: Watched,
-        exits: ExitPub,
+        tell: Tell,
         supervisor_ports: Option<Ports>,
     ) -> LaunchReport {
         let mut nodes = Vec::with_capacity(running.len());
         let mut summary = None;
         let mut telemetry = None;
         for r in running.iter_mut() {
-            let report = r.take_report();
+            let report = r.report.take();
             let stats = report.as_ref().map(|r| *r.stats()).unwrap_or_default();
             match &report {
                 Some(AnyNodeReport::Plant(p)) => summary = Some(p.detail.summary.clone()),
@@ -411,7 +523,7 @@ impl Prepared {
         let _ = std::fs::remove_dir_all(&self.dir);
         let (recording_recovered, recording_recovery_error) =
             recover_recording(running, &self.record, self.options.recover);
-        drop(exits);
+        drop(tell);
         drop(supervisor_ports);
         let (stale_nodes_cleaned_at_exit, _) = clean_stale_resources();
         LaunchReport {
@@ -432,9 +544,21 @@ impl Prepared {
     }
 }
 
+/// The recording's failure, when `r` is telemetry and it says it could not write, in its report
+/// or instead of one (a recording that could not begin).
+fn recording_error(r: &Running) -> Option<String> {
+    let rec = match (&r.report, &r.failure) {
+        (Some(AnyNodeReport::Telemetry(t)), _) => t.detail.telemetry.recording.as_ref()?,
+        (_, Some(f)) => f.recording.as_ref()?,
+        _ => return None,
+    };
+    let e = rec.error.as_ref()?;
+    Some(format!("recording to {} failed: {e}", rec.path))
+}
+
 /// After the plant completed: lockstep controllers end on their own with the plant; real-time
 /// ones, and telemetry (which drains and finalises its recording), are stopped.
-fn end_after_completion(running: &mut [Running], exits: &mut ExitPub) {
+fn end_after_completion(running: &mut [Running], tell: &mut Tell, outcome: &str) {
     let grace = Instant::now();
     while running
         .iter()
@@ -442,10 +566,10 @@ fn end_after_completion(running: &mut [Running], exits: &mut ExitPub) {
         && grace.elapsed() < Duration::from_millis(300)
     {
         reap(running);
-        announce_exits(running, exits);
+        announce_exits(running, tell);
         std::thread::sleep(POLL);
     }
-    stop_all(running, exits, None);
+    stop_all(running, tell, None, Some(outcome));
 }
 
 /// A recorder that died left its file without summary and indexes: rewrite it whole.
@@ -454,14 +578,24 @@ fn recover_recording(
     record: &Option<PathBuf>,
     recover: RecoverFn,
 ) -> (Option<Recovered>, Option<String>) {
-    let telemetry_failed = running
-        .iter()
-        .any(|r| r.kind == NodeKind::Telemetry && r.status.is_some_and(|s| !s.success()));
+    let telemetry_failed = running.iter().any(|r| {
+        r.kind == NodeKind::Telemetry && r.status.is_some_and(|s| !s.success())
+            || recording_error(r).is_some()
+    });
+    // A file the recorder never wrote to (it died first) holds nothing to recover: it goes.
+    if let Some(path) = record
+        && std::fs::metadata(path).is_ok_and(|m| m.is_file() && m.len() == 0)
+    {
+        let _ = std::fs::remove_file(path);
+        return (None, None);
+    }
     match record {
-        Some(path) if telemetry_failed && path.exists() => match recover(path) {
-            Ok(r) => (Some(r), None),
-            Err(e) => (None, Some(e)),
-        },
+        Some(path) if telemetry_failed && std::fs::metadata(path).is_ok_and(|m| m.is_file()) => {
+            match recover(path) {
+                Ok(r) => (Some(r), None),
+                Err(e) => (None, Some(e)),
+            }
+        }
         _ => (None, None),
     }
 }

@@ -198,6 +198,9 @@ pub struct LoopTiming {
     pub skipped: u64,
     /// Input samples the node's guard refused so far (non-finite, out of order, wrong axle).
     pub rejected: u64,
+    /// Cycles the node held its output safe so far because an input was stale (an axle with no
+    /// fresh reference holds zero torque). Appended in protocol 2: absent (zero) before.
+    pub stale_inputs: u64,
 }
 
 /// A node of the run ended, as its supervisor saw it (topic `supervisor/exits`).
@@ -278,7 +281,7 @@ const _: () = assert!(size_of::<TruthSample>() == 12 * 8 + MAX_AXLES * 12 * 8);
 const _: () = assert!(size_of::<AxleReferenceMsg>() == 10 * 8);
 const _: () = assert!(size_of::<KinematicStatus>() == 35 * 8);
 const _: () = assert!(size_of::<TorqueCommand>() == 19 * 8);
-const _: () = assert!(size_of::<LoopTiming>() == 8 * 8);
+const _: () = assert!(size_of::<LoopTiming>() == 9 * 8);
 const _: () = assert!(size_of::<NodeExit>() == 5 * 8);
 const _: () = assert!(align_of::<TruthSample>() == 8 && align_of::<KinematicStatus>() == 8);
 
@@ -326,7 +329,8 @@ unsafe impl WireMessage for TorqueCommand {
 
 unsafe impl WireMessage for LoopTiming {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/LoopTiming";
-    const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\nuint64 rejected\n";
+    const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\nuint64 rejected\nuint64 stale_inputs\n";
+    const PREVIOUS_SIZES: &'static [usize] = &[8 * 8];
     fn any(&self) -> AnySample<'_> {
         AnySample::Timing(self)
     }

@@ -61,6 +61,9 @@ pub unsafe trait WireMessage: Copy + Debug + ZeroCopySend + 'static {
     const SCHEMA_NAME: &'static str;
     /// The ros2msg schema text, field by field in struct order.
     const SCHEMA: &'static str;
+    /// The sizes of this message in earlier versions of the protocol: fields are only ever
+    /// appended, so an older message is a prefix of this one, read with its new fields zero.
+    const PREVIOUS_SIZES: &'static [usize] = &[];
 
     /// The message, by reference, as one of the closed set.
     fn any(&self) -> AnySample<'_>;
@@ -79,15 +82,30 @@ pub unsafe trait WireMessage: Copy + Debug + ZeroCopySend + 'static {
         Self::from_bytes(body)
     }
 
-    /// The message from the struct's bytes alone; `None` when the length is not this type's.
+    /// The message from the struct's bytes alone (or an earlier version's, a prefix of them);
+    /// `None` when the length is not one of this type's.
     fn from_bytes(body: &[u8]) -> Option<Self> {
-        if body.len() != size_of::<Self>() {
+        if body.len() == size_of::<Self>() {
+            // SAFETY: `body` holds exactly size_of::<Self>() bytes; every bit pattern is a valid
+            // value of a struct made only of u64, i64 and f64 fields (the trait's contract),
+            // and read_unaligned makes no alignment demand on the slice.
+            return Some(unsafe { std::ptr::read_unaligned(body.as_ptr().cast::<Self>()) });
+        }
+        if !Self::PREVIOUS_SIZES.contains(&body.len()) || body.len() > size_of::<Self>() {
             return None;
         }
-        // SAFETY: `body` holds exactly size_of::<Self>() bytes; every bit pattern is a valid
-        // value of a struct made only of u64, i64 and f64 fields (the trait's contract), and
-        // read_unaligned makes no alignment demand on the slice.
-        Some(unsafe { std::ptr::read_unaligned(body.as_ptr().cast::<Self>()) })
+        // SAFETY: all-zero bytes are a valid value of a struct made only of u64, i64 and f64
+        // fields (the trait's contract); the copy writes body.len() <= size_of::<Self>() bytes
+        // (checked above) into the value's own bytes, which it owns.
+        unsafe {
+            let mut v: Self = std::mem::zeroed();
+            std::ptr::copy_nonoverlapping(
+                body.as_ptr(),
+                (&mut v as *mut Self).cast::<u8>(),
+                body.len(),
+            );
+            Some(v)
+        }
     }
 }
 
@@ -191,6 +209,10 @@ mod tests {
         assert_eq!(LoopTiming::from_cdr(&cdr[..cdr.len() - 1]), None);
         assert_eq!(LoopTiming::from_cdr(t.as_bytes()), None);
         assert_eq!(NodeExit::from_cdr(&cdr), None);
+        // A message of an earlier protocol version reads with its new fields zero.
+        let old = &t.as_bytes()[..8 * 8];
+        assert_eq!(LoopTiming::from_bytes(old), Some(t));
+        assert_eq!(LoopTiming::from_bytes(&old[..7 * 8]), None);
     }
 
     #[test]

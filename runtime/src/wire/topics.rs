@@ -13,6 +13,7 @@
 //! | `torque/<i>` | [`TorqueCommand`] | CDR |
 //! | `timing/<node>` | [`LoopTiming`] | CDR |
 //! | `supervisor/exits` | [`NodeExit`] | CDR |
+//! | `supervisor/outcome` | [`TextBlob`] (JSON text) | JSON, `cfmmr.RunOutcome` |
 //! | `summary` | [`TextBlob`] (JSON text) | JSON, `cfmmr.SimulationReport` |
 //! | `events` | (telemetry only) | JSON, `cfmmr.Event` |
 //! | `telemetry/histograms` | (telemetry only) | JSON, `cfmmr.TimingSnapshot` |
@@ -104,6 +105,15 @@ impl NodeKind {
     }
 }
 
+/// Who publishes a topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Publisher {
+    /// A node of the run.
+    Node(NodeKind),
+    /// The supervisor (`cfmmr launch`).
+    Supervisor,
+}
+
 /// The name of the OS baseline probe among the timed loops (a cyclictest-style loop in the
 /// telemetry process, at the plant's rate and priority: the platform's jitter beside the
 /// application's).
@@ -153,6 +163,8 @@ pub enum Topic {
     Timing(TimingSource),
     /// `supervisor/exits`: how each node ended, from the supervisor.
     Exits,
+    /// `supervisor/outcome`: how the run ended, as the supervisor judged it (JSON text).
+    Outcome,
     /// `summary`: the plant's run summary at its end (JSON text).
     Summary,
     /// `events`: overruns, safe stops, recoveries, manoeuvres, node exits (recording only).
@@ -184,6 +196,8 @@ pub enum Message {
     Exit,
     /// [`TextBlob`] in shared memory; its text (a `cfmmr.SimulationReport`) in a recording.
     Summary,
+    /// [`TextBlob`] in shared memory; its text (a `cfmmr.RunOutcome`) in a recording.
+    Outcome,
     /// A `cfmmr.Event` (JSON), recorded by telemetry.
     Event,
     /// A `cfmmr.TimingSnapshot` (JSON), recorded by telemetry.
@@ -213,6 +227,7 @@ impl Message {
     pub fn schema_name(self) -> &'static str {
         match self {
             Self::Summary => "cfmmr.SimulationReport",
+            Self::Outcome => "cfmmr.RunOutcome",
             Self::Event => "cfmmr.Event",
             Self::Snapshot => "cfmmr.TimingSnapshot",
             wire => wire.visit_wire(SchemaOf).map_or("", |s| s.0),
@@ -223,6 +238,7 @@ impl Message {
     pub fn schema(self) -> &'static str {
         match self {
             Self::Summary => SUMMARY_JSONSCHEMA,
+            Self::Outcome => OUTCOME_JSONSCHEMA,
             Self::Event => EVENT_JSONSCHEMA,
             Self::Snapshot => SNAPSHOT_JSONSCHEMA,
             wire => wire.visit_wire(SchemaOf).map_or("", |s| s.1),
@@ -231,7 +247,10 @@ impl Message {
 
     /// The message is JSON in a recording (else CDR with a `ros2msg` schema).
     pub fn is_json(self) -> bool {
-        matches!(self, Self::Summary | Self::Event | Self::Snapshot)
+        matches!(
+            self,
+            Self::Summary | Self::Outcome | Self::Event | Self::Snapshot
+        )
     }
 
     /// Runs `v` for the CDR wire type of this message; `None` for the JSON ones.
@@ -244,7 +263,7 @@ impl Message {
             Self::Torque => v.visit::<TorqueCommand>(),
             Self::Timing => v.visit::<LoopTiming>(),
             Self::Exit => v.visit::<NodeExit>(),
-            Self::Summary | Self::Event | Self::Snapshot => return None,
+            Self::Summary | Self::Outcome | Self::Event | Self::Snapshot => return None,
         })
     }
 
@@ -252,7 +271,7 @@ impl Message {
     /// telemetry writes (events, snapshots).
     pub fn visit<V: MessageVisitor>(self, v: V) -> Option<V::Output> {
         match self {
-            Self::Summary => Some(v.visit::<TextBlob>()),
+            Self::Summary | Self::Outcome => Some(v.visit::<TextBlob>()),
             Self::Event | Self::Snapshot => None,
             wire => wire.visit_wire(AsSample(v)),
         }
@@ -290,6 +309,7 @@ impl Topic {
             Self::Torque(i) => format!("torque/{i}"),
             Self::Timing(s) => format!("timing/{}", s.name()),
             Self::Exits => "supervisor/exits".into(),
+            Self::Outcome => "supervisor/outcome".into(),
             Self::Summary => "summary".into(),
             Self::Events => "events".into(),
             Self::Histograms => "telemetry/histograms".into(),
@@ -311,6 +331,7 @@ impl Topic {
             "truth" => Self::Truth,
             "kinematic" => Self::Kinematic,
             "supervisor/exits" => Self::Exits,
+            "supervisor/outcome" => Self::Outcome,
             "summary" => Self::Summary,
             "events" => Self::Events,
             "telemetry/histograms" => Self::Histograms,
@@ -341,8 +362,25 @@ impl Topic {
             Self::Timing(_) | Self::TelemetryReady | Self::SummaryAck => Message::Timing,
             Self::Exits => Message::Exit,
             Self::Summary => Message::Summary,
+            Self::Outcome => Message::Outcome,
             Self::Events => Message::Event,
             Self::Histograms => Message::Snapshot,
+        }
+    }
+
+    /// Who publishes it: the one legitimate publisher of the topic in a run.
+    pub fn publisher(self) -> Publisher {
+        match self {
+            Self::Sensors(_) | Self::Truth | Self::Summary => Publisher::Node(NodeKind::Plant),
+            Self::Reference(_) | Self::Kinematic => Publisher::Node(NodeKind::Kinematic),
+            Self::Torque(i) => Publisher::Node(NodeKind::Axle(i)),
+            Self::Timing(TimingSource::Node(n)) => Publisher::Node(n),
+            Self::Timing(TimingSource::OsBaseline)
+            | Self::Events
+            | Self::Histograms
+            | Self::TelemetryReady
+            | Self::SummaryAck => Publisher::Node(NodeKind::Telemetry),
+            Self::Exits | Self::Outcome => Publisher::Supervisor,
         }
     }
 
@@ -412,10 +450,13 @@ pub fn topic_matches(pattern: &str, topic: &str) -> bool {
 }
 
 /// The jsonschema of `cfmmr.Event` (topic `events`).
-const EVENT_JSONSCHEMA: &str = r#"{"title":"cfmmr.Event","type":"object","properties":{"time_ns":{"type":"integer"},"kind":{"type":"string","enum":["overrun","safe_stop","recovered","manoeuvre","node_exit","rejected_input"]},"node":{"type":"string"},"step":{"type":"integer"},"count":{"type":"integer"},"detail":{"type":"string"},"manoeuvre":{"type":"object"}},"required":["time_ns","kind","node","step","count","detail"]}"#;
+const EVENT_JSONSCHEMA: &str = r#"{"title":"cfmmr.Event","type":"object","properties":{"time_ns":{"type":"integer"},"kind":{"type":"string","enum":["overrun","safe_stop","recovered","manoeuvre","node_exit","rejected_input","stale_reference","fresh_reference"]},"node":{"type":"string"},"step":{"type":"integer"},"count":{"type":"integer"},"detail":{"type":"string"},"manoeuvre":{"type":"object"}},"required":["time_ns","kind","node","step","count","detail"]}"#;
 
 /// The jsonschema of `cfmmr.TimingSnapshot` (topic `telemetry/histograms`).
 const SNAPSHOT_JSONSCHEMA: &str = r##"{"title":"cfmmr.TimingSnapshot","type":"object","$defs":{"p":{"type":"object","properties":{"count":{"type":"integer"},"p50_us":{"type":"number"},"p90_us":{"type":"number"},"p99_us":{"type":"number"},"p99_9_us":{"type":"number"},"max_us":{"type":"number"}}}},"properties":{"time_ns":{"type":"integer"},"final":{"type":"boolean"},"nodes":{"type":"array","items":{"type":"object","properties":{"node":{"type":"string"},"wake_latency":{"$ref":"#/$defs/p"},"execution":{"$ref":"#/$defs/p"},"deadline_misses":{"type":"integer"},"skipped":{"type":"integer"},"data_age":{"$ref":"#/$defs/p"}}}},"data_age":{"$ref":"#/$defs/p"},"actuation_skew":{"$ref":"#/$defs/p"},"histograms":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"buckets":{"type":"array","items":{"type":"array","items":{"type":"integer"}}}}}},"topics":{"type":"array"}},"required":["time_ns","final","nodes","data_age","actuation_skew"]}"##;
+
+/// The jsonschema of the run's outcome (topic `supervisor/outcome`).
+const OUTCOME_JSONSCHEMA: &str = r#"{"title":"cfmmr.RunOutcome","type":"object","properties":{"outcome":{"type":"string","enum":["completed","interrupted","node_failed","recording_failed"]},"failure":{"type":["string","null"]},"failure_detected_ns":{"type":["integer","null"]}},"required":["outcome"]}"#;
 
 /// The jsonschema of the run summary (topic `summary`): the object `simulate --json` prints.
 const SUMMARY_JSONSCHEMA: &str = r#"{"title":"cfmmr.SimulationReport","type":"object","properties":{"final":{"type":"object"},"converged":{"type":"boolean"},"time_to_5cm_s":{"type":["number","null"]},"max_speed_mps":{"type":"number"},"max_abs_curvature_per_m":{"type":"number"},"bound_violations":{"type":"integer"},"manoeuvres":{"type":"integer"},"manoeuvre_log":{"type":"array"},"steps":{"type":"integer"},"case":{"type":"integer"},"n_axles":{"type":"integer"},"duration_s":{"type":"number"},"counters":{"type":"object"}}}"#;
@@ -430,6 +471,7 @@ mod tests {
         all.extend([
             Topic::Timing(TimingSource::OsBaseline),
             Topic::Summary,
+            Topic::Outcome,
             Topic::Events,
             Topic::Histograms,
             Topic::TelemetryReady,
@@ -494,6 +536,7 @@ mod tests {
             Message::Timing,
             Message::Exit,
             Message::Summary,
+            Message::Outcome,
             Message::Event,
             Message::Snapshot,
         ] {

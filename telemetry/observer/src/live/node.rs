@@ -3,9 +3,10 @@
 //! it to Foxglove until stopped.
 
 use super::{LiveError, LiveSink};
-use cfmmr_runtime::ipc::{PortCreateError, Ports, Sub};
+use cfmmr_runtime::ipc::{Origin, PortCreateError, Ports, Sub};
 use cfmmr_runtime::node::report::{LiveDetail, LiveNodeReport, LoopStats};
-use cfmmr_runtime::node::{DriveMode, RunArgs};
+use cfmmr_runtime::node::roster::Origins;
+use cfmmr_runtime::node::{DriveMode, NodeRunError, RunArgs};
 use cfmmr_runtime::rt::{self, RtRequest};
 use cfmmr_runtime::wire::topics::WireVisitor;
 use cfmmr_runtime::wire::{AnySample, NodeKind, TimingSource, Topic, WireMessage};
@@ -25,6 +26,9 @@ pub enum LiveRunError {
     /// The server could not start.
     #[error("live view: {0}")]
     Live(#[from] LiveError),
+    /// The run's roster could not be read.
+    #[error(transparent)]
+    Node(#[from] NodeRunError),
 }
 
 /// One followed topic of the live node, whatever its message type.
@@ -45,7 +49,11 @@ struct Forwarded<T: WireMessage> {
 impl<T: WireMessage> Forward for Forwarded<T> {
     fn drain(&mut self, live: &mut LiveSink) {
         let channel = self.channel;
-        self.sub.drain(|v| {
+        self.sub.drain_checked(|genuine, v| {
+            // The live view shows the run, not what others publish on its topics.
+            if !genuine {
+                return;
+            }
             let any = v.any();
             live.log_message(channel, any.stamp_ns(), v);
             if let AnySample::Truth(t) = any {
@@ -64,6 +72,7 @@ struct Open<'a> {
     ports: &'a Ports,
     live: &'a mut LiveSink,
     topic: Topic,
+    origin: Origin,
 }
 
 impl WireVisitor for Open<'_> {
@@ -73,9 +82,11 @@ impl WireVisitor for Open<'_> {
         let channel = self
             .live
             .declare(&name, T::SCHEMA_NAME, T::SCHEMA.as_bytes())?;
+        let mut sub = self.ports.queue_subscriber(&name)?;
+        sub.restrict_to(self.origin);
         Ok(Box::new(Forwarded::<T> {
             topic: self.topic,
-            sub: self.ports.queue_subscriber(&name)?,
+            sub,
             channel,
         }))
     }
@@ -101,12 +112,14 @@ pub fn run(
     if run.mode == DriveMode::Realtime && c.realtime.os_baseline {
         topics.push(Topic::Timing(TimingSource::OsBaseline));
     }
+    let origins = Origins::of(run)?;
     let mut forwards = Vec::with_capacity(topics.len());
     for topic in topics {
         let open = Open {
             ports: &ports,
             live: &mut live,
             topic,
+            origin: origins.of_topic(topic),
         };
         if let Some(f) = topic.message().visit_wire(open) {
             forwards.push(f?);

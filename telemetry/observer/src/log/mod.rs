@@ -23,6 +23,7 @@ use crate::observe::{Event, RunTiming, TimingSnapshot};
 use cfmmr_runtime::config::{Config, ConfigLoadError};
 use cfmmr_runtime::node::report::{NodeTiming, TopicStats};
 use cfmmr_runtime::step::SimulationReport;
+use cfmmr_runtime::supervise::RunOutcome;
 use cfmmr_runtime::wire::{
     AxleReferenceMsg, KinematicStatus, LoopTiming, MAX_AXLES, OS_BASELINE, SensorSample, Topic,
     TorqueCommand, TruthSample, WireMessage,
@@ -98,6 +99,8 @@ pub struct RunLog {
     pub undecodable: u64,
     /// The plant's summary of the run (topic `summary`), if it was recorded.
     pub summary: Option<SimulationReport>,
+    /// The supervisor's verdict on the run (topic `supervisor/outcome`), if it was recorded.
+    pub outcome: Option<RunOutcome>,
     /// The control streams, when they were asked for ([`Streams::Control`]).
     streams: Option<Box<ControlStreams>>,
 }
@@ -185,6 +188,7 @@ struct Pass {
     undecodable: u64,
     cfmmr_messages: u64,
     summary: Option<SimulationReport>,
+    outcome: Option<RunOutcome>,
     streams: Option<ControlStreams>,
     /// Per channel: its topic in the table (`None`: not a topic of a run), and for a timing
     /// topic its node's index in `timing`.
@@ -202,6 +206,7 @@ impl Pass {
             undecodable: 0,
             cfmmr_messages: 0,
             summary: None,
+            outcome: None,
             streams: (streams == Streams::Control).then(ControlStreams::new),
             channels: HashMap::new(),
         }
@@ -279,6 +284,9 @@ impl Pass {
             Topic::Summary => serde_json::from_slice::<SimulationReport>(m.data)
                 .map(|s| self.summary = Some(s))
                 .is_ok(),
+            Topic::Outcome => serde_json::from_slice::<RunOutcome>(m.data)
+                .map(|o| self.outcome = Some(o))
+                .is_ok(),
             Topic::Exits | Topic::TelemetryReady | Topic::SummaryAck => true,
         }
     }
@@ -321,6 +329,7 @@ impl RunLog {
             topics: pass.topics,
             undecodable: pass.undecodable,
             summary: pass.summary,
+            outcome: pass.outcome,
             streams: pass.streams.map(Box::new),
         })
     }

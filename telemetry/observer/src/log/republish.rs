@@ -11,6 +11,7 @@
 use super::{RunLogError, recorded_config};
 use crate::live::{LiveError, LiveSink};
 use cfmmr_runtime::Config;
+use cfmmr_runtime::ipc::claim::{Claim, ClaimError};
 use cfmmr_runtime::ipc::{PortCreateError, Ports, Pub};
 use cfmmr_runtime::node::report::LiveReport;
 use cfmmr_runtime::rt;
@@ -68,6 +69,9 @@ pub enum ReplayError {
     /// The live server could not start.
     #[error(transparent)]
     Live(#[from] LiveError),
+    /// The run id is a live run's.
+    #[error(transparent)]
+    Claimed(#[from] ClaimError),
 }
 
 /// What a replay did.
@@ -367,6 +371,8 @@ pub fn replay(
     serving: impl FnOnce(&str),
 ) -> Result<ReplayReport, ReplayError> {
     check(opts)?;
+    // A replay publishes under a run id of its own: never a live run's.
+    let _claim = Claim::run_id(&opts.run_id)?;
     // A 1 ns timer slack (SCHED_OTHER sleepers otherwise wake ~50 us late).
     let _ = rt::apply(&rt::RtRequest::default());
     let ports = Ports::new(&opts.run_id, &format!("cfmmr-{}-replay", opts.run_id))?;

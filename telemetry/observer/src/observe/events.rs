@@ -20,6 +20,12 @@ pub enum EventKind {
     Manoeuvre,
     /// A node process ended.
     NodeExit,
+    /// `node` (an axle) holds zero torque: its reference is older than
+    /// `axle_controller.reference_timeout_periods` kinematic periods (`count`: cycles held so
+    /// far).
+    StaleReference,
+    /// Fresh references came: `node` drives again.
+    FreshReference,
     /// `node`'s input guard refused a sample (`count`: its rejections so far): a NaN or an
     /// infinity, a step out of order or from the future, or the wrong axle. It kept its last good
     /// value.
@@ -51,6 +57,8 @@ pub struct Event {
 pub struct EventDetector {
     overruns: Vec<u64>,
     rejected: Vec<u64>,
+    /// Per node: its held cycles so far, and whether its last cycle was held.
+    stale: Vec<(u64, bool)>,
     safe_stop_mask: u64,
     manoeuvres: i64,
 }
@@ -61,7 +69,9 @@ impl EventDetector {
         if self.overruns.len() <= i {
             self.overruns.resize(i + 1, 0);
             self.rejected.resize(i + 1, 0);
+            self.stale.resize(i + 1, (0, false));
         }
+        self.on_stale(i, name, t, out);
         if t.rejected > self.rejected[i] {
             out(Event {
                 time_ns: t.stamp_ns,
@@ -95,6 +105,35 @@ impl EventDetector {
             });
             self.overruns[i] = t.overruns;
         }
+    }
+
+    /// A node's held cycles: an event where a hold begins and where it ends.
+    fn on_stale(&mut self, i: usize, name: &str, t: &LoopTiming, out: &mut impl FnMut(Event)) {
+        let (count, held) = self.stale[i];
+        let now_held = t.stale_inputs > count;
+        if now_held != held {
+            out(Event {
+                time_ns: t.stamp_ns,
+                kind: if now_held {
+                    EventKind::StaleReference
+                } else {
+                    EventKind::FreshReference
+                },
+                node: name.to_owned(),
+                step: t.step,
+                count: i64::try_from(t.stale_inputs).unwrap_or(i64::MAX),
+                detail: if now_held {
+                    "its reference went stale: it holds zero torque until a fresh one comes".into()
+                } else {
+                    format!(
+                        "fresh references: it drives again ({} cycles held so far)",
+                        t.stale_inputs
+                    )
+                },
+                manoeuvre: None,
+            });
+        }
+        self.stale[i] = (t.stale_inputs, now_held);
     }
 
     /// A plant step: safe stops and recoveries from the watchdog's mask.

@@ -51,8 +51,7 @@ pub(super) fn start_baseline(
                 wake_latency_ns: latency as i64,
                 exec_ns: 0,
                 overruns: over_period,
-                skipped: 0,
-                rejected: 0,
+                ..LoopTiming::default()
             });
         });
         granted

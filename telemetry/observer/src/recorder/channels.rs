@@ -21,6 +21,8 @@ pub(super) struct OwnChannels {
     pub(super) snapshots: Option<u16>,
     /// `summary`.
     pub(super) summary: Option<u16>,
+    /// `supervisor/outcome`.
+    pub(super) outcome: Option<u16>,
 }
 
 /// Adds `topic`'s channel, with its message's schema and encoding.
@@ -35,8 +37,8 @@ fn add(rec: &mut Recorder, topic: Topic) -> Result<u16, RecordError> {
 }
 
 /// Creates the recording at `path`: a channel per followed topic (each told its channel), then
-/// the OS baseline's timing (`with_baseline`), the events, the histogram snapshots and the
-/// summary; then the metadata.
+/// the OS baseline's timing (`with_baseline`), the events, the histogram snapshots, the summary
+/// and the run's outcome; then the metadata.
 pub(super) fn create(
     path: &Path,
     run: &RunArgs,
@@ -68,6 +70,7 @@ pub(super) fn create(
         events: Some(add(&mut rec, Topic::Events)?),
         snapshots: Some(add(&mut rec, Topic::Histograms)?),
         summary: Some(add(&mut rec, Topic::Summary)?),
+        outcome: Some(add(&mut rec, Topic::Outcome)?),
     };
     write_metadata(&mut rec, run)?;
     Ok((rec, own))

@@ -4,7 +4,7 @@
 //! message type.
 
 use super::writer::{Rec, Sink};
-use cfmmr_runtime::ipc::{PortCreateError, Ports, Sub};
+use cfmmr_runtime::ipc::{Origin, PortCreateError, Ports, Sub};
 use cfmmr_runtime::node::report::TopicStats;
 use cfmmr_runtime::wire::topics::WireVisitor;
 use cfmmr_runtime::wire::{AnySample, Topic, WireMessage};
@@ -34,6 +34,8 @@ struct Followed<T: WireMessage> {
     /// The last sequence number seen; it starts one before the first expected (step 0, cycle 1),
     /// so samples missed at the start count as drops too.
     last: Option<u64>,
+    /// Its place among the followed topics (the writer names its forged channel by it).
+    slot: usize,
 }
 
 impl<T: WireMessage> Follow for Followed<T> {
@@ -44,9 +46,21 @@ impl<T: WireMessage> Follow for Followed<T> {
             stats,
             channel,
             last,
+            slot,
         } = self;
         let topic = *topic;
-        sub.drain(|v| {
+        sub.drain_checked(|genuine, v| {
+            if !genuine {
+                // Forged traffic: kept apart from the genuine stream (its own channel in the
+                // recording, no part in the timing or the events).
+                stats.forged += 1;
+                if let Some(sink) = sink
+                    && !sink.push(Rec::forged(*slot, v.any().stamp_ns(), v))
+                {
+                    stats.record_dropped += 1;
+                }
+                return;
+            }
             stats.received += 1;
             if let (Some(sink), Some(channel)) = (sink, *channel)
                 && !sink.push(Rec::wire(channel, v.any().stamp_ns(), v))
@@ -88,31 +102,42 @@ impl<T: WireMessage> Follow for Followed<T> {
 struct Open<'a> {
     ports: &'a Ports,
     topic: Topic,
+    origin: Origin,
+    slot: usize,
 }
 
 impl WireVisitor for Open<'_> {
     type Output = Result<Box<dyn Follow>, PortCreateError>;
     fn visit<T: WireMessage>(self) -> Self::Output {
         let name = self.topic.name();
+        let mut sub = self.ports.queue_subscriber(&name)?;
+        sub.restrict_to(self.origin);
         Ok(Box::new(Followed::<T> {
             topic: self.topic,
-            sub: self.ports.queue_subscriber(&name)?,
+            sub,
             stats: TopicStats {
                 topic: name,
-                received: 0,
-                dropped: 0,
-                record_dropped: 0,
+                ..TopicStats::default()
             },
             channel: None,
             last: self.topic.first_sequence().checked_sub(1),
+            slot: self.slot,
         }))
     }
 }
 
-/// Follows `topic` (a topic of the table with a wire message type), `None` for one without.
+/// Follows `topic` (a topic of the table with a wire message type) from `origin` alone, as the
+/// `slot`-th followed topic; `None` for a topic without a wire type.
 pub(super) fn follow(
     ports: &Ports,
     topic: Topic,
+    origin: Origin,
+    slot: usize,
 ) -> Option<Result<Box<dyn Follow>, PortCreateError>> {
-    topic.message().visit_wire(Open { ports, topic })
+    topic.message().visit_wire(Open {
+        ports,
+        topic,
+        origin,
+        slot,
+    })
 }

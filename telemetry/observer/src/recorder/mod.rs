@@ -14,11 +14,13 @@ mod follow;
 mod writer;
 
 use crate::observe::{Event, EventDetector, RunTiming};
+use cfmmr_runtime::config::RecordOnError;
 use cfmmr_runtime::ipc::{PortCreateError, Pub, Sub};
 use cfmmr_runtime::node::report::{
     LoopStats, RecordingReport, TelemetryDetail, TelemetryNodeReport, TelemetryReport, TopicStats,
 };
-use cfmmr_runtime::node::{DriveMode, RunArgs};
+use cfmmr_runtime::node::roster::Origins;
+use cfmmr_runtime::node::{DriveMode, NodeRunError, RunArgs};
 use cfmmr_runtime::rt::{self, RtGranted, RtRequest};
 use cfmmr_runtime::wire::{AnySample, LoopTiming, NodeKind, TextBlob, TimingSource, Topic};
 use channels::OwnChannels;
@@ -46,9 +48,12 @@ pub enum TelemetryRunError {
     /// Installing the signal handlers failed.
     #[error("cannot install signal handlers: {0}")]
     Signals(std::io::Error),
-    /// The recording could not be started.
-    #[error("recording: {0}")]
-    Record(String),
+    /// The recording could not be started (`record.on_error = "stop"`).
+    #[error("recording: {}", .0.error.as_deref().unwrap_or("failed"))]
+    Record(RecordingReport),
+    /// The run's roster could not be read.
+    #[error(transparent)]
+    Node(#[from] NodeRunError),
 }
 
 /// What telemetry derives from the streams, and the events it writes.
@@ -59,6 +64,16 @@ struct Observers {
     sources: Vec<TimingSource>,
     events: u64,
     events_dropped: u64,
+}
+
+impl TelemetryRunError {
+    /// The recording that could not begin, when that is why.
+    pub fn recording(&self) -> Option<&RecordingReport> {
+        match self {
+            Self::Record(r) => Some(r),
+            _ => None,
+        }
+    }
 }
 
 impl Observers {
@@ -112,12 +127,18 @@ struct Telemetry {
     followed: Vec<Box<dyn Follow>>,
     observers: Observers,
     summary_sub: Sub<TextBlob>,
+    /// The supervisor's verdict on the run (`supervisor/outcome`).
+    outcome_sub: Sub<TextBlob>,
     /// The acknowledgement of the plant's summary: `cycle` counts the summaries received.
     summary_ack: Pub<LoopTiming>,
     summaries: u64,
     sink: Option<Sink>,
     own: OwnChannels,
     baseline: Option<Baseline>,
+    /// The writer could not write (a full disk, an I/O error).
+    write_failed: Arc<AtomicBool>,
+    /// The recording that could not begin (`record.on_error = "continue"`).
+    not_begun: Option<RecordingReport>,
 }
 
 impl Telemetry {
@@ -153,6 +174,15 @@ impl Telemetry {
             });
             if let (Some(sink), Some(channel)) = (sink, own.summary) {
                 // The run is ending: wait for room rather than lose the summary.
+                sink.push_waiting(Rec::Json {
+                    channel,
+                    log_time_ns: b.stamp_ns,
+                    text: b.as_str().to_owned(),
+                });
+            }
+        });
+        self.outcome_sub.drain(|b| {
+            if let (Some(sink), Some(channel)) = (sink, own.outcome) {
                 sink.push_waiting(Rec::Json {
                     channel,
                     log_time_ns: b.stamp_ns,
@@ -249,14 +279,24 @@ fn open(
     if with_baseline {
         sources.push(TimingSource::OsBaseline);
     }
+    let origins = Origins::of(run)?;
     let mut followed = Vec::new();
+    let mut forged = Vec::new();
     for topic in Topic::of_run(n) {
-        if let Some(f) = follow::follow(ports, topic) {
+        let m = topic.message();
+        if let Some(f) = follow::follow(ports, topic, origins.of_topic(topic), followed.len()) {
             followed.push(f?);
+            forged.push((topic.name(), m.schema_name(), m.schema()));
         }
     }
-    let summary_sub = ports.queue_subscriber::<TextBlob>(&Topic::Summary.name())?;
+    let text_input = |topic: Topic| {
+        let mut sub = ports.queue_subscriber::<TextBlob>(&topic.name())?;
+        sub.restrict_to(origins.of_topic(topic));
+        Ok::<_, PortCreateError>(sub)
+    };
+    let summary_sub = text_input(Topic::Summary)?;
     let summary_ack = ports.publisher::<LoopTiming>(&Topic::SummaryAck.name())?;
+    let outcome_sub = text_input(Topic::Outcome)?;
     let baseline = with_baseline.then(|| {
         let stop = Arc::new(AtomicBool::new(false));
         let (rx, thread) = baseline::start_baseline(run, &stop);
@@ -267,9 +307,7 @@ fn open(
             index: sources.len() - 1,
             stats: TopicStats {
                 topic: Topic::Timing(TimingSource::OsBaseline).name(),
-                received: 0,
-                dropped: 0,
-                record_dropped: 0,
+                ..TopicStats::default()
             },
         }
     });
@@ -280,21 +318,41 @@ fn open(
     // Recording: channels added here, then the recorder moves to its writer thread, fed through
     // a bounded queue so that a slow disk never slows this loop (a full queue counts a drop).
     let (mut sink, mut own, mut writer) = (None, OwnChannels::default(), None);
+    let write_failed = Arc::new(AtomicBool::new(false));
+    let mut not_begun = None;
     if let Some(path) = record {
-        let (rec, channels) = channels::create(path, run, &mut followed, with_baseline)
-            .map_err(|e| TelemetryRunError::Record(e.to_string()))?;
-        own = channels;
-        let (tx, rx) = crossbeam_channel::bounded::<Rec>(c.record.queue_len as usize);
-        sink = Some(Sink {
-            tx,
-            wait: run.mode == DriveMode::Lockstep,
-        });
-        let path = path.display().to_string();
-        let flush =
-            (c.record.flush_ms > 0).then(|| Duration::from_millis(u64::from(c.record.flush_ms)));
-        writer = Some(std::thread::spawn(move || {
-            writer::write_records(rec, &rx, path, flush)
-        }));
+        match channels::create(path, run, &mut followed, with_baseline) {
+            Ok((rec, channels)) => {
+                own = channels;
+                let (tx, rx) = crossbeam_channel::bounded::<Rec>(c.record.queue_len as usize);
+                sink = Some(Sink {
+                    tx,
+                    wait: run.mode == DriveMode::Lockstep,
+                });
+                let path = path.display().to_string();
+                let flush = (c.record.flush_ms > 0)
+                    .then(|| Duration::from_millis(u64::from(c.record.flush_ms)));
+                let forged = writer::ForgedChannels::new(forged);
+                let failed = Arc::clone(&write_failed);
+                writer = Some(std::thread::spawn(move || {
+                    writer::write_records(rec, &rx, path, flush, forged, &failed)
+                }));
+            }
+            Err(e) => {
+                let failed = RecordingReport {
+                    path: path.display().to_string(),
+                    messages: 0,
+                    bytes: 0,
+                    error: Some(e.to_string()),
+                    unwritten: 0,
+                };
+                if c.record.on_error == RecordOnError::Stop {
+                    return Err(TelemetryRunError::Record(failed));
+                }
+                // The run goes on unrecorded; the report says why.
+                not_begun = Some(failed);
+            }
+        }
     }
     let observers = Observers {
         timing,
@@ -307,11 +365,14 @@ fn open(
         followed,
         observers,
         summary_sub,
+        outcome_sub,
         summary_ack,
         summaries: 0,
         sink,
         own,
         baseline,
+        write_failed,
+        not_begun,
     };
     Ok((t, writer, nice))
 }
@@ -334,11 +395,18 @@ pub fn run(run: &RunArgs, record: Option<&Path>) -> Result<TelemetryNodeReport, 
     };
     let mut cycles = 0u64;
     let mut last_snapshot_ns = rt::now_ns();
+    // A recording that fails ends telemetry's part early when the run must stop for it.
+    let stop_on_error = run.config.record.on_error == RecordOnError::Stop;
+    let mut completed = true;
     loop {
         let stopping = stop.load(Ordering::Relaxed);
         t.drain();
         cycles += 1;
         if stopping {
+            break;
+        }
+        if stop_on_error && t.write_failed.load(Ordering::Relaxed) {
+            completed = false;
             break;
         }
         let now = rt::now_ns();
@@ -359,7 +427,7 @@ pub fn run(run: &RunArgs, record: Option<&Path>) -> Result<TelemetryNodeReport, 
     t.snapshot(Some(topics.clone()));
     // Closing the queue ends the writer thread, which finalises the file.
     drop(t.sink.take());
-    let recording = writer.and_then(|w| w.join().ok());
+    let recording = writer.and_then(|w| w.join().ok()).or(t.not_begun.take());
     if let Err(w) = nice {
         granted.warnings.push(w);
     }
@@ -378,11 +446,12 @@ pub fn run(run: &RunArgs, record: Option<&Path>) -> Result<TelemetryNodeReport, 
         node: NodeKind::Telemetry.name(),
         stats: LoopStats {
             loops: cycles,
+            last_step: t.progress(),
             cpu_s: rt::process_cpu_s(),
             ..LoopStats::default()
         },
         rt: granted,
-        completed: true,
+        completed,
         detail: TelemetryDetail { telemetry },
     })
 }

@@ -20,6 +20,14 @@ pub(super) enum Rec {
         len: usize,
         bytes: [u8; MAX_MESSAGE_BYTES],
     },
+    /// A sample from a publisher that is not the topic's: recorded apart, on `forged/<topic>`
+    /// of the `slot`-th followed topic (a channel made at its first forged sample).
+    Forged {
+        slot: usize,
+        log_time_ns: u64,
+        len: usize,
+        bytes: [u8; MAX_MESSAGE_BYTES],
+    },
     /// A low-rate JSON message (an event, a histogram snapshot, the summary): the only kind that
     /// owns memory, allocated when it happens, never per sample.
     Json {
@@ -29,19 +37,64 @@ pub(super) enum Rec {
     },
 }
 
+/// A wire message's bytes in a fixed-size buffer, and how many of them are in use.
+fn copy<T: WireMessage>(v: &T) -> (usize, [u8; MAX_MESSAGE_BYTES]) {
+    let src = v.as_bytes();
+    let mut bytes = [0u8; MAX_MESSAGE_BYTES];
+    let len = src.len().min(MAX_MESSAGE_BYTES);
+    bytes[..len].copy_from_slice(&src[..len]);
+    (len, bytes)
+}
+
 impl Rec {
     /// A wire message on `channel`, logged at its stamp.
     pub(super) fn wire<T: WireMessage>(channel: u16, log_time_ns: u64, v: &T) -> Self {
-        let src = v.as_bytes();
-        let mut bytes = [0u8; MAX_MESSAGE_BYTES];
-        let len = src.len().min(MAX_MESSAGE_BYTES);
-        bytes[..len].copy_from_slice(&src[..len]);
+        let (len, bytes) = copy(v);
         Self::Wire {
             channel,
             log_time_ns,
             len,
             bytes,
         }
+    }
+
+    /// A forged sample of the `slot`-th followed topic.
+    pub(super) fn forged<T: WireMessage>(slot: usize, log_time_ns: u64, v: &T) -> Self {
+        let (len, bytes) = copy(v);
+        Self::Forged {
+            slot,
+            log_time_ns,
+            len,
+            bytes,
+        }
+    }
+}
+
+/// Where forged samples go: per followed topic, its name and schema, and its `forged/<topic>`
+/// channel once made.
+pub(super) struct ForgedChannels {
+    topics: Vec<(String, &'static str, &'static str)>,
+    channels: Vec<Option<u16>>,
+}
+
+impl ForgedChannels {
+    /// For the followed topics, in order: (name, schema name, ros2msg schema).
+    pub(super) fn new(topics: Vec<(String, &'static str, &'static str)>) -> Self {
+        let channels = vec![None; topics.len()];
+        Self { topics, channels }
+    }
+
+    /// The channel of the `slot`-th topic's forgeries, made the first time.
+    fn channel(&mut self, rec: &mut Recorder, slot: usize) -> Option<u16> {
+        if let Some(c) = self.channels.get(slot).copied().flatten() {
+            return Some(c);
+        }
+        let (topic, name, schema) = self.topics.get(slot)?;
+        let c = rec
+            .add_channel(&format!("forged/{topic}"), name, schema)
+            .ok()?;
+        self.channels[slot] = Some(c);
+        Some(c)
     }
 }
 
@@ -71,15 +124,24 @@ impl Sink {
 
 /// The writer thread: every queued record into the file, then the summary and indexes. With
 /// `flush`, the open chunk is closed and written out at least that often, so a SIGKILL loses no
-/// more than that (the supervisor recovers the file).
+/// more than that (the supervisor recovers the file). At the first write error (a full disk, an
+/// I/O error) it stops writing, says so on `failed`, and counts what it could not write; the
+/// file is finished as far as the disk lets it.
 pub(super) fn write_records(
-    mut rec: Recorder,
+    rec: Recorder,
     rx: &crossbeam_channel::Receiver<Rec>,
     path: String,
     flush: Option<Duration>,
+    forged: ForgedChannels,
+    failed: &std::sync::atomic::AtomicBool,
 ) -> RecordingReport {
-    let mut messages = 0u64;
-    let mut error = None;
+    let mut w = Writer {
+        rec,
+        forged,
+        messages: 0,
+        unwritten: 0,
+        error: None,
+    };
     let mut flushed = std::time::Instant::now();
     let mut unflushed = false;
     loop {
@@ -92,8 +154,8 @@ pub(super) fn write_records(
         let r = match next {
             Ok(r) => r,
             Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
-                if unflushed && let Err(e) = rec.flush() {
-                    error.get_or_insert(e.to_string());
+                if unflushed {
+                    w.flush();
                 }
                 unflushed = false;
                 flushed = std::time::Instant::now();
@@ -102,15 +164,37 @@ pub(super) fn write_records(
             Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
         };
         unflushed = true;
-        if let Some(every) = flush
-            && flushed.elapsed() >= every
-        {
-            if let Err(e) = rec.flush() {
-                error.get_or_insert(e.to_string());
-            }
+        if flush.is_some_and(|every| flushed.elapsed() >= every) {
+            w.flush();
             flushed = std::time::Instant::now();
         }
-        let written = match &r {
+        w.write(&r);
+        if w.error.is_some() {
+            failed.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+    w.finish(path)
+}
+
+/// The recorder behind the queue, and what it has written.
+struct Writer {
+    rec: Recorder,
+    forged: ForgedChannels,
+    messages: u64,
+    /// Records not written because writing had failed.
+    unwritten: u64,
+    /// The first write error.
+    error: Option<String>,
+}
+
+impl Writer {
+    fn write(&mut self, r: &Rec) {
+        if self.error.is_some() {
+            self.unwritten += 1;
+            return;
+        }
+        let rec = &mut self.rec;
+        let written = match r {
             Rec::Json {
                 channel,
                 log_time_ns,
@@ -122,22 +206,50 @@ pub(super) fn write_records(
                 len,
                 bytes,
             } => rec.write(*channel, *log_time_ns, *log_time_ns, &bytes[..*len]),
+            Rec::Forged {
+                slot,
+                log_time_ns,
+                len,
+                bytes,
+            } => match self.forged.channel(rec, *slot) {
+                Some(c) => rec.write(c, *log_time_ns, *log_time_ns, &bytes[..*len]),
+                None => Ok(()),
+            },
         };
         match written {
-            Ok(()) => messages += 1,
-            Err(e) => {
-                error.get_or_insert(e.to_string());
-            }
+            Ok(()) => self.messages += 1,
+            Err(e) => self.fail(&e),
         }
     }
-    if let Err(e) = rec.finish() {
-        error.get_or_insert(e.to_string());
+
+    /// Closes the open chunk and writes it out.
+    fn flush(&mut self) {
+        if self.error.is_none()
+            && let Err(e) = self.rec.flush()
+        {
+            self.fail(&e);
+        }
     }
-    let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
-    RecordingReport {
-        path,
-        messages,
-        bytes,
-        error,
+
+    fn fail(&mut self, e: &cfmmr_telemetry::record::RecordError) {
+        self.error.get_or_insert(e.to_string());
+    }
+
+    /// Writes the summary and indexes (as far as the disk lets it) and reports.
+    fn finish(self, path: String) -> RecordingReport {
+        let mut error = self.error;
+        if let Err(e) = self.rec.finish()
+            && error.is_none()
+        {
+            error = Some(e.to_string());
+        }
+        let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+        RecordingReport {
+            path,
+            messages: self.messages,
+            bytes,
+            error,
+            unwritten: self.unwritten,
+        }
     }
 }
