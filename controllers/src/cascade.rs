@@ -1,5 +1,11 @@
 //! The cascade connection of Sect. V.A: from the centre's v and kappa to each axle's reference
-//! velocities, (35)-(36), generalised to an n-axle serial train.
+//! velocities, (35)-(36), written for an n-axle serial train.
+//!
+//! The kinematic layer uses it for two axles only, where it is the paper's exactly. For n >= 3
+//! the one-arc shape below asks the inner axles to move sideways whenever psi changes (about
+//! -(L / 4) (b^2 - a_i^2) psi_dot, which no unicycle reference can do; the term vanishes for
+//! n = 2): trains take their references from `crate::train` (follow-the-leader) instead. The
+//! n-axle form stays for the tests that show why.
 //!
 //! Pure bending of a uniform train: every frame module bends by the same relative steering angle
 //! psi (psi_1 = -psi_2 = psi for two axles), all axles lie on one arc of radius L / (2 psi) whose

@@ -11,12 +11,22 @@
 //!
 //! In every case the pose starts at O's odometric pose at t = 0 and each axle's reference (18)
 //! starts in the bent shape of psi(0) around it.
+//!
+//! A train of three or more axles (`crate::train`) is regulated by its front axle, which leads: the
+//! same three cases feed back the front axle's pose (ideal, integrated from its measured
+//! velocities, or measured), every axle's reference is re-anchored at every step to the path the
+//! leader laid (so in Cases 2 and 3 the references follow measured motion, not an open-loop
+//! integration), and the path starts as the measured shape of the train. The followers advance
+//! along it by the leader's commanded travel (`crate::train::FOLLOW_SLACK_M`), and the train parks
+//! within `PARK_RADIUS_M` of its front slot: otherwise the frame's forces nudge a measured leader
+//! forward, the references follow and the train creeps past its target.
 
 use crate::axle::AxleMeasurement;
 use crate::cascade::{AxleReference, Cascade, bent_shape};
 use crate::geometry::{Pose, centre_pose, wrap_angle};
-use crate::kinematic::{KinematicCommand, KinematicLimits};
+use crate::kinematic::{KinematicCommand, KinematicLimits, PolarError};
 use crate::supervisor::{KinematicController, KinematicOutput, SupervisorParams};
+use crate::train::{FollowTheLeader, TrainCounters, front_slot, lined_up};
 
 /// A controller interaction structure of Sect. V.B.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -91,16 +101,46 @@ pub struct LayerParams {
     pub dt_s: f64,
 }
 
-/// The kinematic layer of one run: the fed-back pose of O, the supervised law and the cascade.
+/// Within this lateral distance (m) and heading (rad) of the target's line a train counts as
+/// lined up on it at the start (no staging).
+const LINED_UP_M: f64 = 0.01;
+const LINED_UP_RAD: f64 = 0.02;
+
+/// A train parks within this distance of its front slot (`SupervisorParams::park_radius_m`).
+const PARK_RADIUS_M: f64 = 0.005;
+
+/// How the axles' references are made from the law's command.
+#[derive(Debug, Clone)]
+enum Generator {
+    /// Two axles: the paper's cascade (35)-(36); the law regulates O.
+    Cascade(Cascade),
+    /// Three or more: follow-the-leader; the law regulates the front axle toward its slot.
+    Train {
+        follow: FollowTheLeader,
+        /// O's target (the front axle's slot is the law's).
+        target: Pose,
+    },
+}
+
+/// The kinematic layer of one run: the fed-back pose, the supervised law and the axles'
+/// reference generator.
 #[derive(Debug, Clone)]
 pub struct KinematicLayer {
-    case: Case,
-    dt_s: f64,
+    feedback: Feedback,
     frame_length_m: f64,
-    pose: Option<Pose>,
-    last_cmd: KinematicCommand,
     controller: KinematicController,
-    cascade: Cascade,
+    generator: Generator,
+}
+
+/// When the reference poses a step writes are to be taken by the axles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Anchor {
+    /// The first step: every axle starts (18) at its pose.
+    Start,
+    /// A train: every axle takes its pose at every step (the path's pose at its offset).
+    Every,
+    /// Two axles after the start: the poses are the start shape, (18) integrates on its own.
+    Held,
 }
 
 /// One step of the kinematic layer.
@@ -108,23 +148,57 @@ pub struct KinematicLayer {
 pub struct LayerOutput {
     /// The law's output.
     pub law: KinematicOutput,
-    /// The pose of O the law regulated.
+    /// The pose the law regulated: O for two axles; O of the references for a train (the law
+    /// regulates its front axle).
     pub pose: Pose,
-    /// psi of (35) for the command.
+    /// O's target.
+    pub target: Pose,
+    /// The polar error (6) of `pose` against `target` (the law's own for two axles).
+    pub err: PolarError,
+    /// psi of (35) for two axles; for a train, the mean bending half-angle of its references,
+    /// (phi_1 - phi_n) / (2 (n - 1)).
     pub psi_rad: f64,
+    /// When the axles take the reference poses written.
+    pub anchor: Anchor,
 }
 
 impl KinematicLayer {
-    /// A layer regulating to `target`. Parameters must have been validated.
+    /// A layer regulating O to `target`. Parameters must have been validated.
     pub fn new(p: &LayerParams, target: Pose) -> Self {
+        let (controller, generator) = if p.n_axles <= 2 {
+            (
+                KinematicController::new(p.limits, p.supervisor, target),
+                Generator::Cascade(Cascade::new(p.frame_length_m, p.n_axles, p.psi_filter_s)),
+            )
+        } else {
+            let sup = SupervisorParams {
+                final_straight_m: (p.n_axles - 1) as f64 * p.frame_length_m,
+                park_radius_m: PARK_RADIUS_M.min(p.supervisor.done_radius_m),
+                ..p.supervisor
+            };
+            let front = front_slot(target, p.frame_length_m, p.n_axles);
+            (
+                KinematicController::new(p.limits, sup, front),
+                Generator::Train {
+                    follow: FollowTheLeader::new(
+                        p.n_axles,
+                        p.frame_length_m,
+                        p.limits.kappa_max_per_m,
+                    ),
+                    target,
+                },
+            )
+        };
         Self {
-            case: p.case,
-            dt_s: p.dt_s,
+            feedback: Feedback {
+                case: p.case,
+                dt_s: p.dt_s,
+                pose: None,
+                last_cmd: KinematicCommand::default(),
+            },
             frame_length_m: p.frame_length_m,
-            pose: None,
-            last_cmd: KinematicCommand::default(),
-            controller: KinematicController::new(p.limits, p.supervisor, target),
-            cascade: Cascade::new(p.frame_length_m, p.n_axles, p.psi_filter_s),
+            controller,
+            generator,
         }
     }
 
@@ -135,36 +209,125 @@ impl KinematicLayer {
 
     /// The interaction case.
     pub fn case(&self) -> Case {
-        self.case
+        self.feedback.case
     }
 
-    /// One step from the axles' measurements: writes each axle's reference velocities into `refs`.
-    pub fn step(&mut self, axles: &[AxleMeasurement], refs: &mut [AxleReference]) -> LayerOutput {
-        let measured = measured_centre(axles);
+    /// The follow-the-leader counters (zero for two axles).
+    pub fn train_counters(&self) -> TrainCounters {
+        match &self.generator {
+            Generator::Cascade(_) => TrainCounters::default(),
+            Generator::Train { follow, .. } => follow.counters(),
+        }
+    }
+
+    /// One step from the axles' measurements: writes each axle's reference velocities into
+    /// `refs` and reference poses into `poses` (taken by the axles as `anchor` says).
+    pub fn step(
+        &mut self,
+        axles: &[AxleMeasurement],
+        refs: &mut [AxleReference],
+        poses: &mut [Pose],
+    ) -> LayerOutput {
+        let first = self.feedback.pose.is_none();
+        let controller = &mut self.controller;
+        match &mut self.generator {
+            Generator::Cascade(cascade) => {
+                let pose = self
+                    .feedback
+                    .next(measured_centre(axles), measured_centre_velocity(axles));
+                let law = controller.step(pose, self.feedback.dt_s);
+                self.feedback.last_cmd = law.cmd;
+                cascade.step(&law.cmd, self.feedback.dt_s, refs);
+                let psi_rad = cascade.psi_rad();
+                if first {
+                    bent_shape(pose, psi_rad, self.frame_length_m, poses);
+                }
+                LayerOutput {
+                    law,
+                    pose,
+                    target: controller.target(),
+                    err: law.err,
+                    psi_rad,
+                    anchor: if first { Anchor::Start } else { Anchor::Held },
+                }
+            }
+            Generator::Train { follow, target } => {
+                let front = axles.first().copied().unwrap_or_default();
+                let leader = self
+                    .feedback
+                    .next(front.pose, (front.speed_mps, front.yaw_rate_radps));
+                if first {
+                    for (p, a) in poses.iter_mut().zip(axles) {
+                        *p = a.pose;
+                    }
+                    if lined_up(poses, controller.target(), LINED_UP_M, LINED_UP_RAD) {
+                        controller.waive_staging();
+                    }
+                    follow.start(poses);
+                }
+                let law = controller.step(leader, self.feedback.dt_s);
+                self.feedback.last_cmd = law.cmd;
+                follow.step(leader, &law.cmd, self.feedback.dt_s, refs, poses);
+                let (f, r) = match (poses.first(), poses.last()) {
+                    (Some(f), Some(r)) => (*f, *r),
+                    _ => (leader, leader),
+                };
+                let pose = centre_pose(f, r);
+                let bends = poses.len().saturating_sub(1).max(1) as f64;
+                LayerOutput {
+                    law,
+                    pose,
+                    target: *target,
+                    err: PolarError::of(pose, *target),
+                    psi_rad: 0.5 * wrap_angle(f.heading_rad - r.heading_rad) / bends,
+                    anchor: if first { Anchor::Start } else { Anchor::Every },
+                }
+            }
+        }
+    }
+}
+
+/// The least time (s) a train of three or more axles standing in `shape` (front first) needs to
+/// reach `target`: its staging manoeuvre at the supervisor's speed, then the straight drive in
+/// to the front slot at v_max (the law's final approach is slower still). None for two axles,
+/// whose law needs no staging.
+pub fn train_least_time_s(p: &LayerParams, target: Pose, shape: &[Pose]) -> Option<f64> {
+    let layer = KinematicLayer::new(p, target);
+    if !matches!(layer.generator, Generator::Train { .. }) {
+        return None;
+    }
+    let c = &layer.controller;
+    let front = shape.first().copied().unwrap_or_default();
+    let v_max = p.limits.v_max_mps;
+    if lined_up(shape, c.target(), LINED_UP_M, LINED_UP_RAD) {
+        return Some(front.distance_m(c.target()) / v_max);
+    }
+    let staging = c.staging_path_length_m(front)?;
+    Some(staging / p.supervisor.speed_mps + c.staging_pose().distance_m(c.target()) / v_max)
+}
+
+/// The pose the law regulates, fed back by the interaction case.
+#[derive(Debug, Clone)]
+struct Feedback {
+    case: Case,
+    dt_s: f64,
+    pose: Option<Pose>,
+    last_cmd: KinematicCommand,
+}
+
+impl Feedback {
+    /// This step's pose from `measured` (the regulated point as measured) and its measured
+    /// speed and yaw rate.
+    fn next(&mut self, measured: Pose, velocity: (f64, f64)) -> Pose {
         let pose = match (self.pose, self.case) {
             (None, _) | (_, Case::PositionFeedback) => measured,
             (Some(p), Case::IdealKinematics) => {
                 p.advance_arc(self.last_cmd.v_mps, self.last_cmd.phi_dot_radps, self.dt_s)
             }
-            (Some(p), Case::VelocityFeedback) => {
-                let (v, w) = measured_centre_velocity(axles);
-                p.advance_arc(v, w, self.dt_s)
-            }
+            (Some(p), Case::VelocityFeedback) => p.advance_arc(velocity.0, velocity.1, self.dt_s),
         };
         self.pose = Some(pose);
-        let law = self.controller.step(pose, self.dt_s);
-        self.last_cmd = law.cmd;
-        self.cascade.step(&law.cmd, self.dt_s, refs);
-        LayerOutput {
-            law,
-            pose,
-            psi_rad: self.cascade.psi_rad(),
-        }
-    }
-
-    /// The axle reference poses (18) start from: the bent shape of `psi_rad` around `centre`.
-    pub fn initial_references(&self, centre: Pose, psi_rad: f64, out: &mut [Pose]) {
-        bent_shape(centre, psi_rad, self.frame_length_m, out);
+        pose
     }
 }
 
@@ -217,6 +380,7 @@ mod tests {
         };
         let mut layer = KinematicLayer::new(&params, Pose::new(1.0, 0.5, 0.0));
         let mut refs = [AxleReference::default(); 2];
+        let mut poses = [Pose::default(); 2];
         let axles = [
             AxleMeasurement {
                 pose: Pose::new(0.175, 0.0, 0.0),
@@ -227,7 +391,7 @@ mod tests {
                 ..Default::default()
             },
         ];
-        let first = layer.step(&axles, &mut refs);
+        let first = layer.step(&axles, &mut refs, &mut poses);
         assert_eq!(first.pose, Pose::new(0.0, 0.0, 0.0));
         let moved = [
             AxleMeasurement {
@@ -239,7 +403,7 @@ mod tests {
                 ..axles[1]
             },
         ];
-        let second = layer.step(&moved, &mut refs);
+        let second = layer.step(&moved, &mut refs, &mut poses);
         let expected =
             first
                 .pose

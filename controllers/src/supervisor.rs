@@ -14,8 +14,14 @@
 //! 2. it plans the shortest forward path of bounded curvature (a Dubins path, turning radius r of
 //!    (7), so |kappa| = 1/r <= kappa_max) to the staging pose `standoff_m` behind the target, facing
 //!    it, where e = standoff, theta = alpha = 0: the law then drives straight in;
-//! 3. it follows that path open loop by distance travelled at `speed_mps` <= v_max, then hands
-//!    back to (13) with e(0) taken anew.
+//! 3. it follows that path at `speed_mps` <= v_max, steering back onto it from the fed-back pose
+//!    (a path-following correction, [`follow`]; in Case 1 the fed-back pose is the plan's own and
+//!    the command is exactly the plan's), then hands back to (13) with e(0) taken anew.
+//!
+//! A train of three or more axles ends straight on its slots only if its front axle, which leads
+//! (`crate::train`), drives the last (n - 1) L straight in: with `final_straight_m` set, the staging
+//! pose lies that much farther back, and the first step stages the leader unless the train already
+//! stands on the target's line ([`KinematicController::waive_staging`]).
 //!
 //! The bounds v in [0, v_max] and |kappa| <= kappa_max hold at every step in both modes.
 
@@ -47,6 +53,16 @@ pub struct SupervisorParams {
     pub speed_mps: f64,
     /// Manoeuvres allowed in one run; after that the law runs alone.
     pub max_manoeuvres: u32,
+    /// A straight final segment the law must drive in before the target, added to the standoff;
+    /// when > 0 the run starts with a staging manoeuvre (m). 0 for two axles; (n - 1) L for a
+    /// train, set by the kinematic layer, not a config key.
+    pub final_straight_m: f64,
+    /// Once the law brings the robot within this distance of the target it parks (v = kappa =
+    /// 0) until pushed farther than `done_radius_m` away (m). 0 (off) for two axles, as in the
+    /// paper; set by the kinematic layer for a train, not a config key: near the target (13)'s
+    /// final approach has v ~ 0 and kappa at its bound, and the frame's forces nudge a train's
+    /// leader along until the law drives it past.
+    pub park_radius_m: f64,
 }
 
 impl Default for SupervisorParams {
@@ -59,6 +75,8 @@ impl Default for SupervisorParams {
             done_radius_m: 0.04,
             speed_mps: 0.4,
             max_manoeuvres: 4,
+            final_straight_m: 0.0,
+            park_radius_m: 0.0,
         }
     }
 }
@@ -104,6 +122,18 @@ impl SupervisorParams {
             0.0,
             limits.v_max_mps,
         )?;
+        for (key, value) in [
+            ("final_straight_m", self.final_straight_m),
+            ("park_radius_m", self.park_radius_m),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(SupervisorParamsError {
+                    key,
+                    value,
+                    allowed: "must be finite and >= 0".into(),
+                });
+            }
+        }
         Ok(())
     }
 }
@@ -116,6 +146,8 @@ pub enum Mode {
     Law,
     /// Following a Dubins path to the staging pose.
     Manoeuvre,
+    /// Parked on the target (a train, within `park_radius_m`): v = kappa = 0.
+    Parked,
 }
 
 /// Why a manoeuvre started.
@@ -125,6 +157,29 @@ pub enum ManoeuvreCause {
     NonConformingStart,
     /// No progress within the window: a stall, or driving away.
     NoProgress,
+    /// A train's leader is staged at the start so the train drives its last (n - 1) L straight.
+    Staging,
+}
+
+impl ManoeuvreCause {
+    /// The cause's code on the wire (`KinematicStatus::manoeuvre_cause`).
+    pub fn code(self) -> u64 {
+        match self {
+            Self::NonConformingStart => 0,
+            Self::NoProgress => 1,
+            Self::Staging => 2,
+        }
+    }
+
+    /// The cause's name in reports, by its wire code.
+    pub fn name_of(code: u64) -> &'static str {
+        match code {
+            0 => "non_conforming_start",
+            1 => "no_progress",
+            2 => "staging",
+            _ => "?",
+        }
+    }
 }
 
 /// Counters of the kinematic layer over a run.
@@ -136,6 +191,8 @@ pub struct KinematicCounters {
     pub non_conforming_starts: u32,
     /// Of those, started because of no progress.
     pub no_progress: u32,
+    /// Of those, a train's staging at the start.
+    pub staging: u32,
     /// Steps at which (13)'s denominator was singular (v set to 0).
     pub singular_denominator_steps: u64,
     /// Steps at which z < 0 (inside the convergence circles: tanh(z) < 0 pulls v to 0).
@@ -180,7 +237,10 @@ pub struct ManoeuvreRecord {
 struct Plan {
     /// Curvature and length of the three segments.
     segments: [(f64, f64); 3],
+    /// The plan's arc length reached.
     travelled_m: f64,
+    /// The plan's pose at `travelled_m`.
+    reference: Pose,
 }
 
 /// The kinematic controller: the law (13)-(14) under the supervisor. Pure: time comes in as `dt_s`.
@@ -195,6 +255,8 @@ pub struct KinematicController {
     checkpoint: (f64, f64),
     counters: KinematicCounters,
     log: Vec<ManoeuvreRecord>,
+    stage_first: bool,
+    parked: bool,
 }
 
 impl KinematicController {
@@ -211,7 +273,38 @@ impl KinematicController {
             counters: KinematicCounters::default(),
             // Sized once: recording a manoeuvre never allocates in the loop.
             log: Vec::with_capacity(sup.max_manoeuvres as usize),
+            stage_first: sup.final_straight_m > 0.0,
+            parked: false,
         }
+    }
+
+    /// The train already stands on the target's line: no staging at the start.
+    pub fn waive_staging(&mut self) {
+        self.stage_first = false;
+    }
+
+    /// The staging pose every manoeuvre drives to: `standoff_m + final_straight_m` behind the
+    /// target, facing it.
+    pub fn staging_pose(&self) -> Pose {
+        let back = self.sup.standoff_m + self.sup.final_straight_m;
+        let (s, c) = self.target.heading_rad.sin_cos();
+        Pose::new(
+            self.target.x_m - back * c,
+            self.target.y_m - back * s,
+            self.target.heading_rad,
+        )
+    }
+
+    /// The length of the shortest path of bounded curvature from `pose` to the staging pose (m).
+    pub fn staging_path_length_m(&self, pose: Pose) -> Option<f64> {
+        let staging = self.staging_pose();
+        DubinsPath::shortest_from(
+            PosRot::from_floats(pose.x_m, pose.y_m, pose.heading_rad),
+            PosRot::from_floats(staging.x_m, staging.y_m, staging.heading_rad),
+            self.limits.radius_m,
+        )
+        .ok()
+        .map(|p| p.length())
     }
 
     /// Every manoeuvre so far, in order.
@@ -238,18 +331,32 @@ impl KinematicController {
     pub fn step(&mut self, pose: Pose, dt_s: f64) -> KinematicOutput {
         let err = PolarError::of(pose, self.target);
         let mut started = None;
-        if self.plan.is_none() && self.sup.enabled && err.e_m > self.sup.done_radius_m {
+        // A train stages its leader first even when the leader starts on its slot: the rest of
+        // the train need not.
+        if self.plan.is_none()
+            && self.sup.enabled
+            && (err.e_m > self.sup.done_radius_m || self.stage_first)
+        {
             started = self.trouble(err);
             if let Some(cause) = started {
                 self.start_manoeuvre(pose, cause);
             }
         }
+        let parked = self.plan.is_none() && self.parked(err);
         let (cmd, mode) = match self.plan.as_mut() {
             Some(plan) => {
-                let cmd = follow(plan, self.sup.speed_mps);
-                plan.travelled_m += cmd.v_mps * dt_s;
+                let (cmd, clamped) = follow(
+                    plan,
+                    pose,
+                    self.sup.speed_mps,
+                    self.limits.kappa_max_per_m,
+                    self.limits.radius_m,
+                );
+                self.counters.curvature_clamp_steps += u64::from(clamped);
+                plan.advance(self.sup.speed_mps, dt_s);
                 (cmd, Mode::Manoeuvre)
             }
+            None if parked => (KinematicCommand::default(), Mode::Parked),
             None => {
                 let e0 = *self.e0_m.get_or_insert(err.e_m);
                 let (cmd, guards) = bounded_law(&self.limits, err, e0);
@@ -278,10 +385,25 @@ impl KinematicController {
         }
     }
 
+    /// Whether the robot stays parked (law mode): it parks within `park_radius_m` of the target
+    /// and leaves when farther than `done_radius_m`.
+    fn parked(&mut self, err: PolarError) -> bool {
+        if err.e_m <= self.sup.park_radius_m && self.e0_m.is_some() {
+            self.parked = true;
+        } else if err.e_m > self.sup.done_radius_m {
+            self.parked = false;
+        }
+        self.parked
+    }
+
     /// Decides whether the law is in trouble at this step (law mode, supervisor on).
     fn trouble(&mut self, err: PolarError) -> Option<ManoeuvreCause> {
         if self.counters.manoeuvres >= self.sup.max_manoeuvres {
             return None;
+        }
+        if self.stage_first {
+            self.stage_first = false;
+            return Some(ManoeuvreCause::Staging);
         }
         if self.e0_m.is_none() {
             // The law takes over now: is the pose conforming?
@@ -315,12 +437,8 @@ impl KinematicController {
     }
 
     fn start_manoeuvre(&mut self, pose: Pose, cause: ManoeuvreCause) {
-        let (s, c) = self.target.heading_rad.sin_cos();
-        let staging = PosRot::from_floats(
-            self.target.x_m - self.sup.standoff_m * c,
-            self.target.y_m - self.sup.standoff_m * s,
-            self.target.heading_rad,
-        );
+        let staging = self.staging_pose();
+        let staging = PosRot::from_floats(staging.x_m, staging.y_m, staging.heading_rad);
         let start = PosRot::from_floats(pose.x_m, pose.y_m, pose.heading_rad);
         let rho = self.limits.radius_m;
         // A shortest path exists for every pair of poses (LSL and RSR always do); should the
@@ -342,6 +460,7 @@ impl KinematicController {
         self.plan = Some(Plan {
             segments,
             travelled_m: 0.0,
+            reference: pose,
         });
         self.counters.manoeuvres += 1;
         let path = match path.path_type {
@@ -367,6 +486,7 @@ impl KinematicController {
         match cause {
             ManoeuvreCause::NonConformingStart => self.counters.non_conforming_starts += 1,
             ManoeuvreCause::NoProgress => self.counters.no_progress += 1,
+            ManoeuvreCause::Staging => self.counters.staging += 1,
         }
     }
 
@@ -379,22 +499,66 @@ impl KinematicController {
     }
 }
 
-/// The command along a plan at its current distance.
-fn follow(plan: &Plan, speed_mps: f64) -> KinematicCommand {
-    let mut end = 0.0;
-    let mut kappa = 0.0;
-    for &(k, len) in &plan.segments {
-        end += len;
-        kappa = k;
-        if plan.travelled_m < end {
-            break;
+impl Plan {
+    /// The curvature of the segment at the plan's arc length.
+    fn curvature(&self) -> f64 {
+        let mut end = 0.0;
+        let mut kappa = 0.0;
+        for &(k, len) in &self.segments {
+            end += len;
+            kappa = k;
+            if self.travelled_m < end {
+                break;
+            }
         }
+        kappa
     }
-    KinematicCommand {
-        v_mps: speed_mps,
-        kappa_per_m: kappa,
-        phi_dot_radps: kappa * speed_mps,
+
+    /// Moves the plan's point by `ds_m` along its current segment (backward when negative).
+    fn slide(&mut self, ds_m: f64) {
+        self.reference = self.reference.advance_arc(1.0, self.curvature(), ds_m);
+        self.travelled_m += ds_m;
     }
+
+    /// Advances the plan's point over one period at the manoeuvre's speed.
+    fn advance(&mut self, speed_mps: f64, dt_s: f64) {
+        let kappa = self.curvature();
+        self.reference = self
+            .reference
+            .advance_arc(speed_mps, kappa * speed_mps, dt_s);
+        self.travelled_m += speed_mps * dt_s;
+    }
+}
+
+/// The command along a plan from the fed-back `pose`: the plan's point first slides to the pose's
+/// projection on it (so a lagging robot is not pulled across a bend), then the curvature is the
+/// segment's plus a path-following correction of the lateral and heading errors,
+/// kappa = kappa_p - y / l^2 - 2 sin(e_phi) / l with l = `length_m` (critically damped over l of
+/// travel), clamped to +-`kappa_max`. In Case 1 the pose is the plan's own, both errors are exactly
+/// zero and the command is the segment's. Returns the command and whether it was clamped.
+fn follow(
+    plan: &mut Plan,
+    pose: Pose,
+    speed_mps: f64,
+    kappa_max: f64,
+    length_m: f64,
+) -> (KinematicCommand, bool) {
+    let along = pose.relative_to(plan.reference).x_m;
+    if along != 0.0 {
+        plan.slide(along);
+    }
+    let e = pose.relative_to(plan.reference);
+    let wanted =
+        plan.curvature() - e.y_m / (length_m * length_m) - 2.0 * e.heading_rad.sin() / length_m;
+    let kappa = wanted.clamp(-kappa_max, kappa_max);
+    (
+        KinematicCommand {
+            v_mps: speed_mps,
+            kappa_per_m: kappa,
+            phi_dot_radps: kappa * speed_mps,
+        },
+        kappa != wanted,
+    )
 }
 
 #[cfg(test)]
@@ -476,5 +640,76 @@ mod tests {
         let (p, c) = run(start, target, SupervisorParams::default(), 60.0);
         assert!(c.no_progress >= 1, "{c:?}");
         assert!(p.distance_m(target) < 0.05, "{p:?} {c:?}");
+    }
+
+    /// A train's leader is staged first, even from its own slot, and ends on the final
+    /// straight: within the last final_straight_m it drives straight in.
+    #[test]
+    fn a_train_leader_is_staged_first_and_drives_in_straight() {
+        let target = Pose::new(0.0, 0.0, 0.0);
+        let sup = SupervisorParams {
+            final_straight_m: 1.05,
+            ..Default::default()
+        };
+        for start in [Pose::new(-1.0, 0.3, 0.0), Pose::new(0.01, 0.01, 2.0)] {
+            let limits = KinematicLimits {
+                radius_m: 0.35,
+                ..KinematicLimits::default()
+            };
+            let mut k = KinematicController::new(limits, sup, target);
+            let staging = k.staging_pose();
+            assert!((staging.x_m + 1.75).abs() < 1e-12 && staging.y_m == 0.0);
+            let (dt, mut p) = (0.002, start);
+            let mut first = None;
+            for _ in 0..(60.0 / dt) as usize {
+                let out = k.step(p, dt);
+                first.get_or_insert(out.started);
+                // Past the staging pose the leader stays on the target's line.
+                if k.counters().manoeuvres == 1 && out.mode != Mode::Manoeuvre && p.x_m > -1.7 {
+                    assert!(p.y_m.abs() < 0.01 && p.heading_rad.abs() < 0.02, "{p:?}");
+                }
+                p = p.advance_arc(out.cmd.v_mps, out.cmd.phi_dot_radps, dt);
+            }
+            assert_eq!(first, Some(Some(ManoeuvreCause::Staging)), "{start:?}");
+            assert_eq!(k.counters().staging, 1);
+            assert!(p.distance_m(target) < 0.05, "{start:?}: {p:?}");
+        }
+    }
+
+    /// Parked within park_radius_m the command is zero; pushed beyond done_radius_m the law
+    /// takes over again.
+    #[test]
+    fn a_parked_train_holds_until_pushed_away() {
+        let target = Pose::new(0.0, 0.0, 0.0);
+        let sup = SupervisorParams {
+            park_radius_m: 0.005,
+            ..Default::default()
+        };
+        let mut k = KinematicController::new(KinematicLimits::default(), sup, target);
+        let near = Pose::new(-0.2, 0.0, 0.0);
+        assert_eq!(k.step(near, 0.001).mode, Mode::Law);
+        let parked = k.step(Pose::new(-0.004, 0.0, 0.0), 0.001);
+        assert_eq!(
+            (parked.mode, parked.cmd),
+            (Mode::Parked, KinematicCommand::default())
+        );
+        // Nudged, but within done_radius_m: still parked.
+        assert_eq!(k.step(Pose::new(-0.03, 0.0, 0.0), 0.001).mode, Mode::Parked);
+        let pushed = k.step(Pose::new(-0.2, 0.0, 0.0), 0.001);
+        assert!(
+            pushed.mode == Mode::Law && pushed.cmd.v_mps > 0.0,
+            "{pushed:?}"
+        );
+        // Off (two axles, the paper's law): never parks.
+        let mut bare = KinematicController::new(
+            KinematicLimits::default(),
+            SupervisorParams::default(),
+            target,
+        );
+        bare.step(near, 0.001);
+        assert_eq!(
+            bare.step(Pose::new(-0.004, 0.0, 0.0), 0.001).mode,
+            Mode::Law
+        );
     }
 }

@@ -46,13 +46,27 @@ pub fn print_simulation(command: &str, cfg: &Config, r: &SimulationReport) {
             f.actual_x_m.hypot(f.actual_y_m)
         ),
     }
+    let since = s.time_to_converge_s.map_or_else(
+        || "not at the end".to_owned(),
+        |t| format!("from t = {t:.3} s"),
+    );
     println!(
-        "  bounds: max speed {:.4} m/s (v_max {}), max |curvature| {:.4} 1/m (kappa_max {}), {} violations",
+        "  whole train: heading error {:.4} rad (within 0.1), largest axle offset from its slot {:.4} m (within 0.10), all three {since}",
+        f.heading_error_rad, f.max_axle_offset_m
+    );
+    println!(
+        "  bounds: the law's command max speed {:.4} m/s (v_max {}), max |curvature| {:.4} 1/m (kappa_max {})",
         s.max_speed_mps,
         cfg.kinematic.v_max_mps,
         s.max_abs_curvature_per_m,
         cfg.kinematic.kappa_max_per_m,
-        s.bound_violations
+    );
+    println!(
+        "          axles' references max speed {:.4} m/s, max |curvature| {:.4} 1/m; {} steps out of bounds, {} of them by an axle",
+        s.max_axle_speed_mps,
+        s.max_axle_abs_curvature_per_m,
+        s.bound_violations,
+        s.axle_bound_violations
     );
     println!("  manoeuvres: {}", r.manoeuvres);
     for m in &r.manoeuvre_log {

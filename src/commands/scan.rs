@@ -51,7 +51,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         100.0 * report.stalled_share,
         100.0 * (1.0 - report.converged_share - report.stalled_share)
     );
-    println!("  bound violations: {} steps", report.bound_violations);
+    println!(
+        "  bound violations: {} steps ({} of them by an axle's reference)",
+        report.bound_violations, report.axle_bound_violations
+    );
     println!(
         "  manoeuvres: {} in all, {:.3} per pose",
         report.manoeuvres,

@@ -436,9 +436,13 @@ fn report_json_is_the_launch_summary_and_the_plots_are_written() {
         "final",
         "converged",
         "time_to_5cm_s",
+        "time_to_converge_s",
         "max_speed_mps",
         "max_abs_curvature_per_m",
+        "max_axle_speed_mps",
+        "max_axle_abs_curvature_per_m",
         "bound_violations",
+        "axle_bound_violations",
         "manoeuvres",
         "manoeuvre_log",
         "steps",
@@ -451,9 +455,9 @@ fn report_json_is_the_launch_summary_and_the_plots_are_written() {
         "run_id",
     ];
     for key in summary_keys {
-        // A 3 s run does not converge: its time_to_5cm_s is null in both.
+        // A 3 s run does not converge: its times to converge are null in both.
         assert!(
-            key == "time_to_5cm_s" || !launched[key].is_null(),
+            key.starts_with("time_to_") || !launched[key].is_null(),
             "launch --json lacks {key}"
         );
         assert_eq!(r[key], launched[key], "{key}");

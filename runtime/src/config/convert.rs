@@ -4,7 +4,7 @@
 use super::{Config, ConfigLoadError, invalid};
 use cfmmr_controllers::Pose;
 use cfmmr_controllers::axle::{AxleGains, AxleModel};
-use cfmmr_controllers::interaction::Case;
+use cfmmr_controllers::interaction::{Case, LayerParams};
 use cfmmr_controllers::kinematic::KinematicLimits;
 use cfmmr_controllers::supervisor::SupervisorParams;
 use cfmmr_plant::{PlantParams, PlantParamsError};
@@ -99,6 +99,22 @@ impl Config {
             done_radius_m: k.supervisor_done_radius_m,
             speed_mps: k.supervisor_speed_mps,
             max_manoeuvres: k.supervisor_max_manoeuvres,
+            // The kinematic layer sets a train's (n - 1) L.
+            final_straight_m: 0.0,
+            park_radius_m: 0.0,
+        }
+    }
+
+    /// The kinematic layer's parameters for `case`.
+    pub fn layer_params(&self, case: Case) -> LayerParams {
+        LayerParams {
+            case,
+            limits: self.kinematic_limits(),
+            supervisor: self.supervisor_params(),
+            frame_length_m: self.frame.length_m,
+            n_axles: self.robot.n_axles,
+            psi_filter_s: self.kinematic.psi_filter_s,
+            dt_s: self.kinematic_dt_s(),
         }
     }
 

@@ -8,6 +8,8 @@ use super::{
 use crate::wire::MAX_AXLES;
 use cfmmr_controllers::Pose;
 use cfmmr_controllers::axle::{AxleController, AxleGainsError};
+use cfmmr_controllers::interaction::train_least_time_s;
+use cfmmr_controllers::train::straight_slots;
 
 /// `Ok` when `value` lies in `range`, else the error naming `key`.
 fn within<T: PartialOrd + std::fmt::Display>(
@@ -55,6 +57,7 @@ impl Config {
         )?;
         self.validate_axle_controller()?;
         self.scenario.validate(self)?;
+        self.validate_train()?;
         self.realtime.validate()?;
         self.record.validate()?;
         self.scan.validate()
@@ -101,6 +104,59 @@ impl Config {
             return Err(invalid("kinematic.psi_filter_s", psi, "must be in [0, 10]"));
         }
         Ok(())
+    }
+
+    /// A train of three or more axles can reach its target, or is refused before the run: its
+    /// leader is staged by the supervisor so the train ends straight, on a fixed target, within
+    /// the run's length.
+    fn validate_train(&self) -> Result<(), ConfigLoadError> {
+        let n = self.robot.n_axles;
+        if n <= 2 {
+            return Ok(());
+        }
+        let why = format!(
+            "a train of {n} axles ends straight on its target only through the supervisor's staging (ARCHITECTURE.md, \"Trains\")"
+        );
+        let k = &self.kinematic;
+        if !k.supervisor {
+            return Err(invalid(
+                "kinematic.supervisor",
+                k.supervisor,
+                format!("must be true: {why}"),
+            ));
+        }
+        if k.supervisor_max_manoeuvres == 0 {
+            return Err(invalid(
+                "kinematic.supervisor_max_manoeuvres",
+                k.supervisor_max_manoeuvres,
+                format!("must be at least 1: {why}"),
+            ));
+        }
+        if k.v_des_mps != 0.0 {
+            return Err(invalid(
+                "kinematic.v_des_mps",
+                k.v_des_mps,
+                format!(
+                    "must be 0 for a train of {n} axles (a moving target is followed by two axles only)"
+                ),
+            ));
+        }
+        let Some(case) = self.case() else {
+            return Ok(());
+        };
+        let mut shape = vec![Pose::default(); n];
+        straight_slots(self.start_pose(), self.frame.length_m, &mut shape);
+        let least = train_least_time_s(&self.layer_params(case), self.target_pose(), &shape);
+        match least {
+            Some(t) if self.scenario.duration_s < t => Err(invalid(
+                "scenario.duration_s",
+                self.scenario.duration_s,
+                format!(
+                    "is too short for a train of {n} axles to reach its target: its staging manoeuvre at kinematic.supervisor_speed_mps and the straight drive in at v_max take at least {t:.1} s"
+                ),
+            )),
+            _ => Ok(()),
+        }
     }
 
     /// `[axle_controller]`: checked against the sampled-stability bound by constructing one.

@@ -7,11 +7,55 @@ use crate::wire::{AxleReferenceMsg, KinematicStatus, SensorSample};
 use cfmmr_controllers::Pose;
 use cfmmr_controllers::axle::AxleMeasurement;
 use cfmmr_controllers::cascade::AxleReference;
-use cfmmr_controllers::interaction::{KinematicLayer, LayerParams};
-use cfmmr_controllers::supervisor::{ManoeuvreCause, Mode};
+use cfmmr_controllers::interaction::{Anchor, KinematicLayer};
+use cfmmr_controllers::supervisor::Mode;
 
 /// The Dubins words, by the code carried in [`KinematicStatus::manoeuvre_path`].
 pub const PATH_WORDS: [&str; 6] = ["LSL", "LSR", "RSL", "RSR", "RLR", "LRL"];
+
+/// `AxleReferenceMsg::init` on the first reference of a run: (18) starts at `init_pose`.
+pub const INIT_START: u64 = 1;
+/// `AxleReferenceMsg::init` of a train's references: the axle takes `init_pose` at every step.
+pub const INIT_ANCHOR: u64 = 2;
+
+/// Below this speed an axle reference's curvature |omega / v| is that of a turn in place.
+const V_TINY_MPS: f64 = 1e-9;
+
+/// The extremes of one step's axle references.
+#[derive(Debug, Clone, Copy)]
+struct AxleBounds {
+    v_max_mps: f64,
+    v_min_mps: f64,
+    kappa_max_per_m: f64,
+}
+
+impl Default for AxleBounds {
+    fn default() -> Self {
+        Self {
+            v_max_mps: f64::NEG_INFINITY,
+            v_min_mps: f64::INFINITY,
+            kappa_max_per_m: 0.0,
+        }
+    }
+}
+
+impl AxleBounds {
+    fn take(&mut self, r: &AxleReference) {
+        self.v_max_mps = self.v_max_mps.max(r.v_mps);
+        self.v_min_mps = self.v_min_mps.min(r.v_mps);
+        let kappa = if r.omega_radps == 0.0 {
+            0.0
+        } else {
+            r.omega_radps.abs() / r.v_mps.abs().max(V_TINY_MPS)
+        };
+        // NaN propagates as a violation.
+        self.kappa_max_per_m = if kappa.is_nan() {
+            f64::NAN
+        } else {
+            self.kappa_max_per_m.max(kappa)
+        };
+    }
+}
 
 /// The kinematic layer as a node step: sensors of every axle in, one reference per axle and the
 /// layer's status out.
@@ -20,8 +64,7 @@ pub struct KinematicStep {
     layer: KinematicLayer,
     measurements: Vec<AxleMeasurement>,
     references: Vec<AxleReference>,
-    init_poses: Vec<Pose>,
-    started: bool,
+    poses: Vec<Pose>,
 }
 
 impl KinematicStep {
@@ -33,24 +76,12 @@ impl KinematicStep {
             value: config.scenario.case.to_string(),
             allowed: "must be 1, 2 or 3".into(),
         })?;
-        let layer = KinematicLayer::new(
-            &LayerParams {
-                case,
-                limits: config.kinematic_limits(),
-                supervisor: config.supervisor_params(),
-                frame_length_m: config.frame.length_m,
-                n_axles: n,
-                psi_filter_s: config.kinematic.psi_filter_s,
-                dt_s: config.kinematic_dt_s(),
-            },
-            config.target_pose(),
-        );
+        let layer = KinematicLayer::new(&config.layer_params(case), config.target_pose());
         Ok(Self {
             layer,
             measurements: vec![AxleMeasurement::default(); n],
             references: vec![AxleReference::default(); n],
-            init_poses: vec![Pose::default(); n],
-            started: false,
+            poses: vec![Pose::default(); n],
         })
     }
 
@@ -77,19 +108,22 @@ impl KinematicStep {
         let (step, sim_time_s, stamp_ns) = sensors
             .first()
             .map_or((0, 0.0, 0), |s| (s.step, s.sim_time_s, s.stamp_ns));
-        let o = self.layer.step(&self.measurements, &mut self.references);
-        let init = !self.started;
-        if init {
-            self.layer
-                .initial_references(o.pose, o.psi_rad, &mut self.init_poses);
-            self.started = true;
-        }
+        let o = self
+            .layer
+            .step(&self.measurements, &mut self.references, &mut self.poses);
+        let init = match o.anchor {
+            Anchor::Start => INIT_START,
+            Anchor::Every => INIT_ANCHOR,
+            Anchor::Held => 0,
+        };
+        let mut bounds = AxleBounds::default();
         for (i, ((msg, r), p)) in out
             .iter_mut()
             .zip(&self.references)
-            .zip(&self.init_poses)
+            .zip(&self.poses)
             .enumerate()
         {
+            bounds.take(r);
             *msg = AxleReferenceMsg {
                 step,
                 sim_time_s,
@@ -97,9 +131,9 @@ impl KinematicStep {
                 axle: i as u64,
                 v_mps: r.v_mps,
                 omega_radps: r.omega_radps,
-                init: u64::from(init),
-                // Every message carries the start shape: a real-time axle that missed the first
-                // reference still starts (18) from it.
+                init,
+                // Two axles: every message carries the start shape, so a real-time axle that
+                // missed the first reference still starts (18) from it. A train: the path's pose.
                 init_pose: xyh(*p),
             };
         }
@@ -112,11 +146,15 @@ impl KinematicStep {
             v_mps: o.law.cmd.v_mps,
             kappa_per_m: o.law.cmd.kappa_per_m,
             phi_dot_radps: o.law.cmd.phi_dot_radps,
-            err: [o.law.err.e_m, o.law.err.theta_rad, o.law.err.alpha_rad],
+            err: [o.err.e_m, o.err.theta_rad, o.err.alpha_rad],
             pose: xyh(o.pose),
-            target: xyh(controller.target()),
+            target: xyh(o.target),
             psi_rad: o.psi_rad,
-            mode: u64::from(o.law.mode == Mode::Manoeuvre),
+            mode: match o.law.mode {
+                Mode::Law => 0,
+                Mode::Manoeuvre => 1,
+                Mode::Parked => 2,
+            },
             counters: [
                 u64::from(c.manoeuvres),
                 u64::from(c.non_conforming_starts),
@@ -126,6 +164,10 @@ impl KinematicStep {
                 c.speed_clamp_steps,
                 c.curvature_clamp_steps,
             ],
+            axle_v_max_mps: bounds.v_max_mps,
+            axle_v_min_mps: bounds.v_min_mps,
+            axle_kappa_max_per_m: bounds.kappa_max_per_m,
+            reference_clamps: self.layer.train_counters().curvature_clamps,
             ..KinematicStatus::default()
         };
         if o.law.started.is_some()
@@ -133,10 +175,7 @@ impl KinematicStep {
         {
             status.manoeuvre_started = 1;
             status.manoeuvre_time_s = m.time_s;
-            status.manoeuvre_cause = match m.cause {
-                ManoeuvreCause::NonConformingStart => 0,
-                ManoeuvreCause::NoProgress => 1,
-            };
+            status.manoeuvre_cause = m.cause.code();
             status.manoeuvre_path =
                 PATH_WORDS.iter().position(|w| *w == m.path).unwrap_or(0) as u64;
             status.manoeuvre_length_m = m.length_m;

@@ -37,6 +37,7 @@ pub struct PlantStep {
     watchdog_limit_steps: u64,
     watchdog: WatchdogCounters,
     plant_dt_s: f64,
+    frame_length_m: f64,
 }
 
 impl PlantStep {
@@ -67,6 +68,7 @@ impl PlantStep {
             watchdog_limit_steps: u64::from(config.plant.watchdog_periods) * axle_every,
             watchdog: WatchdogCounters::default(),
             plant_dt_s: config.plant_dt_s(),
+            frame_length_m: config.frame.length_m,
         })
     }
 
@@ -206,16 +208,39 @@ impl PlantStep {
             pose(self.references_after[0]),
             pose(self.references_after[n - 1]),
         );
+        let truth_centre = plant_xyh(self.plant.truth_centre());
         self.summary.observe(&StepObservation {
             time_s: k as f64 * self.plant_dt_s,
             v_mps: s.v_mps,
             kappa_per_m: s.kappa_per_m,
             kinematic_error: s.err,
-            truth_centre: plant_xyh(self.plant.truth_centre()),
+            truth_centre,
             odometry_centre: plant_xyh(self.plant.odometry_centre()),
             reference_centre: xyh(reference_centre),
             target: s.target,
+            axle_v_max_mps: s.axle_v_max_mps,
+            axle_v_min_mps: s.axle_v_min_mps,
+            axle_kappa_max_per_m: s.axle_kappa_max_per_m,
+            heading_error_rad: cfmmr_controllers::wrap_angle(truth_centre[2] - s.target[2]),
+            max_axle_offset_m: self.max_axle_offset_m(pose(s.target)),
         });
+    }
+
+    /// The largest distance of any axle (ground truth) from its slot in the straight train
+    /// centred on `target` (m).
+    fn max_axle_offset_m(&self, target: Pose) -> f64 {
+        let n = self.plant.n_axles();
+        let (s, c) = target.heading_rad.sin_cos();
+        self.plant
+            .truth()
+            .iter()
+            .enumerate()
+            .map(|(i, a)| {
+                // Axle i's slot: (n - 1 - 2 i) L / 2 ahead of the target along its heading.
+                let along = 0.5 * self.frame_length_m * (n as f64 - 1.0 - 2.0 * i as f64);
+                (a.pose.x_m - target.x_m - along * c).hypot(a.pose.y_m - target.y_m - along * s)
+            })
+            .fold(0.0, f64::max)
     }
 
     /// The watchdog's counters.

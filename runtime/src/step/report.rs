@@ -4,11 +4,14 @@
 
 use super::{PATH_WORDS, PlantStep, WatchdogCounters};
 use crate::wire::KinematicStatus;
+use cfmmr_controllers::supervisor::ManoeuvreCause;
 use cfmmr_telemetry::summary::RunSummary;
 use serde::{Deserialize, Serialize};
 
 /// Counters of a run, reported beside the summary.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+// A recording made before a counter existed reads with 0.
+#[serde(default)]
 pub struct RunCounters {
     /// Steps (13)'s denominator was singular (v = 0).
     pub singular_denominator_steps: u64,
@@ -22,6 +25,10 @@ pub struct RunCounters {
     pub manoeuvres_non_conforming: u64,
     /// Manoeuvres started for lack of progress (a stall, or driving away).
     pub manoeuvres_no_progress: u64,
+    /// A train's staging manoeuvres (its leader staged for a straight final segment).
+    pub manoeuvres_staging: u64,
+    /// A train's axle references whose measured path curvature was clamped to kappa_max.
+    pub axle_reference_clamps: u64,
     /// Axle controller steps whose torques hit the motor limit (all axles).
     pub axle_torque_saturations: u64,
     /// Axle controller steps whose ||xi||^2 was clamped for sampled stability (all axles).
@@ -39,16 +46,16 @@ pub struct RunCounters {
 pub struct ManoeuvreEntry {
     /// When it began (s).
     pub time_s: f64,
-    /// `non_conforming_start` (inside the circles when (13) took over) or `no_progress` (a stall,
-    /// or driving away).
+    /// `non_conforming_start` (inside the circles when (13) took over), `no_progress` (a stall,
+    /// or driving away) or `staging` (a train's leader staged for a straight final segment).
     pub cause: String,
     /// The Dubins word of the path driven.
     pub path: String,
     /// Its length (m).
     pub length_m: f64,
-    /// The pose of O it started from [x_m, y_m, heading_rad].
+    /// The pose of O it started from [x_m, y_m, heading_rad] (a train's front axle).
     pub start: [f64; 3],
-    /// The staging pose behind the target it drove to.
+    /// The staging pose behind the target it drove to (a train's, behind the front slot).
     pub staging: [f64; 3],
 }
 
@@ -57,12 +64,7 @@ impl ManoeuvreEntry {
     pub fn from_status(m: &KinematicStatus) -> Self {
         Self {
             time_s: m.manoeuvre_time_s,
-            cause: if m.manoeuvre_cause == 0 {
-                "non_conforming_start"
-            } else {
-                "no_progress"
-            }
-            .to_owned(),
+            cause: ManoeuvreCause::name_of(m.manoeuvre_cause).to_owned(),
             path: PATH_WORDS
                 .get(m.manoeuvre_path as usize)
                 .copied()
@@ -120,6 +122,8 @@ impl SimulationReport {
             counters: RunCounters {
                 manoeuvres_non_conforming: k[1],
                 manoeuvres_no_progress: k[2],
+                manoeuvres_staging: k[0].saturating_sub(k[1] + k[2]),
+                axle_reference_clamps: plant.kinematic().map_or(0, |s| s.reference_clamps),
                 singular_denominator_steps: k[3],
                 inside_circle_steps: k[4],
                 speed_clamp_steps: k[5],

@@ -34,12 +34,15 @@ pub struct ScanFailure {
 pub struct ScanReport {
     /// Start poses run.
     pub poses: usize,
-    /// Share whose actual error was below 5 cm at the end.
+    /// Share that converged (the run summary's `converged`: O, its heading and every axle).
     pub converged_share: f64,
     /// Share that did not converge and ended with v below 0.01 m/s.
     pub stalled_share: f64,
-    /// Steps, over all poses, whose command broke v in [0, v_max] or |kappa| <= kappa_max.
+    /// Steps, over all poses, whose command of O or reference of any axle broke v in
+    /// [0, v_max] or |kappa| <= kappa_max.
     pub bound_violations: u64,
+    /// Of those, steps where an axle's reference broke them.
+    pub axle_bound_violations: u64,
     /// Manoeuvres over all poses.
     pub manoeuvres: u64,
     /// Poses that needed at least one manoeuvre.
@@ -66,6 +69,7 @@ struct PoseResult {
     final_error_m: f64,
     final_speed_mps: f64,
     violations: u64,
+    axle_violations: u64,
     manoeuvres: u64,
     max_speed_mps: f64,
     max_abs_curvature_per_m: f64,
@@ -111,6 +115,7 @@ fn run_one(config: &Config, start: Pose, steps: u64) -> Result<PoseResult, Confi
         final_error_m: f.actual_x_m.hypot(f.actual_y_m),
         final_speed_mps: run.last_speed_mps(),
         violations: r.summary.bound_violations,
+        axle_violations: r.summary.axle_bound_violations,
         manoeuvres: r.manoeuvres,
         max_speed_mps: r.summary.max_speed_mps,
         max_abs_curvature_per_m: r.summary.max_abs_curvature_per_m,
@@ -179,6 +184,7 @@ pub fn scan(config: &Config) -> Result<ScanReport, ConfigLoadError> {
         converged_share: converged as f64 / n,
         stalled_share: stalled as f64 / n,
         bound_violations: results.iter().map(|r| r.violations).sum(),
+        axle_bound_violations: results.iter().map(|r| r.axle_violations).sum(),
         manoeuvres: results.iter().map(|r| r.manoeuvres).sum(),
         poses_with_manoeuvres: results.iter().filter(|r| r.manoeuvres > 0).count(),
         max_speed_mps: results.iter().map(|r| r.max_speed_mps).fold(0.0, f64::max),

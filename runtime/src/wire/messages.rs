@@ -93,9 +93,11 @@ pub struct AxleReferenceMsg {
     pub v_mps: f64,
     /// Reference yaw rate omega_r,i of (36) (rad/s).
     pub omega_radps: f64,
-    /// 1 on the first reference of a run: the axle's reference (18) starts at `init_pose`.
+    /// 1 on the first reference of a run: the axle's reference (18) starts at `init_pose`; 2 for
+    /// a train's references, whose `init_pose` the axle takes at every step; 0 otherwise.
     pub init: u64,
-    /// The bent shape of psi(0) for this axle [x_m, y_m, heading_rad].
+    /// Two axles: the bent shape of psi(0) for this axle; a train: the pose on the leader's path
+    /// at this axle's offset [x_m, y_m, heading_rad].
     pub init_pose: [f64; 3],
 }
 
@@ -125,7 +127,7 @@ pub struct KinematicStatus {
     pub target: [f64; 3],
     /// psi of (35) (rad).
     pub psi_rad: f64,
-    /// 0 law, 1 manoeuvre.
+    /// 0 law, 1 manoeuvre, 2 parked (a train on its target).
     pub mode: u64,
     /// Counters: manoeuvres, non-conforming starts, no-progress, singular steps, inside-circle
     /// steps, speed clamps, curvature clamps.
@@ -134,7 +136,7 @@ pub struct KinematicStatus {
     pub manoeuvre_started: u64,
     /// Time of the manoeuvre (s).
     pub manoeuvre_time_s: f64,
-    /// Cause: 0 non-conforming start, 1 no progress.
+    /// Cause: 0 non-conforming start, 1 no progress, 2 a train's staging.
     pub manoeuvre_cause: u64,
     /// Dubins word: 0 LSL, 1 LSR, 2 RSL, 3 RSR, 4 RLR, 5 LRL.
     pub manoeuvre_path: u64,
@@ -144,6 +146,15 @@ pub struct KinematicStatus {
     pub manoeuvre_from: [f64; 3],
     /// Staging pose.
     pub manoeuvre_staging: [f64; 3],
+    /// The largest reference speed v_r,i of any axle at this step (m/s).
+    pub axle_v_max_mps: f64,
+    /// The smallest (m/s).
+    pub axle_v_min_mps: f64,
+    /// The largest reference curvature |omega_r,i / v_r,i| of any axle (1/m; 1e9 |omega| for an
+    /// axle asked to turn at v = 0).
+    pub axle_kappa_max_per_m: f64,
+    /// A train's axle references whose measured path curvature was clamped to kappa_max, so far.
+    pub reference_clamps: u64,
 }
 
 /// One axle's wheel torques (topic `torque/<i>`).
@@ -279,7 +290,7 @@ const _: () = assert!(size_of::<SensorSample>() == 12 * 8);
 const _: () = assert!(size_of::<AxleTruthWire>() == 11 * 8);
 const _: () = assert!(size_of::<TruthSample>() == 12 * 8 + MAX_AXLES * 12 * 8);
 const _: () = assert!(size_of::<AxleReferenceMsg>() == 10 * 8);
-const _: () = assert!(size_of::<KinematicStatus>() == 35 * 8);
+const _: () = assert!(size_of::<KinematicStatus>() == 39 * 8);
 const _: () = assert!(size_of::<TorqueCommand>() == 19 * 8);
 const _: () = assert!(size_of::<LoopTiming>() == 9 * 8);
 const _: () = assert!(size_of::<NodeExit>() == 5 * 8);
@@ -313,7 +324,8 @@ unsafe impl WireMessage for AxleReferenceMsg {
 
 unsafe impl WireMessage for KinematicStatus {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/KinematicStatus";
-    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nfloat64 v_mps\nfloat64 kappa_per_m\nfloat64 phi_dot_radps\nfloat64[3] err\nfloat64[3] pose\nfloat64[3] target\nfloat64 psi_rad\nuint64 mode\nuint64[7] counters\nuint64 manoeuvre_started\nfloat64 manoeuvre_time_s\nuint64 manoeuvre_cause\nuint64 manoeuvre_path\nfloat64 manoeuvre_length_m\nfloat64[3] manoeuvre_from\nfloat64[3] manoeuvre_staging\n";
+    const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nfloat64 v_mps\nfloat64 kappa_per_m\nfloat64 phi_dot_radps\nfloat64[3] err\nfloat64[3] pose\nfloat64[3] target\nfloat64 psi_rad\nuint64 mode\nuint64[7] counters\nuint64 manoeuvre_started\nfloat64 manoeuvre_time_s\nuint64 manoeuvre_cause\nuint64 manoeuvre_path\nfloat64 manoeuvre_length_m\nfloat64[3] manoeuvre_from\nfloat64[3] manoeuvre_staging\nfloat64 axle_v_max_mps\nfloat64 axle_v_min_mps\nfloat64 axle_kappa_max_per_m\nuint64 reference_clamps\n";
+    const PREVIOUS_SIZES: &'static [usize] = &[35 * 8];
     fn any(&self) -> AnySample<'_> {
         AnySample::Kinematic(self)
     }

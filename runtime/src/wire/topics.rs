@@ -459,7 +459,7 @@ const SNAPSHOT_JSONSCHEMA: &str = r##"{"title":"cfmmr.TimingSnapshot","type":"ob
 const OUTCOME_JSONSCHEMA: &str = r#"{"title":"cfmmr.RunOutcome","type":"object","properties":{"outcome":{"type":"string","enum":["completed","interrupted","node_failed","recording_failed"]},"failure":{"type":["string","null"]},"failure_detected_ns":{"type":["integer","null"]}},"required":["outcome"]}"#;
 
 /// The jsonschema of the run summary (topic `summary`): the object `simulate --json` prints.
-const SUMMARY_JSONSCHEMA: &str = r#"{"title":"cfmmr.SimulationReport","type":"object","properties":{"final":{"type":"object"},"converged":{"type":"boolean"},"time_to_5cm_s":{"type":["number","null"]},"max_speed_mps":{"type":"number"},"max_abs_curvature_per_m":{"type":"number"},"bound_violations":{"type":"integer"},"manoeuvres":{"type":"integer"},"manoeuvre_log":{"type":"array"},"steps":{"type":"integer"},"case":{"type":"integer"},"n_axles":{"type":"integer"},"duration_s":{"type":"number"},"counters":{"type":"object"}}}"#;
+const SUMMARY_JSONSCHEMA: &str = r#"{"title":"cfmmr.SimulationReport","type":"object","properties":{"final":{"type":"object"},"converged":{"type":"boolean"},"time_to_5cm_s":{"type":["number","null"]},"time_to_converge_s":{"type":["number","null"]},"max_speed_mps":{"type":"number"},"max_abs_curvature_per_m":{"type":"number"},"max_axle_speed_mps":{"type":"number"},"max_axle_abs_curvature_per_m":{"type":"number"},"bound_violations":{"type":"integer"},"axle_bound_violations":{"type":"integer"},"manoeuvres":{"type":"integer"},"manoeuvre_log":{"type":"array"},"steps":{"type":"integer"},"case":{"type":"integer"},"n_axles":{"type":"integer"},"duration_s":{"type":"number"},"counters":{"type":"object"}}}"#;
 
 #[cfg(test)]
 mod tests {
