@@ -21,13 +21,15 @@ use std::time::{Duration, Instant};
 /// Starts `cfmmr` in a process group of its own (its pid is the group id), so the test can
 /// check afterwards that no process of the group is left.
 pub(crate) fn spawn_group(args: &[String]) -> Child {
-    match Command::new(env!("CARGO_BIN_EXE_cfmmr"))
-        .args(args)
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_cfmmr"));
+    cmd.args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
-        .process_group(0)
-        .spawn()
-    {
+        .process_group(0);
+    // SIGINT and SIGTERM at their default action, whatever the test harness inherited (a
+    // harness started as a background job of a non-interactive shell ignores SIGINT).
+    cfmmr_runtime::rt::default_stop_signals(&mut cmd);
+    match cmd.spawn() {
         Ok(c) => c,
         Err(e) => panic!("cannot start cfmmr: {e}"),
     }
@@ -350,10 +352,13 @@ fn drill_sigstop_of_an_axle_trips_the_watchdog_and_it_recovers() {
     // The loop counts show the half second: the frozen axle ran ~500 fewer cycles (skipped).
     let (plant, axle1, axle2) = (node(&v, "plant"), node(&v, "axle1"), node(&v, "axle2"));
     assert_eq!(plant["loops"], 4000, "{plant}");
+    // Judged against axle2, which shared the same load (on a busy machine both skip cycles
+    // besides the freeze: 716 and 200 in one loaded run).
     let skipped = axle1["skipped"].as_u64().unwrap_or(0);
+    let beside = axle2["skipped"].as_u64().unwrap_or(0);
     assert!(
-        (400..=700).contains(&skipped),
-        "axle1 skipped {skipped} cycles: {axle1}"
+        (400..=700).contains(&skipped.saturating_sub(beside)),
+        "axle1 skipped {skipped} cycles, axle2 {beside}: {axle1} {axle2}"
     );
     let lost = axle2["loops"].as_u64().unwrap_or(0) - axle1["loops"].as_u64().unwrap_or(0);
     assert!(lost >= 400, "axle1 ran {lost} cycles fewer than axle2");

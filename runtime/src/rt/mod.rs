@@ -13,7 +13,9 @@ pub mod sched;
 pub mod signals;
 
 pub use sched::{RtGranted, RtRequest, apply, process_cpu_s, set_nice};
-pub use signals::{send_signal, signal_name, stop_on_signals, stop_with_parent};
+pub use signals::{
+    default_stop_signals, send_signal, signal_name, stop_on_signals, stop_with_parent,
+};
 
 /// Monotonic time (CLOCK_MONOTONIC) in nanoseconds.
 pub fn now_ns() -> u64 {

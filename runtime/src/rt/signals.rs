@@ -19,6 +19,23 @@ pub fn send_signal(pid: u32, sig: i32) -> bool {
     unsafe { libc::kill(pid, sig) == 0 }
 }
 
+/// Starts the process `cmd` with SIGINT and SIGTERM at their default action, whatever this
+/// process inherited: a program started as a background job of a non-interactive shell ignores
+/// SIGINT, its children would inherit that, and a signal landing before a child installs its
+/// handlers would be lost instead of ending it.
+pub fn default_stop_signals(cmd: &mut std::process::Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: the closure runs in the child between fork and exec and calls only the
+    // async-signal-safe signal, with plain integer arguments.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            libc::signal(libc::SIGTERM, libc::SIG_DFL);
+            Ok(())
+        });
+    }
+}
+
 /// Makes the process `cmd` starts receive SIGTERM when this process dies, however it dies
 /// (SIGKILL included), so that no node outlives its supervisor. If this process is already gone
 /// by the time the child starts, the child exits at once.

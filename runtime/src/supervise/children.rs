@@ -123,6 +123,7 @@ impl Running {
             .stderr(Stdio::inherit());
         // A supervisor killed by SIGKILL leaves no node running: each gets SIGTERM and stops cleanly.
         rt::stop_with_parent(&mut cmd);
+        rt::default_stop_signals(&mut cmd);
         let mut child = cmd.spawn()?;
         let stdout = child.stdout.take().map(|mut out| {
             std::thread::spawn(move || {
