@@ -13,11 +13,12 @@ mod frame;
 mod geometry;
 mod params;
 mod plant;
+mod sensors;
 
 pub use frame::{FrameElement, FrameElementForces, FrameNode, frame_element_forces};
 pub use geometry::{Pose, centre_pose, wrap_angle};
 pub use params::{
-    AxleParams, DisturbanceParams, EncoderParams, FrameParams, PlantParams, PlantParamsError,
-    SlipParams,
+    AxleParams, DisturbanceParams, EncoderParams, FrameParams, OdometryParams, PlantParams,
+    PlantParamsError, SlipParams,
 };
 pub use plant::{AxleSensors, AxleTruth, Plant, PlantCounters, WheelTorques};

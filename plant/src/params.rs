@@ -28,6 +28,9 @@ pub struct AxleParams {
     pub coulomb_smoothing_mps: f64,
     /// Wheel torque saturation; commands are clamped to +-this (N m).
     pub torque_max_nm: f64,
+    /// Each wheel's true radius as a multiple of `wheel_radius_m`, [left, right] (a worn tyre:
+    /// 0.98). The odometry and the controllers keep their own radius ([`OdometryParams`]).
+    pub wheel_radius_scale: [f64; 2],
 }
 
 /// Compliant frame module between two neighbouring axles.
@@ -65,6 +68,11 @@ pub struct SlipParams {
     pub lateral_mps_per_n: f64,
     /// Bound on every slip velocity (m/s).
     pub max_slip_mps: f64,
+    /// Traction limit mu: a wheel transmits at most mu m g / 2 (its share of the axle's weight),
+    /// the rest spins it (the encoder over-counts by `longitudinal_mps_per_n` per newton over
+    /// the limit); a lateral frame force over mu m g slides the axle sideways (by
+    /// `lateral_mps_per_n` per newton over). 0: no limit. Independent of `enabled`.
+    pub friction_coefficient: f64,
 }
 
 /// Wheel encoders.
@@ -72,6 +80,21 @@ pub struct SlipParams {
 pub struct EncoderParams {
     /// Counts per wheel revolution (after any gearbox); must be > 0.
     pub counts_per_rev: u64,
+    /// Standard deviation of each reading's count noise (counts; seeded, Gaussian, rounded to
+    /// whole counts, not accumulated); 0: none.
+    pub noise_counts: f64,
+    /// Counts lost per reading while the wheel turns, on average (a missed edge stays missed:
+    /// the count falls behind); 0: none.
+    pub miss_rate: f64,
+}
+
+/// What the robot's odometry believes of its wheels (the controllers' model, not the truth).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdometryParams {
+    /// Wheel radius the counts are converted with (m).
+    pub wheel_radius_m: f64,
+    /// Half track the yaw rate is computed with (m).
+    pub half_track_m: f64,
 }
 
 /// Everything the plant needs; validated by [`PlantParams::validate`] at construction.
@@ -89,6 +112,8 @@ pub struct PlantParams {
     pub slip: SlipParams,
     /// Wheel encoders.
     pub encoder: EncoderParams,
+    /// The odometry's model of the wheels.
+    pub odometry: OdometryParams,
     /// Plant step: inputs are held and sensors sampled once per step (s).
     pub dt_s: f64,
     /// RK4 substeps per plant step (at least 1).
@@ -117,6 +142,7 @@ impl Default for PlantParams {
                 coulomb_torque_nm: 0.01,
                 coulomb_smoothing_mps: 0.01,
                 torque_max_nm: 1.0,
+                wheel_radius_scale: [1.0, 1.0],
             },
             frame: FrameParams {
                 length_m: 0.35,
@@ -134,9 +160,16 @@ impl Default for PlantParams {
                 longitudinal_mps_per_n: 0.002,
                 lateral_mps_per_n: 0.005,
                 max_slip_mps: 0.05,
+                friction_coefficient: 0.0,
             },
             encoder: EncoderParams {
                 counts_per_rev: 60_000,
+                noise_counts: 0.0,
+                miss_rate: 0.0,
+            },
+            odometry: OdometryParams {
+                wheel_radius_m: 0.045,
+                half_track_m: 0.10,
             },
             dt_s: 0.001,
             substeps: 1,
@@ -214,6 +247,19 @@ fn positive(key: &'static str, value: f64) -> Result<(), PlantParamsError> {
     }
 }
 
+fn within(
+    key: &'static str,
+    value: f64,
+    (lo, hi): (f64, f64),
+    rule: &'static str,
+) -> Result<(), PlantParamsError> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(PlantParamsError::Invalid { key, value, rule })
+    }
+}
+
 fn non_negative(key: &'static str, value: f64) -> Result<(), PlantParamsError> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
@@ -253,6 +299,14 @@ impl PlantParams {
         non_negative("axle.coulomb_torque_nm", a.coulomb_torque_nm)?;
         positive("axle.coulomb_smoothing_mps", a.coulomb_smoothing_mps)?;
         positive("axle.torque_max_nm", a.torque_max_nm)?;
+        for scale in a.wheel_radius_scale {
+            within(
+                "axle.wheel_radius_scale",
+                scale,
+                (0.5, 1.5),
+                "in [0.5, 1.5]",
+            )?;
+        }
         let f = &self.frame;
         positive("frame.length_m", f.length_m)?;
         positive("frame.bending_stiffness_nm2", f.bending_stiffness_nm2)?;
@@ -266,6 +320,23 @@ impl PlantParams {
         non_negative("slip.longitudinal_mps_per_n", s.longitudinal_mps_per_n)?;
         non_negative("slip.lateral_mps_per_n", s.lateral_mps_per_n)?;
         non_negative("slip.max_slip_mps", s.max_slip_mps)?;
+        let e = &self.encoder;
+        let f = s.friction_coefficient;
+        within("slip.friction_coefficient", f, (0.0, 10.0), "in [0, 10]")?;
+        within(
+            "encoder.noise_counts",
+            e.noise_counts,
+            (0.0, 1e3),
+            "in [0, 1000]",
+        )?;
+        within(
+            "encoder.miss_rate",
+            e.miss_rate,
+            (0.0, 100.0),
+            "in [0, 100]",
+        )?;
+        positive("odometry.wheel_radius_m", self.odometry.wheel_radius_m)?;
+        positive("odometry.half_track_m", self.odometry.half_track_m)?;
         if self.encoder.counts_per_rev == 0 {
             return Err(PlantParamsError::Invalid {
                 key: "encoder.counts_per_rev",

@@ -30,12 +30,14 @@
 //! bit-identical for the same parameters and seed wherever the platform's f64 `sin`, `cos`, `atan2`
 //! and `exp` agree (Rust's std calls the platform math library for those).
 
-use std::f64::consts::PI;
-
 use crate::disturbance::Disturbances;
 use crate::frame::{ChordBase, FrameElement, FrameNode, rotate_small};
-use crate::geometry::{Pose, centre_pose, floor_to_i64};
+use crate::geometry::{Pose, centre_pose};
 use crate::params::{PlantParams, PlantParamsError};
+use crate::sensors::Sensing;
+
+/// Gravity, for the wheels' normal load of the traction limit (m/s^2).
+const GRAVITY_MPS2: f64 = 9.81;
 
 /// Commanded wheel torques of one axle.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -126,7 +128,7 @@ struct AxleInputs {
 /// `sin_cos`; an angle further away is evaluated exactly and becomes the new base. Increments are
 /// always taken from an exact base, so rounding errors do not accumulate.
 #[derive(Debug, Clone, Copy)]
-struct NearAngle {
+pub(crate) struct NearAngle {
     base_rad: f64,
     sin_base: f64,
     cos_base: f64,
@@ -145,7 +147,7 @@ impl Default for NearAngle {
 impl NearAngle {
     /// (sin, cos) of `angle_rad`, to a few ulps.
     #[inline]
-    fn sin_cos(&mut self, angle_rad: f64) -> (f64, f64) {
+    pub(crate) fn sin_cos(&mut self, angle_rad: f64) -> (f64, f64) {
         match rotate_small(self.sin_base, self.cos_base, angle_rad - self.base_rad) {
             Some(sin_cos) => sin_cos,
             None => {
@@ -199,7 +201,8 @@ enum FrameEval {
 struct Dynamics {
     inv_mass_per_kg: f64,
     inv_inertia_per_kgm2: f64,
-    inv_wheel_radius_per_m: f64,
+    /// 1 / the true radius of each wheel, [left, right].
+    inv_wheel_radius_per_m: [f64; 2],
     half_track_m: f64,
     viscous_force_per_mps: f64,
     viscous_torque_per_radps: f64,
@@ -216,7 +219,9 @@ impl Dynamics {
         Self {
             inv_mass_per_kg: 1.0 / a.mass_kg,
             inv_inertia_per_kgm2: 1.0 / a.inertia_kgm2,
-            inv_wheel_radius_per_m: 1.0 / a.wheel_radius_m,
+            inv_wheel_radius_per_m: a
+                .wheel_radius_scale
+                .map(|scale| 1.0 / (a.wheel_radius_m * scale)),
             half_track_m: a.half_track_m,
             viscous_force_per_mps: a.viscous_force_per_mps,
             viscous_torque_per_radps: a.viscous_torque_per_radps,
@@ -306,10 +311,48 @@ impl Dynamics {
                 omega,
                 force_n * self.inv_mass_per_kg,
                 moment_nm * self.inv_inertia_per_kgm2,
-                (v - d * omega + input.wheel_slip_mps[0]) * self.inv_wheel_radius_per_m,
-                (v + d * omega + input.wheel_slip_mps[1]) * self.inv_wheel_radius_per_m,
+                (v - d * omega + input.wheel_slip_mps[0]) * self.inv_wheel_radius_per_m[0],
+                (v + d * omega + input.wheel_slip_mps[1]) * self.inv_wheel_radius_per_m[1],
             ];
         }
+    }
+}
+
+/// The traction limit of `slip.friction_coefficient` (beyond the paper).
+#[derive(Debug, Clone, Copy)]
+struct Traction {
+    /// Most force one wheel transmits: mu m g / 2 (N).
+    wheel_n: f64,
+    /// Most lateral force the axle's wheels hold: mu m g (N).
+    lateral_n: f64,
+}
+
+impl Traction {
+    /// None when there is no limit (mu = 0).
+    fn new(params: &PlantParams) -> Option<Self> {
+        let mu = params.slip.friction_coefficient;
+        (mu > 0.0).then(|| {
+            let weight_n = params.axle.mass_kg * GRAVITY_MPS2;
+            Self {
+                wheel_n: 0.5 * mu * weight_n,
+                lateral_n: mu * weight_n,
+            }
+        })
+    }
+
+    /// The forces the wheels transmit of `wheel` (N, [left, right]) and, lagged one step, the
+    /// force over the limit that spins each (from `previous`).
+    fn wheels(self, previous: &[f64; 2], wheel: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+        let excess = |f: f64| f.signum() * (f.abs() - self.wheel_n).max(0.0);
+        (
+            wheel.map(|f| f.clamp(-self.wheel_n, self.wheel_n)),
+            previous.map(excess),
+        )
+    }
+
+    /// The lateral force over what the wheels hold (N, signed).
+    fn lateral_excess(self, lateral_n: f64) -> f64 {
+        lateral_n.signum() * (lateral_n.abs() - self.lateral_n).max(0.0)
     }
 }
 
@@ -361,13 +404,10 @@ pub struct Plant {
     disturbances: Disturbances,
     truth: Vec<AxleTruth>,
     sensors: Vec<AxleSensors>,
-    /// Sine and cosine bases of each axle's odometry heading.
-    odometry_headings: Vec<NearAngle>,
+    sensing: Sensing,
     counters: PlantCounters,
     step_count: u64,
     substep_s: f64,
-    counts_per_rad: f64,
-    metres_per_count: f64,
 }
 
 impl Plant {
@@ -423,7 +463,6 @@ impl Plant {
             .iter()
             .map(|p| [p.x_m, p.y_m, p.heading_rad, 0.0, 0.0, 0.0, 0.0])
             .collect();
-        let cpr = params.encoder.counts_per_rev as f64;
         let mut plant = Self {
             params: *params,
             dynamics: Dynamics::new(params),
@@ -437,12 +476,10 @@ impl Plant {
             disturbances: Disturbances::new(&params.disturbance, n, params.dt_s, seed),
             truth: vec![AxleTruth::default(); n],
             sensors: vec![AxleSensors::default(); n],
-            odometry_headings: vec![NearAngle::default(); n],
+            sensing: Sensing::new(&params.encoder, &params.odometry, n, seed),
             counters: PlantCounters::default(),
             step_count: 0,
             substep_s: params.dt_s / f64::from(params.substeps),
-            counts_per_rad: cpr / (2.0 * PI),
-            metres_per_count: 2.0 * PI * params.axle.wheel_radius_m / cpr,
         };
         plant.update_truth();
         for ((s, t), p) in plant.sensors.iter_mut().zip(&plant.truth).zip(poses) {
@@ -468,9 +505,11 @@ impl Plant {
         }
         self.disturbances.advance();
         self.set_inputs(torques);
-        // With slip off the lateral slip is always zero, so the frame forces computed at the end of the
-        // last step are exactly those the first RK4 stage would compute; reuse them.
-        let mut first = if self.params.slip.enabled {
+        // With slip off and no traction limit the lateral slip is always zero, so the frame forces
+        // computed at the end of the last step are exactly those the first RK4 stage would compute;
+        // reuse them.
+        let slip = &self.params.slip;
+        let mut first = if slip.enabled || slip.friction_coefficient > 0.0 {
             FrameEval::Compute
         } else {
             FrameEval::Reuse
@@ -491,6 +530,7 @@ impl Plant {
         let inv_r = self.dynamics.inv_wheel_radius_per_m;
         let d = self.dynamics.half_track_m;
         let slip = self.params.slip;
+        let traction = Traction::new(&self.params);
         let axles = self
             .inputs
             .iter_mut()
@@ -503,25 +543,47 @@ impl Plant {
             let command = torques.get(i).copied().unwrap_or_default();
             let left_nm = saturate(command.left_nm, torque_max_nm, &mut self.counters);
             let right_nm = saturate(command.right_nm, torque_max_nm, &mut self.counters);
-            let (wheel_slip_mps, lateral_slip_mps) = if slip.enabled {
-                let clamp = |s: f64| s.clamp(-slip.max_slip_mps, slip.max_slip_mps);
-                // The scratch still holds the heading's sine and cosine at the current state.
-                let lateral_n =
-                    -truth.frame_force[0] * trig.sin_phi + truth.frame_force[1] * trig.cos_phi;
+            // The scratch still holds the heading's sine and cosine at the current state.
+            let lateral_n =
+                -truth.frame_force[0] * trig.sin_phi + truth.frame_force[1] * trig.cos_phi;
+            let (mut wheel_slip_mps, mut lateral_slip_mps) = if slip.enabled {
                 (
                     [
-                        clamp(slip.longitudinal_mps_per_n * prev_force[0]),
-                        clamp(slip.longitudinal_mps_per_n * prev_force[1]),
+                        slip.longitudinal_mps_per_n * prev_force[0],
+                        slip.longitudinal_mps_per_n * prev_force[1],
                     ],
-                    clamp(slip.lateral_mps_per_n * lateral_n),
+                    slip.lateral_mps_per_n * lateral_n,
                 )
             } else {
                 ([0.0; 2], 0.0)
             };
-            *prev_force = [left_nm * inv_r, right_nm * inv_r];
+            let (force_n, moment_nm) = if inv_r[0] == inv_r[1] && traction.is_none() {
+                // One radius: the arithmetic of the single-radius model, bit for bit.
+                *prev_force = [left_nm * inv_r[0], right_nm * inv_r[0]];
+                (
+                    (left_nm + right_nm) * inv_r[0],
+                    d * (right_nm - left_nm) * inv_r[0],
+                )
+            } else {
+                let wheel = [left_nm * inv_r[0], right_nm * inv_r[1]];
+                let (sent, spin) =
+                    traction.map_or((wheel, [0.0; 2]), |t| t.wheels(prev_force, wheel));
+                *prev_force = wheel;
+                if let Some(t) = traction {
+                    wheel_slip_mps[0] += slip.longitudinal_mps_per_n * spin[0];
+                    wheel_slip_mps[1] += slip.longitudinal_mps_per_n * spin[1];
+                    lateral_slip_mps += slip.lateral_mps_per_n * t.lateral_excess(lateral_n);
+                }
+                (sent[0] + sent[1], d * (sent[1] - sent[0]))
+            };
+            if slip.enabled || traction.is_some() {
+                let clamp = |s: f64| s.clamp(-slip.max_slip_mps, slip.max_slip_mps);
+                wheel_slip_mps = wheel_slip_mps.map(clamp);
+                lateral_slip_mps = clamp(lateral_slip_mps);
+            }
             *input = AxleInputs {
-                force_n: (left_nm + right_nm) * inv_r,
-                moment_nm: d * (right_nm - left_nm) * inv_r,
+                force_n,
+                moment_nm,
                 dist_force_n: dist[0],
                 dist_moment_nm: dist[1],
                 wheel_slip_mps,
@@ -596,36 +658,10 @@ impl Plant {
         }
     }
 
-    /// Quantises the wheel angles and derives speeds and odometry from the count increments.
+    /// Reads the encoders and integrates the odometry (`crate::sensors`).
     fn update_sensors(&mut self) {
-        let per_count = self.metres_per_count;
-        let inv_dt = 1.0 / self.params.dt_s;
-        let inv_track = 0.5 / self.dynamics.half_track_m;
-        let counts_per_rad = self.counts_per_rad;
-        let quantise = |angle_rad: f64| floor_to_i64(angle_rad * counts_per_rad);
-        let axles = self
-            .sensors
-            .iter_mut()
-            .zip(&self.truth)
-            .zip(self.odometry_headings.iter_mut());
-        for ((s, t), heading) in axles {
-            let counts = [
-                quantise(t.wheel_angle_rad[0]),
-                quantise(t.wheel_angle_rad[1]),
-            ];
-            let ds_left_m = counts[0].wrapping_sub(s.counts[0]) as f64 * per_count;
-            let ds_right_m = counts[1].wrapping_sub(s.counts[1]) as f64 * per_count;
-            let ds_m = 0.5 * (ds_right_m + ds_left_m);
-            let dphi_rad = (ds_right_m - ds_left_m) * inv_track;
-            s.speed_mps = ds_m * inv_dt;
-            s.yaw_rate_radps = dphi_rad * inv_dt;
-            let (sin_mid, cos_mid) = heading.sin_cos(s.odometry.heading_rad + 0.5 * dphi_rad);
-            s.odometry.x_m += ds_m * cos_mid;
-            s.odometry.y_m += ds_m * sin_mid;
-            s.odometry.heading_rad += dphi_rad;
-            s.counts = counts;
-            s.frame_load = frame_load(&t.frame_force);
-        }
+        self.sensing
+            .update(&mut self.sensors, &self.truth, self.params.dt_s);
     }
 
     /// Ground truth per axle (index 0 = front), as of the last step.
@@ -708,7 +744,7 @@ impl Plant {
 
 /// The strain-gauge reading of a frame force [F_x, F_y, M].
 #[inline]
-fn frame_load(force: &[f64; 3]) -> f64 {
+pub(crate) fn frame_load(force: &[f64; 3]) -> f64 {
     (force[0] * force[0] + force[1] * force[1] + force[2] * force[2]).sqrt()
 }
 

@@ -1,6 +1,7 @@
 //! Tests of the plant: rest, straight runs, energy, encoders, seeds, slip, substeps, guards.
 
 use super::*;
+use std::f64::consts::PI;
 
 fn quiet_params() -> PlantParams {
     let mut p = PlantParams::default();
@@ -190,7 +191,7 @@ fn encoders_quantise_and_odometry_follows_a_straight_run() {
                 assert!((s.counts[w] - expected).abs() <= 1);
                 assert_eq!(
                     s.counts[w],
-                    (t.wheel_angle_rad[w] * p.counts_per_rad).floor() as i64
+                    (t.wheel_angle_rad[w] * (cpr / (2.0 * PI))).floor() as i64
                 );
             }
             assert!((s.odometry.x_m - t.pose.x_m).abs() < 3.0 * per_count_m);
@@ -377,4 +378,95 @@ fn construction_refuses_bad_poses() {
         ..params
     };
     assert!(Plant::new(&bad, Pose::default(), 0).is_err());
+}
+
+fn dist(a: Pose, b: Pose) -> f64 {
+    (a.x_m - b.x_m).hypot(a.y_m - b.y_m)
+}
+
+/// The true and the odometric distance of axle 0 after `steps` of `torque` on a quiet plant.
+fn run_straight(params: &PlantParams, steps: usize, torque_nm: f64) -> Plant {
+    let mut p = plant(params, 3);
+    let torques = equal_torques(params.n_axles, torque_nm);
+    for _ in 0..steps {
+        p.step(&torques);
+    }
+    p
+}
+
+#[test]
+fn a_worn_tyre_curves_the_robot_and_misleads_its_odometry() {
+    let ideal = run_straight(&quiet_params(), 3000, 0.05);
+    let (t, s) = (ideal.truth()[0], ideal.sensors()[0]);
+    assert!(t.pose.heading_rad.abs() < 1e-9);
+    assert!(dist(t.pose, s.odometry) < 1e-3, "{t:?} {s:?}");
+    let mut worn = quiet_params();
+    // The left tyre 2 % smaller: it pushes harder for the same torque, and turns faster.
+    worn.axle.wheel_radius_scale = [0.98, 1.0];
+    let p = run_straight(&worn, 3000, 0.05);
+    let (t, s) = (p.truth()[0], p.sensors()[0]);
+    assert!(t.pose.heading_rad < -1e-3, "it turns right: {t:?}");
+    // The odometry converts the counts with the nominal radius: it sees another path.
+    assert!(dist(t.pose, s.odometry) > 5e-3, "{t:?} {s:?}");
+}
+
+#[test]
+fn encoder_noise_is_seeded_and_not_accumulated() {
+    let mut noisy = quiet_params();
+    noisy.encoder.noise_counts = 3.0;
+    let a = run_straight(&noisy, 2000, 0.05);
+    let b = run_straight(&noisy, 2000, 0.05);
+    assert_eq!(
+        a.sensors(),
+        b.sensors(),
+        "the same seed gives the same noise"
+    );
+    let ideal = run_straight(&quiet_params(), 2000, 0.05);
+    assert_eq!(
+        bits(a.truth()),
+        bits(ideal.truth()),
+        "noise changes no truth"
+    );
+    let (cn, ci) = (a.sensors()[0].counts, ideal.sensors()[0].counts);
+    assert_ne!(cn, ci);
+    // Each reading is off by its own noise (3 counts, so within 6 sigma), never by a sum.
+    assert!(
+        (cn[0] - ci[0]).abs() <= 18 && (cn[1] - ci[1]).abs() <= 18,
+        "{cn:?} {ci:?}"
+    );
+}
+
+#[test]
+fn missed_counts_stay_missed() {
+    let mut missing = quiet_params();
+    missing.encoder.miss_rate = 0.25;
+    let steps = 4000;
+    let a = run_straight(&missing, steps, 0.05);
+    let ideal = run_straight(&quiet_params(), steps, 0.05);
+    let behind = ideal.sensors()[0].counts[0] - a.sensors()[0].counts[0];
+    // Every reading of a turning wheel loses 0.25 counts on average (the wheel turns several
+    // counts per reading after the first few): about 1000 of 4000.
+    assert!((900..=1100).contains(&behind), "{behind} counts behind");
+    assert!(a.sensors()[0].odometry.x_m < ideal.sensors()[0].odometry.x_m);
+}
+
+#[test]
+fn a_traction_limit_caps_the_push_and_spins_the_wheels() {
+    let mut slippery = quiet_params();
+    slippery.slip.friction_coefficient = 0.02;
+    // 1 N m on 45 mm wheels asks 22 N a wheel; mu m g / 2 = 0.196 N is all the ground takes.
+    let p = run_straight(&slippery, 1000, 1.0);
+    let grip = run_straight(&quiet_params(), 1000, 1.0);
+    let (t, s) = (p.truth()[0], p.sensors()[0]);
+    assert!(t.speed_mps < 0.2 * grip.truth()[0].speed_mps, "{t:?}");
+    assert!(t.speed_mps > 0.0);
+    // The spinning wheels over-count: the odometry runs ahead of the truth.
+    assert!(s.odometry.x_m - t.pose.x_m > 1e-3, "{s:?} {t:?}");
+    // Without a limit, identical to before (the reuse of end-of-step frame forces included).
+    let mut none = quiet_params();
+    none.slip.friction_coefficient = 0.0;
+    assert_eq!(
+        bits(run_straight(&none, 500, 1.0).truth()),
+        bits(run_straight(&quiet_params(), 500, 1.0).truth())
+    );
 }

@@ -21,6 +21,7 @@ impl Config {
         let f = &self.frame;
         let d = &self.disturbance;
         let s = &self.slip;
+        let model = self.axle_model();
         PlantParams {
             n_axles: r.n_axles,
             axle: cfmmr_plant::AxleParams {
@@ -34,6 +35,7 @@ impl Config {
                 coulomb_torque_nm: r.coulomb_torque_nm,
                 coulomb_smoothing_mps: r.coulomb_smoothing_mps,
                 torque_max_nm: r.torque_max_nm,
+                wheel_radius_scale: r.wheel_radius_scale,
             },
             frame: cfmmr_plant::FrameParams {
                 length_m: f.length_m,
@@ -51,9 +53,16 @@ impl Config {
                 longitudinal_mps_per_n: s.longitudinal_mps_per_n,
                 lateral_mps_per_n: s.lateral_mps_per_n,
                 max_slip_mps: s.max_slip_mps,
+                friction_coefficient: s.friction_coefficient,
             },
             encoder: cfmmr_plant::EncoderParams {
                 counts_per_rev: self.plant.encoder_counts_per_rev,
+                noise_counts: self.sensors.encoder_noise_counts,
+                miss_rate: self.sensors.encoder_miss_rate,
+            },
+            odometry: cfmmr_plant::OdometryParams {
+                wheel_radius_m: model.wheel_radius_m,
+                half_track_m: model.half_track_m,
             },
             dt_s: self.plant_dt_s(),
             substeps: self.plant.substeps,
@@ -132,14 +141,15 @@ impl Config {
         }
     }
 
-    /// What the axle controllers know of an axle: the nominal `[robot]` values.
+    /// What the axle controllers and the odometry believe of an axle: `[model]`, each key left
+    /// out taking the `[robot]` value.
     pub fn axle_model(&self) -> AxleModel {
-        let r = &self.robot;
+        let (r, m) = (&self.robot, &self.model);
         AxleModel {
-            mass_kg: r.mass_kg,
-            inertia_kgm2: r.inertia_kgm2,
-            wheel_radius_m: r.wheel_radius_m,
-            half_track_m: r.half_track_m,
+            mass_kg: m.mass_kg.unwrap_or(r.mass_kg),
+            inertia_kgm2: m.inertia_kgm2.unwrap_or(r.inertia_kgm2),
+            wheel_radius_m: m.wheel_radius_m.unwrap_or(r.wheel_radius_m),
+            half_track_m: m.half_track_m.unwrap_or(r.half_track_m),
             torque_max_nm: r.torque_max_nm,
         }
     }
@@ -171,6 +181,10 @@ pub(super) fn plant_error(e: PlantParamsError) -> ConfigLoadError {
                 "dt_s" => "rates.plant_hz".to_owned(),
                 "substeps" => "plant.substeps".to_owned(),
                 "encoder.counts_per_rev" => "plant.encoder_counts_per_rev".to_owned(),
+                "encoder.noise_counts" => "sensors.encoder_noise_counts".to_owned(),
+                "encoder.miss_rate" => "sensors.encoder_miss_rate".to_owned(),
+                "odometry.wheel_radius_m" => "model.wheel_radius_m".to_owned(),
+                "odometry.half_track_m" => "model.half_track_m".to_owned(),
                 k => k
                     .strip_prefix("axle.")
                     .map_or_else(|| k.to_owned(), |rest| format!("robot.{rest}")),

@@ -108,6 +108,10 @@ fn invalid(
 pub struct Config {
     /// `[robot]`.
     pub robot: RobotConfig,
+    /// `[model]`.
+    pub model: ModelConfig,
+    /// `[sensors]`.
+    pub sensors: SensorsConfig,
     /// `[frame]`.
     pub frame: FrameConfig,
     /// `[disturbance]`.

@@ -32,6 +32,35 @@ pub struct RobotConfig {
     pub coulomb_smoothing_mps: f64,
     /// Motor torque limit per wheel (N m).
     pub torque_max_nm: f64,
+    /// Each wheel's true radius as a multiple of `wheel_radius_m`, [left, right] (a worn tyre:
+    /// 0.98); the controllers and the odometry keep `model.wheel_radius_m`.
+    pub wheel_radius_scale: [f64; 2],
+}
+
+/// `[model]`: what the controllers and the odometry believe of an axle, apart from what the plant
+/// is (`[robot]`). Each key left out takes the `[robot]` value: no mismatch. (The paper's law
+/// (29)-(31) has no friction term, so there is no viscous friction to believe.)
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Believed axle mass (kg).
+    pub mass_kg: Option<f64>,
+    /// Believed yaw inertia (kg m^2).
+    pub inertia_kgm2: Option<f64>,
+    /// Believed wheel radius (m): the axle controllers' and the odometry's.
+    pub wheel_radius_m: Option<f64>,
+    /// Believed half track (m): the axle controllers' and the odometry's.
+    pub half_track_m: Option<f64>,
+}
+
+/// `[sensors]`: the encoders' imperfections (seeded by `scenario.seed`); both 0 by default.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorsConfig {
+    /// Standard deviation of each reading's count noise (counts).
+    pub encoder_noise_counts: f64,
+    /// Counts lost per reading while a wheel turns, on average.
+    pub encoder_miss_rate: f64,
 }
 
 /// `[frame]`: the compliant frame between neighbouring axles.
@@ -72,6 +101,10 @@ pub struct SlipConfig {
     pub lateral_mps_per_n: f64,
     /// Bound on either slip speed (m/s).
     pub max_slip_mps: f64,
+    /// Traction limit mu (0: none): a wheel transmits at most mu m g / 2, an axle holds at most
+    /// mu m g sideways; the excess spins the wheel or slides the axle (at the slip rates above,
+    /// whether or not `enabled`).
+    pub friction_coefficient: f64,
 }
 
 /// `[plant]`: integration and sensors.
@@ -320,6 +353,7 @@ impl Default for RobotConfig {
             coulomb_torque_nm: a.coulomb_torque_nm,
             coulomb_smoothing_mps: a.coulomb_smoothing_mps,
             torque_max_nm: a.torque_max_nm,
+            wheel_radius_scale: a.wheel_radius_scale,
         }
     }
 }
@@ -355,6 +389,7 @@ impl Default for SlipConfig {
             longitudinal_mps_per_n: s.longitudinal_mps_per_n,
             lateral_mps_per_n: s.lateral_mps_per_n,
             max_slip_mps: s.max_slip_mps,
+            friction_coefficient: s.friction_coefficient,
         }
     }
 }

@@ -48,6 +48,7 @@ impl Config {
         self.plant_params()
             .validate()
             .map_err(super::convert::plant_error)?;
+        self.validate_model()?;
         self.validate_kinematic()?;
         within(
             "plant.watchdog_periods",
@@ -83,6 +84,33 @@ impl Config {
                     format!(
                         "must divide rates.plant_hz = {} (controllers run every k-th plant step)",
                         rates.plant_hz
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// `[model]`: what the controllers believe, each within a factor of 2 of the `[robot]` truth
+    /// (a model further off is not a mismatch but another robot).
+    fn validate_model(&self) -> Result<(), ConfigLoadError> {
+        let (m, r) = (&self.model, &self.robot);
+        for (key, model, truth) in [
+            ("model.mass_kg", m.mass_kg, r.mass_kg),
+            ("model.inertia_kgm2", m.inertia_kgm2, r.inertia_kgm2),
+            ("model.wheel_radius_m", m.wheel_radius_m, r.wheel_radius_m),
+            ("model.half_track_m", m.half_track_m, r.half_track_m),
+        ] {
+            if let Some(v) = model
+                && !(v.is_finite() && v >= 0.5 * truth && v <= 2.0 * truth)
+            {
+                return Err(invalid(
+                    key,
+                    v,
+                    format!(
+                        "must be in [{}, {}] (within a factor of 2 of the robot's {truth})",
+                        0.5 * truth,
+                        2.0 * truth
                     ),
                 ));
             }
