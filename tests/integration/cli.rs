@@ -352,6 +352,23 @@ fn a_matrix_of_bad_configs_is_refused_naming_the_key() {
         ("record.flush_ms=60001", "record.flush_ms"),
         ("record.flush_ms=-5", "record.flush_ms"),
         ("record.queue_len=1", "record.queue_len"),
+        ("model.mass_kg=10.0", "model.mass_kg"),
+        ("model.half_track_m=0", "model.half_track_m"),
+        (
+            "model.viscous_force_per_mps=0.5",
+            "model.viscous_force_per_mps",
+        ),
+        (
+            "robot.wheel_radius_scale=[0.3, 1.0]",
+            "robot.wheel_radius_scale",
+        ),
+        ("robot.wheel_radius_scale=[1.0]", "robot.wheel_radius_scale"),
+        (
+            "sensors.encoder_noise_counts=-1",
+            "sensors.encoder_noise_counts",
+        ),
+        ("sensors.encoder_miss_rate=nan", "sensors.encoder_miss_rate"),
+        ("slip.friction_coefficient=11", "slip.friction_coefficient"),
         ("noequals", "--set noequals"),
         ("robot.n_axles=", "--set robot.n_axles="),
     ] {

@@ -10,6 +10,7 @@ mod integrity;
 mod launch;
 mod live;
 mod record;
+mod robustness;
 mod trains;
 
 use std::path::{Path, PathBuf};
