@@ -126,6 +126,8 @@ pub struct Config {
     pub scenario: ScenarioConfig,
     /// `[scan]`.
     pub scan: ScanConfig,
+    /// `[campaign]`.
+    pub campaign: CampaignConfig,
     /// `[realtime]`.
     pub realtime: RealtimeConfig,
     /// `[record]`.

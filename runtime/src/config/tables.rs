@@ -443,3 +443,58 @@ impl Default for ScanConfig {
         }
     }
 }
+
+/// `[campaign]`: the Monte Carlo campaign of `cfmmr campaign`. Each run draws its values
+/// uniformly from these ranges (`runtime::step::campaign`); the scales multiply what the plant
+/// is, while the controllers keep the nominal values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CampaignConfig {
+    /// Runs in the campaign, 1-10_000_000.
+    pub runs: u32,
+    /// The campaign's seed: with the run index it fixes every draw of a run.
+    pub seed: u64,
+    /// Range of the scale on every axle's mass [lo, hi].
+    pub mass_scale: [f64; 2],
+    /// Range of the scale on every axle's yaw inertia [lo, hi].
+    pub inertia_scale: [f64; 2],
+    /// Range of the scale on the wheel radius [lo, hi].
+    pub wheel_radius_scale: [f64; 2],
+    /// Range of the scale on the half track [lo, hi].
+    pub half_track_scale: [f64; 2],
+    /// Range of the scale on both disturbance bounds [lo, hi].
+    pub disturbance_scale: [f64; 2],
+    /// Range of the start distance of O from the target (m) [lo, hi].
+    pub start_distance_m: [f64; 2],
+    /// Range of the start bearing, seen from the target and measured from its heading (rad).
+    pub start_bearing_rad: [f64; 2],
+    /// Range of the start heading of O in the world (rad).
+    pub start_heading_rad: [f64; 2],
+    /// The interaction cases drawn from, each 1, 2 or 3, distinct.
+    pub cases: Vec<u8>,
+    /// Run length of each run (s).
+    pub duration_s: f64,
+    /// Worker threads (0: one per core).
+    pub threads: u32,
+}
+
+impl Default for CampaignConfig {
+    fn default() -> Self {
+        use std::f64::consts::PI;
+        Self {
+            runs: 256,
+            seed: 1,
+            mass_scale: [0.9, 1.1],
+            inertia_scale: [0.9, 1.1],
+            wheel_radius_scale: [0.98, 1.02],
+            half_track_scale: [0.98, 1.02],
+            disturbance_scale: [0.5, 2.0],
+            start_distance_m: [0.5, 1.5],
+            start_bearing_rad: [-PI, PI],
+            start_heading_rad: [-PI, PI],
+            cases: vec![1, 2, 3],
+            duration_s: 30.0,
+            threads: 0,
+        }
+    }
+}

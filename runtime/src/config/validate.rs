@@ -59,6 +59,7 @@ impl Config {
         self.scenario.validate(self)?;
         self.validate_train()?;
         self.realtime.validate()?;
+        self.campaign.validate(self)?;
         self.record.validate()?;
         self.scan.validate()
     }
@@ -341,6 +342,88 @@ impl ScanConfig {
         )?;
         within(
             "scan.threads",
+            self.threads,
+            0..=256,
+            "must be in [0, 256] (0: one per core)",
+        )
+    }
+}
+
+impl super::CampaignConfig {
+    /// `[campaign]`: the run count, the ranges drawn from, the cases and the run length.
+    fn validate(&self, config: &Config) -> Result<(), ConfigLoadError> {
+        within(
+            "campaign.runs",
+            self.runs,
+            1..=10_000_000,
+            "must be in [1, 10000000]",
+        )?;
+        let range_ok = |[lo, hi]: [f64; 2]| lo.is_finite() && hi.is_finite() && lo <= hi;
+        for (key, range) in [
+            ("campaign.mass_scale", self.mass_scale),
+            ("campaign.inertia_scale", self.inertia_scale),
+            ("campaign.wheel_radius_scale", self.wheel_radius_scale),
+            ("campaign.half_track_scale", self.half_track_scale),
+            ("campaign.disturbance_scale", self.disturbance_scale),
+        ] {
+            if !(range_ok(range) && range[0] > 0.0) {
+                return Err(invalid(
+                    key,
+                    format!("{range:?}"),
+                    "must be [lo, hi] with 0 < lo <= hi, finite (a scale)",
+                ));
+            }
+        }
+        let d = self.start_distance_m;
+        if !(range_ok(d) && d[0] >= 0.0 && d[1] <= 1e3) {
+            return Err(invalid(
+                "campaign.start_distance_m",
+                format!("{d:?}"),
+                "must be [lo, hi] with 0 <= lo <= hi <= 1000",
+            ));
+        }
+        for (key, range) in [
+            ("campaign.start_bearing_rad", self.start_bearing_rad),
+            ("campaign.start_heading_rad", self.start_heading_rad),
+        ] {
+            if !(range_ok(range) && range[0] >= -1e3 && range[1] <= 1e3) {
+                return Err(invalid(
+                    key,
+                    format!("{range:?}"),
+                    "must be [lo, hi] with -1000 <= lo <= hi <= 1000, finite",
+                ));
+            }
+        }
+        let distinct = self
+            .cases
+            .iter()
+            .enumerate()
+            .all(|(i, c)| !self.cases[..i].contains(c));
+        if self.cases.is_empty() || !distinct || self.cases.iter().any(|c| !(1..=3).contains(c)) {
+            return Err(invalid(
+                "campaign.cases",
+                format!("{:?}", self.cases),
+                "must be a non-empty list of distinct cases from 1, 2, 3",
+            ));
+        }
+        positive_up_to(
+            "campaign.duration_s",
+            self.duration_s,
+            86_400.0,
+            "must be in (0, 86400]",
+        )?;
+        if config.steps_for(self.duration_s) == 0 {
+            return Err(invalid(
+                "campaign.duration_s",
+                self.duration_s,
+                format!(
+                    "is shorter than one plant step: must be at least 1 / rates.plant_hz = {} s",
+                    1.0 / f64::from(config.rates.plant_hz)
+                ),
+            ));
+        }
+        within(
+            "campaign.threads",
             self.threads,
             0..=256,
             "must be in [0, 256] (0: one per core)",
