@@ -1,14 +1,15 @@
 //! The step functions of the three node kinds, over wire messages ([`PlantStep`],
 //! [`KinematicStep`], [`AxleStep`]), the input guard every control node puts in front of them,
-//! the in-process closed loop that chains them ([`closed_loop`]), its report, and the start-pose
-//! scan. Both drivers call exactly these: the in-process loop passes the messages by value, the
-//! processes (`node`) pass them over iceoryx2. That is what makes a lockstep run equal
-//! `simulate` bit for bit.
+//! the in-process closed loop that chains them ([`closed_loop`]), its report, the start-pose
+//! scan and the Monte Carlo campaign. Both drivers call exactly these: the in-process loop passes
+//! the messages by value, the processes (`node`) pass them over iceoryx2. That is what makes a
+//! lockstep run equal `simulate` bit for bit.
 //!
 //! A step function is pure apart from its own state: it never reads a clock (stamps come in as
 //! arguments), never allocates after construction and never fails. Nothing here knows of
 //! iceoryx2, processes or the clock.
 
+pub mod campaign;
 pub mod closed_loop;
 pub mod guard;
 pub mod report;

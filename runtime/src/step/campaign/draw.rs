@@ -1,0 +1,176 @@
+//! What one run of a campaign is: its values, drawn from `[campaign]` by a generator of its own,
+//! written as `--set KEY=VALUE` overrides of the base config, so that
+//! `cfmmr simulate CONFIG --set ...` re-runs it alone and gives its result bit for bit.
+//!
+//! **The generator of run i.** ChaCha8 (`rand_chacha`) seeded with `seed_from_u64(s_i)`, where
+//! s_i = SplitMix64(campaign.seed XOR i * 0x9E37_79B9_7F4A_7C15) (the golden-ratio increment of
+//! SplitMix64, wrapping): the runs' streams are independent of one another, of the order they run
+//! in and of the shard they fall in. A uniform on [0, 1) takes the top 53 bits of `next_u64`, as
+//! the plant's disturbances do, so a run draws the same numbers on every machine.
+//!
+//! **The draws, in this order:** `mass_scale`, `inertia_scale`, `wheel_radius_scale`,
+//! `half_track_scale`, `disturbance_scale`, `start_distance_m`, `start_bearing_rad`,
+//! `start_heading_rad`, each lo + (hi - lo) u; then the case, `cases[floor(len * w / 2^64)]` for a
+//! `next_u64` w; then the disturbance seed, the top 63 bits of a `next_u64` (TOML integers are
+//! signed 64-bit).
+//!
+//! **The overrides.** The scales apply to what the plant is (the truth), the controllers keep
+//! the nominal values: `robot.mass_kg`, `robot.inertia_kgm2`, `robot.wheel_radius_m` and
+//! `robot.half_track_m` are the base value times the scale, `disturbance.force_max_n` and
+//! `disturbance.torque_max_nm` the base bound times `disturbance_scale`, and [`model_overrides`]
+//! holds what the controllers believe. `scenario.start` is the target's position plus the distance
+//! at the bearing, the bearing measured from the target's heading (in the target's frame, as
+//! `cfmmr scan` does); the start heading is the drawn one, in the world frame. `scenario.case`,
+//! `scenario.seed` and `scenario.duration_s` (= `campaign.duration_s`) complete the run. Floats
+//! are printed with `{:?}`, Rust's shortest representation that reads back to the same bits.
+
+use crate::config::Config;
+use rand::{RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// The golden-ratio increment of SplitMix64.
+const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's output function of `x` (Steele, Lea and Flood, OOPSLA 2014).
+pub fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(GOLDEN_GAMMA);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The seed of run `run`'s generator in a campaign of seed `seed`.
+pub fn run_seed(seed: u64, run: u32) -> u64 {
+    splitmix64(seed ^ u64::from(run).wrapping_mul(GOLDEN_GAMMA))
+}
+
+/// A uniform number on [0, 1) from the top 53 bits of `next_u64`.
+fn unit(rng: &mut ChaCha8Rng) -> f64 {
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// A uniform number on [lo, hi) (exactly lo when lo = hi).
+fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
+    lo + (hi - lo) * unit(rng)
+}
+
+/// The values one run drew.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunDraw {
+    /// Scale on every axle's mass.
+    pub mass_scale: f64,
+    /// Scale on every axle's yaw inertia.
+    pub inertia_scale: f64,
+    /// Scale on the wheel radius.
+    pub wheel_radius_scale: f64,
+    /// Scale on the half track.
+    pub half_track_scale: f64,
+    /// Scale on both disturbance bounds.
+    pub disturbance_scale: f64,
+    /// Start distance of O from the target (m).
+    pub start_distance_m: f64,
+    /// Start bearing seen from the target, from its heading (rad).
+    pub start_bearing_rad: f64,
+    /// Start heading of O in the world (rad).
+    pub start_heading_rad: f64,
+    /// Interaction case, 1 to 3.
+    pub case: u8,
+    /// Seed of the run's disturbances (below 2^63).
+    pub disturbance_seed: u64,
+}
+
+impl RunDraw {
+    /// The draws of run `run` of the campaign of `config.campaign`, in the module doc's order.
+    pub fn new(config: &Config, run: u32) -> Self {
+        let c = &config.campaign;
+        let mut rng = ChaCha8Rng::seed_from_u64(run_seed(c.seed, run));
+        let mass_scale = uniform(&mut rng, c.mass_scale);
+        let inertia_scale = uniform(&mut rng, c.inertia_scale);
+        let wheel_radius_scale = uniform(&mut rng, c.wheel_radius_scale);
+        let half_track_scale = uniform(&mut rng, c.half_track_scale);
+        let disturbance_scale = uniform(&mut rng, c.disturbance_scale);
+        let start_distance_m = uniform(&mut rng, c.start_distance_m);
+        let start_bearing_rad = uniform(&mut rng, c.start_bearing_rad);
+        let start_heading_rad = uniform(&mut rng, c.start_heading_rad);
+        // Invariant: `cases` is not empty (validated), so the index is below its length.
+        let pick = ((u128::from(rng.next_u64()) * c.cases.len() as u128) >> 64) as usize;
+        let case = c.cases.get(pick).copied().unwrap_or(1);
+        let disturbance_seed = rng.next_u64() >> 1;
+        Self {
+            mass_scale,
+            inertia_scale,
+            wheel_radius_scale,
+            half_track_scale,
+            disturbance_scale,
+            start_distance_m,
+            start_bearing_rad,
+            start_heading_rad,
+            case,
+            disturbance_seed,
+        }
+    }
+
+    /// The start pose of O [x_m, y_m, heading_rad]: the target's position plus the distance at
+    /// the bearing (from the target's heading), and the drawn heading.
+    pub fn start(&self, config: &Config) -> [f64; 3] {
+        let [tx, ty, th] = config.scenario.target;
+        let (s, c) = (th + self.start_bearing_rad).sin_cos();
+        [
+            tx + self.start_distance_m * c,
+            ty + self.start_distance_m * s,
+            self.start_heading_rad,
+        ]
+    }
+
+    /// The run as `KEY=VALUE` overrides of `base` (the module doc says what each is).
+    pub fn overrides(&self, base: &Config) -> Vec<String> {
+        let r = &base.robot;
+        let d = &base.disturbance;
+        let [x, y, h] = self.start(base);
+        let mut sets = vec![
+            format!("robot.mass_kg={:?}", r.mass_kg * self.mass_scale),
+            format!(
+                "robot.inertia_kgm2={:?}",
+                r.inertia_kgm2 * self.inertia_scale
+            ),
+            format!(
+                "robot.wheel_radius_m={:?}",
+                r.wheel_radius_m * self.wheel_radius_scale
+            ),
+            format!(
+                "robot.half_track_m={:?}",
+                r.half_track_m * self.half_track_scale
+            ),
+        ];
+        sets.extend(model_overrides(base));
+        sets.extend([
+            format!(
+                "disturbance.force_max_n={:?}",
+                d.force_max_n * self.disturbance_scale
+            ),
+            format!(
+                "disturbance.torque_max_nm={:?}",
+                d.torque_max_nm * self.disturbance_scale
+            ),
+            format!("scenario.start=[{x:?}, {y:?}, {h:?}]"),
+            format!("scenario.case={}", self.case),
+            format!("scenario.seed={}", self.disturbance_seed),
+            format!("scenario.duration_s={:?}", base.campaign.duration_s),
+        ]);
+        sets
+    }
+}
+
+/// What the controllers and odometry believe the robot is, as overrides: the one place where a
+/// campaign's mismatch between truth and model is joined to the config.
+///
+/// Today it is empty: the config has no `[model]` table yet, so the controllers read `[robot]`
+/// and the drawn scales change what they believe as well as what the plant is. Once `[model]`
+/// exists, this returns `model.mass_kg`, `model.inertia_kgm2`, `model.wheel_radius_m` and
+/// `model.half_track_m` at `base`'s values (the nominal robot, printed with `{:?}`), and every
+/// run keeps the nominal model while its plant is scaled.
+pub fn model_overrides(base: &Config) -> Vec<String> {
+    // The nominal values are `base.robot`'s; nothing takes them until `[model]` exists.
+    let _ = base;
+    Vec::new()
+}
