@@ -1,7 +1,9 @@
 //! The command line: one subcommand per task, each with its arguments in its module under
 //! `commands/`.
 
-use crate::commands::{bridge, check, jitter, launch, node, replay, report, scan, simulate};
+use crate::commands::{
+    bridge, campaign, check, jitter, launch, node, replay, report, scan, simulate,
+};
 use clap::{Parser, Subcommand};
 
 /// Real-time control runtime for compliant framed wheeled modular mobile robots.
@@ -52,4 +54,10 @@ pub enum Command {
     Bridge(bridge::Args),
     /// Sweep start poses (distances x bearings x headings) and report how many converge.
     Scan(scan::Args),
+    /// Run a Monte Carlo campaign (the robot's mass, inertia, wheel radius and half track as the
+    /// plant has them, the disturbances, the start pose and the Case drawn per run) on every
+    /// core, or one shard of it for a cluster (`--shard I/N`, `--shard auto` under SLURM or a
+    /// Kubernetes Indexed Job) written to a result file; `--merge` joins the shards' files into
+    /// the whole campaign's report.
+    Campaign(campaign::Args),
 }

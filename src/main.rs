@@ -28,6 +28,7 @@ fn main() -> ExitCode {
         cli::Command::Report(a) => commands::report::run(a),
         cli::Command::Bridge(a) => commands::bridge::run(a),
         cli::Command::Scan(a) => commands::scan::run(a),
+        cli::Command::Campaign(a) => commands::campaign::run(a),
     };
     match result {
         Ok(code) => code,

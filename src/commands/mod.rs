@@ -2,6 +2,7 @@
 //! which calls into the library crates and prints; `print` holds what several tasks print alike.
 
 pub mod bridge;
+pub mod campaign;
 pub mod check;
 pub mod jitter;
 pub mod launch;

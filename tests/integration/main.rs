@@ -2,6 +2,7 @@
 
 mod alloc;
 mod bridge;
+mod campaign;
 mod cli;
 mod drills;
 mod fox;
