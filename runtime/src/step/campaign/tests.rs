@@ -74,26 +74,54 @@ fn campaign_draws_are_a_function_of_seed_and_index_within_the_ranges() {
 
 #[test]
 fn campaign_draws_are_pinned() {
-    // The draws of run 0 of the default campaign, as printed: identical on every machine (a
-    // change of the generator, the mixing or the order of the draws changes them).
-    let c = scout(&[]);
-    let o = RunDraw::new(&c, 0).overrides(&c);
-    let expected = PINNED_RUN_0;
-    assert_eq!(o, sets(&expected), "{o:#?}");
+    // The draws of run 0 of the default campaign: identical on every machine (a change of the
+    // generator, the mixing or the order of the draws changes them). They depend on
+    // `[campaign]` and the target only, not on the robot.
+    let c = Config::default();
+    let d = RunDraw::new(&c, 0);
+    assert_eq!(d, PINNED_RUN_0);
+    // Its overrides: the plant's scaled values, the disturbance bounds and the scenario.
+    let r = &c.robot;
+    let expected = [
+        format!("robot.mass_kg={:?}", r.mass_kg * d.mass_scale),
+        format!("robot.inertia_kgm2={:?}", r.inertia_kgm2 * d.inertia_scale),
+        format!(
+            "robot.wheel_radius_m={:?}",
+            r.wheel_radius_m * d.wheel_radius_scale
+        ),
+        format!(
+            "robot.half_track_m={:?}",
+            r.half_track_m * d.half_track_scale
+        ),
+        format!(
+            "disturbance.force_max_n={:?}",
+            c.disturbance.force_max_n * d.disturbance_scale
+        ),
+        format!(
+            "disturbance.torque_max_nm={:?}",
+            c.disturbance.torque_max_nm * d.disturbance_scale
+        ),
+        "scenario.start=[1.8239833540926025, 0.5991674877382999, 2.453349985695712]".to_owned(),
+        "scenario.case=1".to_owned(),
+        "scenario.seed=1816052243386550209".to_owned(),
+        "scenario.duration_s=30.0".to_owned(),
+    ];
+    assert_eq!(d.overrides(&c), expected);
+    assert!(model_overrides(&c).is_empty(), "no [model] table yet");
 }
 
-const PINNED_RUN_0: [&str; 10] = [
-    "robot.mass_kg=2.0629651597906307",
-    "robot.inertia_kgm2=0.024808036784836982",
-    "robot.wheel_radius_m=0.04513484035456806",
-    "robot.half_track_m=0.09942407791901825",
-    "disturbance.force_max_n=0.12997395718091478",
-    "disturbance.torque_max_nm=0.006498697859045739",
-    "scenario.start=[1.8239833540926025, 0.5991674877382999, 2.453349985695712]",
-    "scenario.case=1",
-    "scenario.seed=1816052243386550209",
-    "scenario.duration_s=30.0",
-];
+const PINNED_RUN_0: RunDraw = RunDraw {
+    mass_scale: 1.0314825798953153,
+    inertia_scale: 0.9923214713934793,
+    wheel_radius_scale: 1.0029964523237347,
+    half_track_scale: 0.9942407791901825,
+    disturbance_scale: 0.6498697859045739,
+    start_distance_m: 0.829929369552627,
+    start_bearing_rad: 0.11977524850469257,
+    start_heading_rad: 2.453349985695712,
+    case: 1,
+    disturbance_seed: 1_816_052_243_386_550_209,
+};
 
 #[test]
 fn campaign_target_frame_bearing_and_world_heading() {
