@@ -167,8 +167,10 @@ impl RunDraw {
 /// Today it is empty: the config has no `[model]` table yet, so the controllers read `[robot]`
 /// and the drawn scales change what they believe as well as what the plant is. Once `[model]`
 /// exists, this returns `model.mass_kg`, `model.inertia_kgm2`, `model.wheel_radius_m` and
-/// `model.half_track_m` at `base`'s values (the nominal robot, printed with `{:?}`), and every
-/// run keeps the nominal model while its plant is scaled.
+/// `model.half_track_m` at `base`'s believed values (its `model.<key>` where it sets one, else
+/// its `robot.<key>`, which a key left out defaults to), printed with `{:?}`: every run keeps
+/// the nominal model while its plant is scaled. Without them a `[model]` key left out would
+/// follow the scaled `robot.<key>`, and there would be no mismatch.
 pub fn model_overrides(base: &Config) -> Vec<String> {
     // The nominal values are `base.robot`'s; nothing takes them until `[model]` exists.
     let _ = base;
