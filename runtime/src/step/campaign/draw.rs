@@ -164,15 +164,17 @@ impl RunDraw {
 /// What the controllers and odometry believe the robot is, as overrides: the one place where a
 /// campaign's mismatch between truth and model is joined to the config.
 ///
-/// Today it is empty: the config has no `[model]` table yet, so the controllers read `[robot]`
-/// and the drawn scales change what they believe as well as what the plant is. Once `[model]`
-/// exists, this returns `model.mass_kg`, `model.inertia_kgm2`, `model.wheel_radius_m` and
-/// `model.half_track_m` at `base`'s believed values (its `model.<key>` where it sets one, else
-/// its `robot.<key>`, which a key left out defaults to), printed with `{:?}`: every run keeps
-/// the nominal model while its plant is scaled. Without them a `[model]` key left out would
-/// follow the scaled `robot.<key>`, and there would be no mismatch.
+/// `model.mass_kg`, `model.inertia_kgm2`, `model.wheel_radius_m` and `model.half_track_m` at
+/// `base`'s believed values (`Config::axle_model`: its `model.<key>` where it sets one, else its
+/// `robot.<key>`), printed with `{:?}`: every run keeps the nominal model while its plant is
+/// scaled. Without them a `[model]` key left out would follow the scaled `robot.<key>`, and
+/// there would be no mismatch.
 pub fn model_overrides(base: &Config) -> Vec<String> {
-    // The nominal values are `base.robot`'s; nothing takes them until `[model]` exists.
-    let _ = base;
-    Vec::new()
+    let m = base.axle_model();
+    vec![
+        format!("model.mass_kg={:?}", m.mass_kg),
+        format!("model.inertia_kgm2={:?}", m.inertia_kgm2),
+        format!("model.wheel_radius_m={:?}", m.wheel_radius_m),
+        format!("model.half_track_m={:?}", m.half_track_m),
+    ]
 }

@@ -93,6 +93,11 @@ fn campaign_draws_are_pinned() {
             "robot.half_track_m={:?}",
             r.half_track_m * d.half_track_scale
         ),
+        // The controllers keep the nominal robot: the mismatch.
+        format!("model.mass_kg={:?}", r.mass_kg),
+        format!("model.inertia_kgm2={:?}", r.inertia_kgm2),
+        format!("model.wheel_radius_m={:?}", r.wheel_radius_m),
+        format!("model.half_track_m={:?}", r.half_track_m),
         format!(
             "disturbance.force_max_n={:?}",
             c.disturbance.force_max_n * d.disturbance_scale
@@ -107,7 +112,10 @@ fn campaign_draws_are_pinned() {
         "scenario.duration_s=30.0".to_owned(),
     ];
     assert_eq!(d.overrides(&c), expected);
-    assert!(model_overrides(&c).is_empty(), "no [model] table yet");
+    // A base that believes otherwise passes its own belief on.
+    let mut believes = c.clone();
+    believes.model.mass_kg = Some(2.5);
+    assert_eq!(model_overrides(&believes)[0], "model.mass_kg=2.5");
 }
 
 const PINNED_RUN_0: RunDraw = RunDraw {
