@@ -81,9 +81,13 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             return Ok(bad_input());
         }
     };
-    let progress = progress_line();
+    let progress = Progress::new();
     let shown = path.display().to_string();
-    let result = match run_campaign(&cfg, &shown, &sets, shard, &progress) {
+    let ran = run_campaign(&cfg, &shown, &sets, shard, &|done, total| {
+        progress.update(done, total);
+    });
+    progress.finish();
+    let result = match ran {
         Ok(r) => r,
         Err(e @ (CampaignRunError::EmptyShard { .. } | CampaignRunError::Run { .. })) => {
             eprintln!("cfmmr campaign: {e}");
@@ -193,17 +197,36 @@ impl Drop for ResultFile {
 }
 
 /// A progress line on standard error when it is a terminal; nothing otherwise.
-fn progress_line() -> impl Fn(usize, usize) + Sync {
-    use std::io::IsTerminal;
-    let show = std::io::stderr().is_terminal();
-    move |done, total| {
-        if show {
+struct Progress {
+    show: bool,
+    shown: std::sync::atomic::AtomicBool,
+}
+
+impl Progress {
+    fn new() -> Self {
+        use std::io::IsTerminal;
+        Self {
+            show: std::io::stderr().is_terminal(),
+            shown: std::sync::atomic::AtomicBool::new(false),
+        }
+    }
+
+    /// `done` of `total` runs (called from the worker threads, in any order).
+    fn update(&self, done: usize, total: usize) {
+        if self.show {
             use std::io::Write;
-            let mut err = std::io::stderr().lock();
-            let _ = write!(err, "\rcfmmr campaign: {done}/{total} runs");
-            if done >= total {
-                let _ = writeln!(err);
-            }
+            self.shown.store(true, std::sync::atomic::Ordering::Relaxed);
+            let _ = write!(
+                std::io::stderr().lock(),
+                "\rcfmmr campaign: {done}/{total} runs"
+            );
+        }
+    }
+
+    /// Ends the line, if one was begun, once every worker is done.
+    fn finish(&self) {
+        if self.shown.load(std::sync::atomic::Ordering::Relaxed) {
+            eprintln!();
         }
     }
 }
