@@ -493,9 +493,11 @@ pub struct CampaignConfig {
     pub mass_scale: [f64; 2],
     /// Range of the scale on every axle's yaw inertia [lo, hi].
     pub inertia_scale: [f64; 2],
-    /// Range of the scale on the wheel radius [lo, hi].
+    /// Range of the scale on the true wheel radius [lo, hi]. [1, 1] by default: the odometry
+    /// converts with the model's radius, so a scale off 1 drifts the odometry by that much of the
+    /// path, an error no controller that trusts it can remove (`configs/scout-realistic.toml`).
     pub wheel_radius_scale: [f64; 2],
-    /// Range of the scale on the half track [lo, hi].
+    /// Range of the scale on the true half track [lo, hi]; [1, 1] by default, as the radius.
     pub half_track_scale: [f64; 2],
     /// Range of the scale on both disturbance bounds [lo, hi].
     pub disturbance_scale: [f64; 2],
@@ -521,14 +523,14 @@ impl Default for CampaignConfig {
             seed: 1,
             mass_scale: [0.9, 1.1],
             inertia_scale: [0.9, 1.1],
-            wheel_radius_scale: [0.98, 1.02],
-            half_track_scale: [0.98, 1.02],
+            wheel_radius_scale: [1.0, 1.0],
+            half_track_scale: [1.0, 1.0],
             disturbance_scale: [0.5, 2.0],
             start_distance_m: [0.5, 1.5],
             start_bearing_rad: [-PI, PI],
             start_heading_rad: [-PI, PI],
             cases: vec![1, 2, 3],
-            duration_s: 30.0,
+            duration_s: 60.0,
             threads: 0,
         }
     }

@@ -109,7 +109,7 @@ fn campaign_draws_are_pinned() {
         "scenario.start=[1.8239833540926025, 0.5991674877382999, 2.453349985695712]".to_owned(),
         "scenario.case=1".to_owned(),
         "scenario.seed=1816052243386550209".to_owned(),
-        "scenario.duration_s=30.0".to_owned(),
+        "scenario.duration_s=60.0".to_owned(),
     ];
     assert_eq!(d.overrides(&c), expected);
     // A base that believes otherwise passes its own belief on.
@@ -121,8 +121,9 @@ fn campaign_draws_are_pinned() {
 const PINNED_RUN_0: RunDraw = RunDraw {
     mass_scale: 1.0314825798953153,
     inertia_scale: 0.9923214713934793,
-    wheel_radius_scale: 1.0029964523237347,
-    half_track_scale: 0.9942407791901825,
+    // [1, 1] by default: drawn (the generator moves on) but always 1.
+    wheel_radius_scale: 1.0,
+    half_track_scale: 1.0,
     disturbance_scale: 0.6498697859045739,
     start_distance_m: 0.829929369552627,
     start_bearing_rad: 0.11977524850469257,
