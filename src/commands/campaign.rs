@@ -95,10 +95,27 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         }
         Err(e) => return Err(e).context("running the campaign"),
     };
-    if let Some(out) = out {
-        out.write(&result)?;
+    let plots = match (&a.out, out) {
+        (Some(path), Some(out)) => {
+            out.write(&result)?;
+            super::campaign_plots::write(path, &result)?
+        }
+        _ => Vec::new(),
+    };
+    let code = print_report(&result.report(), a.json)?;
+    print_plots(&plots, a.json);
+    Ok(code)
+}
+
+/// Where the plots went, on the human summary's last lines.
+fn print_plots(plots: &[PathBuf], json: bool) {
+    if json || plots.is_empty() {
+        return;
     }
-    print_report(&result.report(), a.json)
+    println!("  plots:");
+    for p in plots {
+        println!("    {}", p.display());
+    }
 }
 
 /// `--merge`: the result files, merged, reported (and written with `--out`).
@@ -117,10 +134,16 @@ fn run_merge(a: &Args) -> anyhow::Result<ExitCode> {
             return Ok(bad_input());
         }
     };
-    if let Some(out) = out {
-        out.write(&merged)?;
-    }
-    print_report(&merged.report(), a.json)
+    let plots = match (&a.out, out) {
+        (Some(path), Some(out)) => {
+            out.write(&merged)?;
+            super::campaign_plots::write(path, &merged)?
+        }
+        _ => Vec::new(),
+    };
+    let code = print_report(&merged.report(), a.json)?;
+    print_plots(&plots, a.json);
+    Ok(code)
 }
 
 /// The result files named by `--merge`: each file as given, each directory's `*.json` files in

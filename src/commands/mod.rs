@@ -3,6 +3,7 @@
 
 pub mod bridge;
 pub mod campaign;
+mod campaign_plots;
 pub mod check;
 pub mod jitter;
 pub mod launch;

@@ -454,3 +454,32 @@ fn check_k8s_job(path: &std::path::Path) {
         .and_then(|v| v.iter().find(|v| v["name"] == mount["name"]));
     assert!(volume.is_some(), "the results mount has no volume: {pod}");
 }
+
+/// `--out FILE` also draws the final error's CDF per Case and the map of start poses, PNG and
+/// SVG, beside FILE; the human summary names them.
+#[test]
+fn campaign_out_draws_the_error_cdf_and_the_start_map() {
+    let dir = scratch("campaign-plots");
+    let file = dir.join("c.json").display().to_string();
+    let text = ok(&campaign_args(&["--out", &file]));
+    for stem in ["c-cdf", "c-starts"] {
+        let png = dir.join(format!("{stem}.png"));
+        let svg = dir.join(format!("{stem}.svg"));
+        let bytes = std::fs::read(&png).unwrap_or_default();
+        assert!(
+            bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+            "{}",
+            png.display()
+        );
+        let svg_text = std::fs::read_to_string(&svg).unwrap_or_default();
+        assert!(
+            svg_text.contains("<svg") && svg_text.contains("Case 1") || stem == "c-starts",
+            "{}",
+            svg.display()
+        );
+        assert!(text.contains(&png.display().to_string()), "{text}");
+    }
+    let starts = std::fs::read_to_string(dir.join("c-starts.svg")).unwrap_or_default();
+    assert!(starts.contains("converged ("), "the legend counts the runs");
+    let _ = std::fs::remove_dir_all(&dir);
+}
