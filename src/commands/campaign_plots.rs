@@ -102,9 +102,8 @@ mod tests {
 
     #[test]
     fn the_cdf_rises_to_one_over_sorted_errors() {
-        assert_eq!(
-            cdf(vec![0.3, 0.1, 0.2, 0.4]),
-            vec![(0.1, 0.25), (0.2, 0.5), (0.3, 0.75), (0.4, 1.0)]
-        );
+        // Sorted, against log10 of the error; an error of 0 counts as 1 um.
+        let c = cdf(vec![1.0, 0.01, 0.1, 0.0]);
+        assert_eq!(c, vec![(-6.0, 0.25), (-2.0, 0.5), (-1.0, 0.75), (0.0, 1.0)]);
     }
 }
