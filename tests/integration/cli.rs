@@ -267,53 +267,9 @@ fn jitter_reports_percentiles_and_refuses_bad_flags() {
 
 /// A matrix of bad configs (files and `--set` values): each is refused with exit status 2 and
 /// one line naming the key (or the file), and none panics.
-#[test]
-fn a_matrix_of_bad_configs_is_refused_naming_the_key() {
-    let dir = scratch("config-matrix");
-    let file = |name: &str, bytes: &[u8]| {
-        let path = dir.join(name);
-        if let Err(e) = std::fs::write(&path, bytes) {
-            panic!("{e}");
-        }
-        path.display().to_string()
-    };
-    let mut cases: Vec<(Vec<String>, String)> = vec![
-        (vec![file("empty.toml", b"")], "is empty".into()),
-        (
-            vec![file("comment.toml", b"# nothing\n\n")],
-            "is empty".into(),
-        ),
-        (
-            vec![dir.display().to_string()],
-            "is not a regular file".into(),
-        ),
-        (
-            vec![dir.join("missing.toml").display().to_string()],
-            "cannot read config file".into(),
-        ),
-        (
-            vec![file("utf8.toml", b"\xff\xfe[robot]\n")],
-            "valid UTF-8".into(),
-        ),
-        (
-            vec![file("syntax.toml", b"[robot\n")],
-            "is not valid TOML".into(),
-        ),
-        (
-            vec![file("table.toml", b"[robots]\nn = 1\n")],
-            "unknown field `robots`".into(),
-        ),
-        (
-            vec![file("key.toml", b"[robot]\nwheels = 4\n")],
-            "robot.wheels".into(),
-        ),
-        (
-            vec![file("dup.toml", b"[robot]\nn_axles = 2\nn_axles = 3\n")],
-            "is not valid TOML".into(),
-        ),
-    ];
-    let scout = scout().display().to_string();
-    for (set, key) in [
+/// `--set` overrides a config refuses, each with what its one-line error must name.
+fn bad_sets() -> Vec<(&'static str, &'static str)> {
+    vec![
         ("scenario.case=\"two\"", "scenario.case"),
         ("scenario.case=7", "scenario.case"),
         ("scenario.start=[0.0, 1.0]", "scenario.start"),
@@ -371,7 +327,56 @@ fn a_matrix_of_bad_configs_is_refused_naming_the_key() {
         ("slip.friction_coefficient=11", "slip.friction_coefficient"),
         ("noequals", "--set noequals"),
         ("robot.n_axles=", "--set robot.n_axles="),
-    ] {
+    ]
+}
+
+#[test]
+fn a_matrix_of_bad_configs_is_refused_naming_the_key() {
+    let dir = scratch("config-matrix");
+    let file = |name: &str, bytes: &[u8]| {
+        let path = dir.join(name);
+        if let Err(e) = std::fs::write(&path, bytes) {
+            panic!("{e}");
+        }
+        path.display().to_string()
+    };
+    let mut cases: Vec<(Vec<String>, String)> = vec![
+        (vec![file("empty.toml", b"")], "is empty".into()),
+        (
+            vec![file("comment.toml", b"# nothing\n\n")],
+            "is empty".into(),
+        ),
+        (
+            vec![dir.display().to_string()],
+            "is not a regular file".into(),
+        ),
+        (
+            vec![dir.join("missing.toml").display().to_string()],
+            "cannot read config file".into(),
+        ),
+        (
+            vec![file("utf8.toml", b"\xff\xfe[robot]\n")],
+            "valid UTF-8".into(),
+        ),
+        (
+            vec![file("syntax.toml", b"[robot\n")],
+            "is not valid TOML".into(),
+        ),
+        (
+            vec![file("table.toml", b"[robots]\nn = 1\n")],
+            "unknown field `robots`".into(),
+        ),
+        (
+            vec![file("key.toml", b"[robot]\nwheels = 4\n")],
+            "robot.wheels".into(),
+        ),
+        (
+            vec![file("dup.toml", b"[robot]\nn_axles = 2\nn_axles = 3\n")],
+            "is not valid TOML".into(),
+        ),
+    ];
+    let scout = scout().display().to_string();
+    for (set, key) in bad_sets() {
         cases.push((vec![scout.clone(), "--set".into(), set.into()], key.into()));
     }
     assert!(cases.len() >= 30, "{} cases", cases.len());

@@ -35,9 +35,8 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
     let mut run_end = RunEnd::new(run);
     let mut completed = true;
     let mut sensor = SensorSample::default();
-    let mut have_reference = false;
-    // The plant step of the newest reference, and how old it may get (plant steps).
-    let mut reference_step = 0u64;
+    // Whether a reference came, the plant step of the newest, and how old it may get.
+    let (mut have_reference, mut reference_step) = (false, 0u64);
     let stale_after = u64::from(c.axle_controller.reference_timeout_periods) * kin_every;
     let mut last_reference: Option<u64> = None;
     let (mut sensor_guard, mut reference_guard) = (Guard::for_axle(index), Guard::for_axle(index));
@@ -61,8 +60,8 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
             }
             None => {}
         }
-        let mut act = true;
-        let mut held = false;
+        // Act on this cycle; hold the axle safe on a stale reference instead.
+        let (mut act, mut held) = (true, false);
         match run.mode {
             DriveMode::Lockstep => {
                 let Some(s) = await_step(
