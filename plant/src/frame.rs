@@ -139,6 +139,48 @@ pub(crate) fn rotate_small(sin0: f64, cos0: f64, delta: f64) -> Option<(f64, f64
     }
 }
 
+/// The sine and cosine of an angle near an exactly evaluated base angle.
+///
+/// The plant's angles move by far less than 0.02 rad per RK4 stage or plant step, so most evaluations
+/// rotate the exact base by a small increment (a series, see [`rotate_small`]) instead of calling
+/// `sin_cos`; an angle further away is evaluated exactly and becomes the new base. Increments are
+/// always taken from an exact base, so rounding errors do not accumulate.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct NearAngle {
+    base_rad: f64,
+    sin_base: f64,
+    cos_base: f64,
+}
+
+impl Default for NearAngle {
+    fn default() -> Self {
+        Self {
+            base_rad: 0.0,
+            sin_base: 0.0,
+            cos_base: 1.0,
+        }
+    }
+}
+
+impl NearAngle {
+    /// (sin, cos) of `angle_rad`, to a few ulps.
+    #[inline]
+    pub(crate) fn sin_cos(&mut self, angle_rad: f64) -> (f64, f64) {
+        match rotate_small(self.sin_base, self.cos_base, angle_rad - self.base_rad) {
+            Some(sin_cos) => sin_cos,
+            None => {
+                let (sin, cos) = angle_rad.sin_cos();
+                *self = Self {
+                    base_rad: angle_rad,
+                    sin_base: sin,
+                    cos_base: cos,
+                };
+                (sin, cos)
+            }
+        }
+    }
+}
+
 /// atan(t) for |t| < SMALL_INCREMENT_RAD by its series.
 #[inline]
 fn atan_small(t: f64) -> f64 {

@@ -13,6 +13,7 @@ mod frame;
 mod geometry;
 mod params;
 mod plant;
+mod readings;
 mod sensors;
 
 pub use frame::{FrameElement, FrameElementForces, FrameNode, frame_element_forces};
@@ -21,4 +22,5 @@ pub use params::{
     AxleParams, DisturbanceParams, EncoderParams, FrameParams, OdometryParams, PlantParams,
     PlantParamsError, SlipParams,
 };
-pub use plant::{AxleSensors, AxleTruth, Plant, PlantCounters, WheelTorques};
+pub use plant::{Plant, PlantCounters, WheelTorques};
+pub use readings::{AxleSensors, AxleTruth};

@@ -31,10 +31,11 @@
 //! and `exp` agree (Rust's std calls the platform math library for those).
 
 use crate::disturbance::Disturbances;
-use crate::frame::{ChordBase, FrameElement, FrameNode, rotate_small};
+use crate::frame::{ChordBase, FrameElement, FrameNode, NearAngle};
 use crate::geometry::{Pose, centre_pose};
 use crate::params::{PlantParams, PlantParamsError};
-use crate::sensors::Sensing;
+use crate::readings::{AxleSensors, AxleTruth};
+use crate::sensors::{Sensing, frame_load};
 
 /// Gravity, for the wheels' normal load of the traction limit (m/s^2).
 const GRAVITY_MPS2: f64 = 9.81;
@@ -46,45 +47,6 @@ pub struct WheelTorques {
     pub left_nm: f64,
     /// Right wheel torque (N m).
     pub right_nm: f64,
-}
-
-/// Ground truth of one axle after a step; only telemetry should see it.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct AxleTruth {
-    /// Pose of the axle midpoint C_i; the heading is unwrapped (it accumulates whole turns).
-    pub pose: Pose,
-    /// Forward speed v_i (m/s).
-    pub speed_mps: f64,
-    /// Yaw rate omega_i (rad/s).
-    pub yaw_rate_radps: f64,
-    /// Wheel angles [left, right] (rad).
-    pub wheel_angle_rad: [f64; 2],
-    /// Total frame force on this axle: [F_x N, F_y N, M N m], global frame, at the current state.
-    pub frame_force: [f64; 3],
-    /// Lateral slip velocity of the axle during the last step (m/s), along (-sin phi, cos phi).
-    pub lateral_slip_mps: f64,
-    /// Wheel torques [left, right] applied during the last step, after saturation (N m).
-    pub applied_torque_nm: [f64; 2],
-    /// Forward disturbance force during the last step (N).
-    pub disturbance_force_n: f64,
-    /// Yaw disturbance moment during the last step (N m).
-    pub disturbance_torque_nm: f64,
-}
-
-/// What the sensors of one axle report after a step; this is all a controller may see.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct AxleSensors {
-    /// Encoder counts [left, right], floor(theta * CPR / 2 pi) of the true wheel angle.
-    pub counts: [i64; 2],
-    /// Forward speed from the count increments over the last step (m/s).
-    pub speed_mps: f64,
-    /// Yaw rate from the count increments over the last step (rad/s).
-    pub yaw_rate_radps: f64,
-    /// Dead-reckoned pose from the count increments, starting at the true initial pose.
-    pub odometry: Pose,
-    /// Strain-gauge frame load sqrt(F_x^2 + F_y^2 + M^2) of the true frame force on this axle
-    /// (mixed units: N and N m added as numbers).
-    pub frame_load: f64,
 }
 
 /// Events the step path counted instead of failing.
@@ -119,48 +81,6 @@ struct AxleInputs {
     dist_moment_nm: f64,
     wheel_slip_mps: [f64; 2],
     lateral_slip_mps: f64,
-}
-
-/// The sine and cosine of an angle near an exactly evaluated base angle.
-///
-/// The plant's angles move by far less than 0.02 rad per RK4 stage or plant step, so most evaluations
-/// rotate the exact base by a small increment (a series, see [`rotate_small`]) instead of calling
-/// `sin_cos`; an angle further away is evaluated exactly and becomes the new base. Increments are
-/// always taken from an exact base, so rounding errors do not accumulate.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct NearAngle {
-    base_rad: f64,
-    sin_base: f64,
-    cos_base: f64,
-}
-
-impl Default for NearAngle {
-    fn default() -> Self {
-        Self {
-            base_rad: 0.0,
-            sin_base: 0.0,
-            cos_base: 1.0,
-        }
-    }
-}
-
-impl NearAngle {
-    /// (sin, cos) of `angle_rad`, to a few ulps.
-    #[inline]
-    pub(crate) fn sin_cos(&mut self, angle_rad: f64) -> (f64, f64) {
-        match rotate_small(self.sin_base, self.cos_base, angle_rad - self.base_rad) {
-            Some(sin_cos) => sin_cos,
-            None => {
-                let (sin, cos) = angle_rad.sin_cos();
-                *self = Self {
-                    base_rad: angle_rad,
-                    sin_base: sin,
-                    cos_base: cos,
-                };
-                (sin, cos)
-            }
-        }
-    }
 }
 
 /// The smooth sign x / sqrt(1 + x^2) that replaces sign() in Coulomb friction.
@@ -740,12 +660,6 @@ impl Plant {
             .sum();
         kinetic + strain
     }
-}
-
-/// The strain-gauge reading of a frame force [F_x, F_y, M].
-#[inline]
-pub(crate) fn frame_load(force: &[f64; 3]) -> f64 {
-    (force[0] * force[0] + force[1] * force[1] + force[2] * force[2]).sqrt()
 }
 
 #[cfg(test)]

@@ -20,9 +20,10 @@ use std::f64::consts::PI;
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::frame::NearAngle;
 use crate::geometry::floor_to_i64;
 use crate::params::{EncoderParams, OdometryParams};
-use crate::plant::{AxleSensors, AxleTruth, NearAngle, frame_load};
+use crate::readings::{AxleSensors, AxleTruth};
 
 /// Mixed into the plant's seed for the sensors' stream (the 64-bit golden ratio).
 const SENSOR_SEED_MIX: u64 = 0x9E37_79B9_7F4A_7C15;
@@ -128,4 +129,10 @@ impl Sensing {
             s.frame_load = frame_load(&t.frame_force);
         }
     }
+}
+
+/// The strain-gauge reading of a frame force [F_x, F_y, M].
+#[inline]
+pub(crate) fn frame_load(force: &[f64; 3]) -> f64 {
+    (force[0] * force[0] + force[1] * force[1] + force[2] * force[2]).sqrt()
 }
