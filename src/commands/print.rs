@@ -51,7 +51,7 @@ pub fn print_simulation(command: &str, cfg: &Config, r: &SimulationReport) {
         |t| format!("from t = {t:.3} s"),
     );
     println!(
-        "  whole train: heading error {:.4} rad (within 0.1), largest axle offset from its slot {:.4} m (within 0.10), all three {since}",
+        "  whole train: heading error {:.4} rad (limit 0.1), largest axle offset from its slot {:.4} m (limit 0.10), all three {since}",
         f.heading_error_rad, f.max_axle_offset_m
     );
     println!(

@@ -34,6 +34,22 @@ fn positive_up_to(key: &str, value: f64, max: f64, allowed: &str) -> Result<(), 
     }
 }
 
+/// A run's length `key`: in (0, 86400] s and at least one plant step.
+fn run_length(key: &str, duration_s: f64, config: &Config) -> Result<(), ConfigLoadError> {
+    positive_up_to(key, duration_s, 86_400.0, "must be in (0, 86400]")?;
+    if config.steps_for(duration_s) == 0 {
+        return Err(invalid(
+            key,
+            duration_s,
+            format!(
+                "is shorter than one plant step: must be at least 1 / rates.plant_hz = {} s",
+                1.0 / f64::from(config.rates.plant_hz)
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl Config {
     /// Checks every value's range; the error names the key, the value and the allowed range.
     pub fn validate(&self) -> Result<(), ConfigLoadError> {
@@ -235,22 +251,7 @@ impl ScenarioConfig {
         if config.case().is_none() {
             return Err(invalid("scenario.case", self.case, "must be 1, 2 or 3"));
         }
-        positive_up_to(
-            "scenario.duration_s",
-            self.duration_s,
-            86_400.0,
-            "must be in (0, 86400]",
-        )?;
-        if config.steps_for(self.duration_s) == 0 {
-            return Err(invalid(
-                "scenario.duration_s",
-                self.duration_s,
-                format!(
-                    "is shorter than one plant step: must be at least 1 / rates.plant_hz = {} s",
-                    1.0 / f64::from(config.rates.plant_hz)
-                ),
-            ));
-        }
+        run_length("scenario.duration_s", self.duration_s, config)?;
         Ok(())
     }
 }
@@ -434,22 +435,7 @@ impl super::CampaignConfig {
                 "must be a non-empty list of distinct cases from 1, 2, 3",
             ));
         }
-        positive_up_to(
-            "campaign.duration_s",
-            self.duration_s,
-            86_400.0,
-            "must be in (0, 86400]",
-        )?;
-        if config.steps_for(self.duration_s) == 0 {
-            return Err(invalid(
-                "campaign.duration_s",
-                self.duration_s,
-                format!(
-                    "is shorter than one plant step: must be at least 1 / rates.plant_hz = {} s",
-                    1.0 / f64::from(config.rates.plant_hz)
-                ),
-            ));
-        }
+        run_length("campaign.duration_s", self.duration_s, config)?;
         within(
             "campaign.threads",
             self.threads,
