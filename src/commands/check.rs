@@ -22,6 +22,10 @@ pub struct Args {
     /// The percentile the data age is judged at, in (0, 100].
     #[arg(long, default_value_t = 99.0, allow_negative_numbers = true)]
     percentile: f64,
+    /// Report a run that did not complete (no run summary, fewer steps than planned, a failed
+    /// outcome) instead of failing it: a deliberate partial check.
+    #[arg(long = "allow-incomplete")]
+    allow_incomplete: bool,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
@@ -40,6 +44,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         max_misses: a.max_misses,
         max_data_age_us: a.max_data_age_us,
         percentile: a.percentile,
+        allow_incomplete: a.allow_incomplete,
     };
     match check(&log, &opts) {
         Ok(r) => print_check(&r, a.json),

@@ -167,8 +167,10 @@ fn check_passes_a_kept_contract_and_fails_a_broken_one() {
             )
         })
         .collect();
-    assert_eq!(verdicts.len(), 5, "{v}");
+    // Four nodes, the recording and the run's completeness.
+    assert_eq!(verdicts.len(), 6, "{v}");
     assert!(verdicts.iter().all(|(_, verdict)| verdict == "pass"), "{v}");
+    assert_eq!(verdicts[5].0, "run", "{v}");
     // A data age no real run can meet (1 ns at p50) breaks the axles' contract.
     let out = cfmmr([
         "check",
@@ -602,5 +604,59 @@ fn a_live_axle_node_runs_from_a_replay() {
     // The node ran from the replayed samples: torques for most of the recorded steps.
     assert!(received > 1000, "{received} torques");
     assert!(steps.len() > 1000, "{} distinct steps", steps.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `check` judges completeness: a lockstep run whose `launch` was SIGKILLed mid-run FAILs on
+/// `run` (its plant never finished, no run summary), named; `--allow-incomplete` reports it.
+#[test]
+fn check_fails_a_run_that_did_not_complete() {
+    let _machine = crate::shared_machine();
+    let dir = crate::scratch("check-incomplete");
+    let path = dir.join("killed.mcap");
+    let run_id = crate::launch::unique("chkkill");
+    let child = crate::drills::spawn_group(&crate::launch::args(&[
+        "launch",
+        &crate::launch::scout_arg(),
+        "--mode",
+        "lockstep",
+        "--json",
+        "--duration-s",
+        "600",
+        "--run-id",
+        &run_id,
+        "--record",
+        &path.display().to_string(),
+    ]));
+    let pgid = child.id();
+    crate::launch::wait_for_nodes(&run_id, 5, std::time::Duration::from_secs(20));
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    crate::drills::signal_now(pgid, libc::SIGKILL);
+    let _ = crate::launch::wait_with_timeout(child, std::time::Duration::from_secs(30));
+    crate::drills::assert_nothing_left("check of a killed run", pgid, &run_id);
+    let file = path.display().to_string();
+    let (code, v) = cfmmr_json(&["check", &file, "--max-data-age-us", "1e7", "--json"]);
+    assert_eq!(code, Some(1), "{v}");
+    let run = v["nodes"]
+        .as_array()
+        .and_then(|n| n.iter().find(|n| n["node"] == "run"))
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(run["verdict"], "fail", "{v}");
+    assert!(run["reasons"].to_string().contains("run summary"), "{v}");
+    let (_, partial) = cfmmr_json(&[
+        "check",
+        &file,
+        "--max-data-age-us",
+        "1e7",
+        "--allow-incomplete",
+        "--json",
+    ]);
+    let run = partial["nodes"]
+        .as_array()
+        .and_then(|n| n.iter().find(|n| n["node"] == "run"))
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(run["verdict"], "info", "{partial}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -2,6 +2,7 @@
 //! deadline misses and data age, and the recording's own wholeness.
 
 use super::RunLog;
+use cfmmr_runtime::supervise::Outcome;
 use cfmmr_runtime::wire::OS_BASELINE;
 use serde::Serialize;
 use thiserror::Error;
@@ -16,6 +17,8 @@ pub struct CheckOptions {
     pub max_data_age_us: Option<f64>,
     /// The percentile the data age is judged at, in (0, 100].
     pub percentile: f64,
+    /// A run that did not complete is reported (`info`), not failed: a deliberate partial check.
+    pub allow_incomplete: bool,
 }
 
 /// One node's verdict.
@@ -46,7 +49,7 @@ pub struct CheckReport {
     pub max_data_age_us: f64,
     /// The percentile the data age is judged at.
     pub percentile: f64,
-    /// Per node, then the recording.
+    /// Per node, then the recording, then the run's completeness (`run`).
     pub nodes: Vec<NodeVerdict>,
 }
 
@@ -149,6 +152,7 @@ pub fn check(log: &RunLog, opts: &CheckOptions) -> Result<CheckReport, CheckOpti
         data_age_us: None,
         reasons,
     });
+    nodes.push(run_verdict(log, opts.allow_incomplete));
     Ok(CheckReport {
         file: log.path.clone(),
         pass: nodes.iter().all(|n| n.verdict != "fail"),
@@ -157,4 +161,40 @@ pub fn check(log: &RunLog, opts: &CheckOptions) -> Result<CheckReport, CheckOpti
         percentile: opts.percentile,
         nodes,
     })
+}
+
+/// Whether the recorded run completed: its run summary was recorded, the plant ran every step
+/// the recorded config plans, and the supervisor's outcome (when recorded) says `completed`.
+fn run_verdict(log: &RunLog, allow_incomplete: bool) -> NodeVerdict {
+    let mut reasons = Vec::new();
+    let planned = log
+        .config
+        .as_ref()
+        .map(|c| c.steps_for(c.scenario.duration_s));
+    match (&log.summary, planned) {
+        (None, _) => reasons.push("no run summary recorded: the run did not end cleanly".into()),
+        (Some(s), Some(planned)) if s.summary.steps < planned => reasons.push(format!(
+            "the plant ran {} of {planned} planned steps",
+            s.summary.steps
+        )),
+        _ => {}
+    }
+    if let Some(o) = &log.outcome
+        && o.outcome != Outcome::Completed
+    {
+        let failure = o.failure.as_deref().unwrap_or("no node named");
+        reasons.push(format!("the run's outcome is {:?}: {failure}", o.outcome));
+    }
+    let verdict = match (reasons.is_empty(), allow_incomplete) {
+        (true, _) => "pass",
+        (false, true) => "info",
+        (false, false) => "fail",
+    };
+    NodeVerdict {
+        node: "run".into(),
+        verdict,
+        deadline_misses: 0,
+        data_age_us: None,
+        reasons,
+    }
 }

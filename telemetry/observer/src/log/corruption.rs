@@ -148,6 +148,7 @@ fn all_readers(bytes: &[u8]) {
                 max_misses: 0,
                 max_data_age_us: None,
                 percentile: 99.0,
+                allow_incomplete: false,
             },
         );
     }
