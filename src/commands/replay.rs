@@ -104,6 +104,10 @@ fn print_verify(r: &VerifyReport, json: bool) -> anyhow::Result<ExitCode> {
             println!("  warning: {d}");
         }
         match &r.first_difference {
+            None if r.compared == 0 => println!("  nothing compared: NOT verified"),
+            None if !r.verified => {
+                println!("  identical as far as read, but NOT verified: the file is not whole")
+            }
             None => println!("  identical: every output matches its replay bit for bit"),
             Some(f) => {
                 println!(
@@ -120,8 +124,14 @@ fn print_verify(r: &VerifyReport, json: bool) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    // A lockstep run must replay exactly; a real-time one reports its differences.
-    Ok(ExitCode::from(if lockstep && !r.identical { 1 } else { 0 }))
+    // A lockstep run must replay exactly and whole; a real-time one reports its differences,
+    // but nothing compared or a damaged file fails either.
+    let failed = if lockstep {
+        !r.verified
+    } else {
+        r.compared == 0 || r.damage.is_some()
+    };
+    Ok(ExitCode::from(u8::from(failed)))
 }
 
 fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode> {

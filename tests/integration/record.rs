@@ -255,9 +255,11 @@ fn damaged_empty_and_foreign_files_give_clear_errors() {
         let (code, r) = cfmmr_json(&["report", file, "--json", "--out", &out_dir]);
         assert_eq!(code, Some(0), "report {file}: {r}");
         assert!(r["damage"].is_string(), "{r}");
+        // What was read replays exactly, but a damaged file is not verified: exit 1.
         let (code, v) = cfmmr_json(&["replay", "--verify", file, "--json"]);
-        assert_eq!(code, Some(0), "verify {file}: {v}");
-        assert_eq!(v["identical"], true, "what was read replays exactly: {v}");
+        assert_eq!(code, Some(1), "verify {file}: {v}");
+        assert_eq!(v["identical"], true, "{v}");
+        assert_eq!(v["verified"], false, "{v}");
         let (code, v) = cfmmr_json(&["replay", file, "--rate", "0", "--json"]);
         assert_eq!(code, Some(0), "replay {file}: {v}");
     }
@@ -372,6 +374,7 @@ fn replay_verify_is_identical_for_lockstep_and_names_a_changed_byte() {
     let (code, v) = cfmmr_json(&["replay", "--verify", &file, "--json"]);
     assert_eq!(code, Some(0), "{v}");
     assert_eq!(v["identical"], true, "{v}");
+    assert_eq!(v["verified"], true, "{v}");
     // 3000 kinematic statuses, 2 x 3000 references and 2 x 3000 torques.
     assert_eq!(v["compared"], 15000, "{v}");
     assert_eq!(v["unverifiable"], 0, "{v}");
@@ -608,7 +611,7 @@ fn a_live_axle_node_runs_from_a_replay() {
 }
 
 /// `check` judges completeness: a lockstep run whose `launch` was SIGKILLed mid-run FAILs on
-/// `run` (its plant never finished, no run summary), named; `--allow-incomplete` reports it.
+/// `run` (no run summary, or fewer steps than planned), named; `--allow-incomplete` reports it.
 #[test]
 fn check_fails_a_run_that_did_not_complete() {
     let _machine = crate::shared_machine();
@@ -643,7 +646,13 @@ fn check_fails_a_run_that_did_not_complete() {
         .cloned()
         .unwrap_or_default();
     assert_eq!(run["verdict"], "fail", "{v}");
-    assert!(run["reasons"].to_string().contains("run summary"), "{v}");
+    // The plant, stopped by its parent's death, may still write its summary: then its steps
+    // say it.
+    let why = run["reasons"].to_string();
+    assert!(
+        why.contains("run summary") || why.contains("planned steps"),
+        "{v}"
+    );
     let (_, partial) = cfmmr_json(&[
         "check",
         &file,

@@ -65,6 +65,10 @@ pub struct VerifyReport {
     pub unverifiable: u64,
     /// Every compared output equals its replay bit for bit.
     pub identical: bool,
+    /// The whole run is verified: outputs were compared, the file is whole, and (of a lockstep
+    /// run) every output had its inputs and matched. A damaged file, or one where nothing could
+    /// be compared, is never verified, however identical the part read.
+    pub verified: bool,
     /// The first difference, if any.
     pub first_difference: Option<FirstDifference>,
     /// Every field that differed somewhere, with its largest difference.
@@ -273,12 +277,20 @@ pub fn verify(run: &RecordedRun) -> Result<VerifyReport, ConfigLoadError> {
     fields.sort_by(|a, b| {
         (a.first_step, &a.topic, &a.field).cmp(&(b.first_step, &b.topic, &b.field))
     });
+    let identical = cmp.first.is_none();
+    let whole = cmp.compared > 0 && run.damage.is_none();
+    let verified = if run.mode == "lockstep" {
+        whole && identical && cmp.unverifiable == 0
+    } else {
+        whole
+    };
     Ok(VerifyReport {
         file: run.path.clone(),
         mode: run.mode.clone(),
         compared: cmp.compared,
         unverifiable: cmp.unverifiable,
-        identical: cmp.first.is_none(),
+        identical,
+        verified,
         first_difference: cmp.first,
         fields,
         damage: run.damage.clone(),
