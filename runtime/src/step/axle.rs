@@ -59,19 +59,7 @@ impl AxleStep {
     /// torque, so friction brakes the axle, and the reference (18) not advanced on old
     /// velocities. The command is fresh, so the plant's watchdog does not also trip.
     pub fn hold(&self, s: &SensorSample, now_ns: u64) -> TorqueCommand {
-        let c = self.controller.counters();
-        TorqueCommand {
-            step: s.step,
-            sim_time_s: s.sim_time_s,
-            stamp_ns: s.stamp_ns.min(self.reference_stamp_ns),
-            axle: self.index as u64,
-            left_nm: 0.0,
-            right_nm: 0.0,
-            reference_after: xyh(self.controller.reference()),
-            counters: [c.torque_saturations, c.xi_clamps, c.rejected_inputs],
-            acted_ns: now_ns,
-            ..TorqueCommand::default()
-        }
+        self.command(s, now_ns, 0.0, 0.0)
     }
 
     /// One step from the axle's own sensor sample, at monotonic time `now_ns` (0 in-process).
@@ -83,20 +71,29 @@ impl AxleStep {
             frame_load: s.frame_load,
         };
         let (cmd, diag) = self.controller.step(&self.reference, &m);
+        TorqueCommand {
+            error: diag.error,
+            velocity_error: diag.velocity_error,
+            xi_sq: diag.xi_sq,
+            ..self.command(s, now_ns, cmd.left_nm, cmd.right_nm)
+        }
+    }
+
+    /// The command of torques `left_nm`, `right_nm` for sensor sample `s`: its step and stamps,
+    /// the reference (18) after the cycle and the controller's counters so far.
+    fn command(&self, s: &SensorSample, now_ns: u64, left_nm: f64, right_nm: f64) -> TorqueCommand {
         let c = self.controller.counters();
         TorqueCommand {
             step: s.step,
             sim_time_s: s.sim_time_s,
             stamp_ns: s.stamp_ns.min(self.reference_stamp_ns),
             axle: self.index as u64,
-            left_nm: cmd.left_nm,
-            right_nm: cmd.right_nm,
+            left_nm,
+            right_nm,
             reference_after: xyh(self.controller.reference()),
-            error: diag.error,
-            velocity_error: diag.velocity_error,
-            xi_sq: diag.xi_sq,
             counters: [c.torque_saturations, c.xi_clamps, c.rejected_inputs],
             acted_ns: now_ns,
+            ..TorqueCommand::default()
         }
     }
 }
