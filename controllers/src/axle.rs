@@ -32,6 +32,11 @@ pub struct AxleGains {
     pub k_y: f64,
     /// k_phi of (21) (1/m).
     pub k_phi: f64,
+    /// Heading gain of our own, independent of the reference speed (1/s): (21)'s heading terms
+    /// scale with v_r and vanish as the robot comes to rest, leaving an axle's heading error
+    /// uncorrected. `k_phi_rest sin e_phi` adds `-k_phi_rest sin^2 e_phi / k_Y` to the
+    /// derivative of (22), so the proof of Sect. IV holds; 0 is the paper's law.
+    pub k_phi_rest: f64,
     /// K_1 of (29): force gain (N s/m).
     pub k1: f64,
     /// K_2 of (29): moment gain (N m s/rad).
@@ -48,6 +53,7 @@ impl Default for AxleGains {
             k_x: 5.0,
             k_y: 150.0,
             k_phi: 15.0,
+            k_phi_rest: 0.5,
             k1: 40.0,
             k2: 2.5,
             reference_filter_s: 0.05,
@@ -77,6 +83,14 @@ pub enum AxleGainsError {
     /// A gain is not finite and positive.
     #[error("axle_controller.{key} = {value} must be finite and > 0")]
     NotPositive {
+        /// The key.
+        key: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// A gain or time constant is not finite and >= 0.
+    #[error("axle_controller.{key} = {value} must be finite and >= 0")]
+    Negative {
         /// The key.
         key: &'static str,
         /// Its value.
@@ -178,11 +192,13 @@ impl AxleController {
                 return Err(AxleGainsError::NotPositive { key, value });
             }
         }
-        if !(gains.reference_filter_s.is_finite() && gains.reference_filter_s >= 0.0) {
-            return Err(AxleGainsError::NotPositive {
-                key: "reference_filter_s",
-                value: gains.reference_filter_s,
-            });
+        for (key, value) in [
+            ("reference_filter_s", gains.reference_filter_s),
+            ("k_phi_rest", gains.k_phi_rest),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(AxleGainsError::Negative { key, value });
+            }
         }
         // Half the sampled-stability bound: K ||xi||^2 dt / M <= 1.
         for (key, value, inertia_key, inertia) in [
@@ -285,7 +301,9 @@ impl AxleController {
         // (21).
         let v_c = [
             r.v_mps * e[2].cos() + g.k_x * e[0],
-            r.omega_radps + g.k_y * r.v_mps * e[1] + g.k_phi * r.v_mps * e[2].sin(),
+            r.omega_radps
+                + g.k_y * r.v_mps * e[1]
+                + (g.k_phi * r.v_mps + g.k_phi_rest) * e[2].sin(),
         ];
         // (23).
         let e_c = [m.speed_mps - v_c[0], m.yaw_rate_radps - v_c[1]];
@@ -370,6 +388,42 @@ mod tests {
             }
         );
         assert_eq!(diag.error, [0.0; 3]);
+    }
+
+    /// At rest (v_r = 0) the paper's (21) leaves a heading error alone; `k_phi_rest` turns the
+    /// axle towards its reference, and a negative one is refused.
+    #[test]
+    fn at_rest_the_heading_error_is_corrected_only_with_k_phi_rest() {
+        let reference = Pose::new(0.0, 0.0, 0.2);
+        let at_rest = AxleReference {
+            v_mps: 0.0,
+            omega_radps: 0.0,
+        };
+        let measured = AxleMeasurement::default();
+        let moment = |k_phi_rest: f64| {
+            let gains = AxleGains {
+                k_phi_rest,
+                ..Default::default()
+            };
+            let mut c = AxleController::new(gains, model(), 0.001, reference).unwrap();
+            let (tau, diag) = c.step(&at_rest, &measured);
+            assert!((diag.error[2] - 0.2).abs() < 1e-12);
+            tau.right_nm - tau.left_nm
+        };
+        assert_eq!(moment(0.0), 0.0);
+        // The reference heading is ahead (counter-clockwise): the right wheel pushes harder.
+        assert!(moment(0.5) > 0.0, "{}", moment(0.5));
+        assert!(moment(1.0) > moment(0.5));
+        let gains = AxleGains {
+            k_phi_rest: -0.1,
+            ..Default::default()
+        };
+        let err = AxleController::new(gains, model(), 0.001, reference).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("k_phi_rest = -0.1 must be finite and >= 0"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -181,6 +181,32 @@ fn campaign_worst_runs_reproduce_lines_give_the_same_final_error() {
     }
 }
 
+/// The README's figure: the default campaign of the scout (+-10 % mass and inertia, 0.5-2 times
+/// the disturbances, any start 0.5-1.5 m away, Cases 1-3, 60 s) converges, judged as a whole (O,
+/// heading, every axle), in at least 95 % of its 256 runs, and in every Case at least 90 %.
+#[test]
+fn campaign_of_the_scout_converges_in_95_percent_of_256_runs() {
+    let _machine = shared_machine();
+    let args = [
+        "campaign",
+        &scout().display().to_string(),
+        "--set",
+        "campaign.runs=256",
+        "--json",
+    ]
+    .map(str::to_owned);
+    let report = parse(&ok(&args));
+    assert_eq!(report["runs"], 256, "{report}");
+    let share = report["converged_share"].as_f64().unwrap_or(0.0);
+    assert!(share >= 0.95, "converged {share}: {report}");
+    for case in ["1", "2", "3"] {
+        let share = report["per_case"][case]["converged_share"]
+            .as_f64()
+            .unwrap_or(0.0);
+        assert!(share >= 0.9, "Case {case} converged {share}: {report}");
+    }
+}
+
 /// Runs `args`, expects exit status 2 and one line on standard error holding `expected`.
 fn refused(args: &[String], env_clear: bool, expected: &str) {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_cfmmr"));

@@ -134,6 +134,7 @@ impl Config {
             k_x: a.k_x,
             k_y: a.k_y,
             k_phi: a.k_phi,
+            k_phi_rest: a.k_phi_rest,
             k1: a.k1,
             k2: a.k2,
             reference_filter_s: a.reference_filter_s,

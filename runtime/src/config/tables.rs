@@ -176,6 +176,8 @@ pub struct AxleControllerConfig {
     pub k_y: f64,
     /// k_phi of (21) (1/m).
     pub k_phi: f64,
+    /// Our heading gain independent of v_r (1/s); 0 is the paper's (21).
+    pub k_phi_rest: f64,
     /// K_1 of (29).
     pub k1: f64,
     /// K_2 of (29).
@@ -445,6 +447,7 @@ impl Default for AxleControllerConfig {
             k_x: g.k_x,
             k_y: g.k_y,
             k_phi: g.k_phi,
+            k_phi_rest: g.k_phi_rest,
             k1: g.k1,
             k2: g.k2,
             reference_filter_s: g.reference_filter_s,

@@ -221,7 +221,8 @@ impl Config {
         .map(|_| ())
         .map_err(|e| {
             let (key, value) = match &e {
-                AxleGainsError::NotPositive { key, value } => (*key, *value),
+                AxleGainsError::NotPositive { key, value }
+                | AxleGainsError::Negative { key, value } => (*key, *value),
                 AxleGainsError::TooStiff { key, value, .. } => (*key, *value),
             };
             let text = e.to_string();

@@ -157,6 +157,23 @@ mod tests {
         assert!(s.time_to_5cm_s.is_some(), "{what}: {r:?}");
     }
 
+    /// With `k_phi_rest = 0` the axle law is the paper's (21), and the scout's Table 1 is the one
+    /// measured before that gain existed (2026-12-14), printed byte for byte.
+    #[test]
+    fn scout_table_1_with_the_papers_law_is_pinned() {
+        let pinned = [
+            r#"{"e_m":0.010190987170029184,"theta_rad":0.007359912850761084,"alpha_rad":-0.007359850285504995,"xo_d_m":0.0005283583496096256,"yo_d_m":0.006925676187431673,"odometry_x_m":-0.01111195066626336,"odometry_y_m":0.008550622946405517,"actual_x_m":-0.011108675883029218,"actual_y_m":0.008550789900294564,"dev_m":3.2790362656859874e-6,"heading_error_rad":0.09627856488648202,"max_axle_offset_m":0.030289754670374355}"#,
+            r#"{"e_m":0.00875340634671599,"theta_rad":-0.004697647276115106,"alpha_rad":-0.013898586760319517,"xo_d_m":0.003804885220824339,"yo_d_m":0.005644343029467536,"odometry_x_m":-0.010672431733095955,"odometry_y_m":0.004117252253899029,"actual_x_m":-0.010670148570054994,"actual_y_m":0.00411710818031652,"dev_m":2.287704235426674e-6,"heading_error_rad":0.009213490885487063,"max_axle_offset_m":0.019263867663582797}"#,
+            r#"{"e_m":0.03012582651734775,"theta_rad":-0.03452207615247935,"alpha_rad":-0.10421830917233924,"xo_d_m":0.0029760760169295075,"yo_d_m":0.0041616589561149775,"odometry_x_m":-0.03010787671563131,"odometry_y_m":0.0010397995141750993,"actual_x_m":-0.030105643486942446,"actual_y_m":0.0010406325394091143,"dev_m":2.383535486891248e-6,"heading_error_rad":0.06969536560323203,"max_axle_offset_m":0.04246231226894667}"#,
+        ];
+        for (case, pinned) in (1..=3).zip(pinned) {
+            let case = format!("scenario.case={case}");
+            let r = run(&[&case, "axle_controller.k_phi_rest=0"]);
+            let printed = serde_json::to_string(&r.summary.final_errors).unwrap_or_default();
+            assert_eq!(printed, pinned, "{case}");
+        }
+    }
+
     #[test]
     fn scout_converges_in_every_case_with_the_bounds_held() {
         for case in ["scenario.case=1", "scenario.case=2", "scenario.case=3"] {
