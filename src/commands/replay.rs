@@ -25,6 +25,10 @@ pub struct Args {
     /// Re-run plant and controllers with ideal timing and compare the outcome.
     #[arg(long)]
     resimulate: bool,
+    /// With --verify or --resimulate: a partial comparison (a damaged or cut file) exits 0 when
+    /// what was compared holds; it is still reported as partial.
+    #[arg(long = "allow-partial")]
+    allow_partial: bool,
     /// Speed factor: 1 the recorded pace, 0 as fast as possible.
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     rate: f64,
@@ -83,15 +87,15 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     if a.verify {
         verify(&run)
             .context("re-running the controllers")
-            .and_then(|r| print_verify(&r, a.json))
+            .and_then(|r| print_verify(&r, a.json, a.allow_partial))
     } else {
         resimulate(&run)
             .context("re-running the loop")
-            .and_then(|r| print_resimulate(&r, a.json))
+            .and_then(|r| print_resimulate(&r, a.json, a.allow_partial))
     }
 }
 
-fn print_verify(r: &VerifyReport, json: bool) -> anyhow::Result<ExitCode> {
+fn print_verify(r: &VerifyReport, json: bool, allow_partial: bool) -> anyhow::Result<ExitCode> {
     let lockstep = r.mode == "lockstep";
     if json {
         print_json(r)?;
@@ -101,7 +105,10 @@ fn print_verify(r: &VerifyReport, json: bool) -> anyhow::Result<ExitCode> {
             r.file, r.mode, r.compared, r.unverifiable
         );
         if let Some(d) = &r.damage {
-            println!("  warning: {d}");
+            println!("  damage: {d}");
+        }
+        if let Some(p) = &r.partial {
+            println!("  partial: {p}");
         }
         match &r.first_difference {
             None if r.compared == 0 => println!("  nothing compared: NOT verified"),
@@ -125,24 +132,39 @@ fn print_verify(r: &VerifyReport, json: bool) -> anyhow::Result<ExitCode> {
         }
     }
     // A lockstep run must replay exactly and whole; a real-time one reports its differences,
-    // but nothing compared or a damaged file fails either.
-    let failed = if lockstep {
-        !r.verified
-    } else {
-        r.compared == 0 || r.damage.is_some()
+    // but nothing compared or a damaged file fails either. `--allow-partial` accepts a damaged
+    // file's partial comparison, never an empty one or a difference.
+    let failed = match (lockstep, allow_partial && r.partial.is_some()) {
+        (_, true) => r.compared == 0 || (lockstep && r.first_difference.is_some()),
+        (true, false) => !r.verified,
+        (false, false) => r.compared == 0 || r.damage.is_some(),
     };
     Ok(ExitCode::from(u8::from(failed)))
 }
 
-fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode> {
+fn print_resimulate(
+    r: &ResimulateReport,
+    json: bool,
+    allow_partial: bool,
+) -> anyhow::Result<ExitCode> {
+    // A partial comparison (a damaged or cut file, fewer steps than planned) fails unless
+    // allowed; nothing compared always does.
+    let failed = r.steps == 0 || (r.partial.is_some() && !allow_partial);
+    let code = ExitCode::from(u8::from(failed));
     if json {
         print_json(r)?;
-        return Ok(ExitCode::SUCCESS);
+        return Ok(code);
     }
     println!(
         "cfmmr replay --resimulate: {} ({} run, {} steps) against ideal timing",
         r.file, r.mode, r.steps
     );
+    if let Some(d) = &r.damage {
+        println!("  damage: {d}");
+    }
+    if let Some(p) = &r.partial {
+        println!("  partial: {p}");
+    }
     println!(
         "  final O recorded ({:.4}, {:.4}, {:.4}), ideal ({:.4}, {:.4}, {:.4}): {:.4} m and {:.4} rad apart",
         r.recorded_final[0],
@@ -178,7 +200,7 @@ fn print_resimulate(r: &ResimulateReport, json: bool) -> anyhow::Result<ExitCode
             "did not change"
         }
     );
-    Ok(ExitCode::SUCCESS)
+    Ok(code)
 }
 
 /// `cfmmr replay FILE`: republishes, with a progress bar on a terminal; Ctrl-C stops it cleanly.

@@ -10,6 +10,7 @@ mod hosts;
 mod integrity;
 mod launch;
 mod live;
+mod readers;
 mod record;
 mod robustness;
 mod trains;

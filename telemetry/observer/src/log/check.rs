@@ -126,10 +126,12 @@ pub fn check(log: &RunLog, opts: &CheckOptions) -> Result<CheckReport, CheckOpti
             reasons,
         });
     }
-    let mut reasons = Vec::new();
-    if let Some(d) = &log.scan.damage {
-        reasons.push(d.clone());
-    }
+    let mut reasons: Vec<String> = log
+        .scan
+        .gaps
+        .iter()
+        .map(|g| format!("damaged {}", g.describe()))
+        .collect();
     match log.topic_stats() {
         None => reasons.push("no final histogram snapshot: the run did not end cleanly".into()),
         Some(topics) => {
@@ -152,6 +154,7 @@ pub fn check(log: &RunLog, opts: &CheckOptions) -> Result<CheckReport, CheckOpti
         data_age_us: None,
         reasons,
     });
+    nodes.push(file_verdict(log));
     nodes.push(run_verdict(log, opts.allow_incomplete));
     Ok(CheckReport {
         file: log.path.clone(),
@@ -161,6 +164,26 @@ pub fn check(log: &RunLog, opts: &CheckOptions) -> Result<CheckReport, CheckOpti
         percentile: opts.percentile,
         nodes,
     })
+}
+
+/// Whether the file's own bookkeeping (footer, summary, indexes, statistics) agrees with what it
+/// holds; each inconsistency names the record and the field.
+fn file_verdict(log: &RunLog) -> NodeVerdict {
+    let scan = &log.scan;
+    let mut reasons = scan.bookkeeping.clone();
+    if scan.bookkeeping_problems > reasons.len() {
+        reasons.push(format!(
+            "and {} more",
+            scan.bookkeeping_problems - reasons.len()
+        ));
+    }
+    NodeVerdict {
+        node: "file".into(),
+        verdict: if reasons.is_empty() { "pass" } else { "fail" },
+        deadline_misses: 0,
+        data_age_us: None,
+        reasons,
+    }
 }
 
 /// Whether the recorded run completed: its run summary was recorded, the plant ran every step

@@ -133,16 +133,22 @@ fn recording() -> Vec<u8> {
     bytes
 }
 
-fn all_readers(bytes: &[u8]) {
+/// Runs every reader on `bytes`: whether `check` found the file whole and consistent, and
+/// whether `verify` verified it.
+fn all_readers(bytes: &[u8]) -> (bool, bool) {
     let path = std::env::temp_dir().join(format!(
         "cfmmr-corrupt-{}-{:?}.mcap",
         std::process::id(),
         std::thread::current().id()
     ));
     std::fs::write(&path, bytes).unwrap();
+    let (mut passed, mut verified) = (false, false);
     if let Ok(log) = RunLog::read(&path) {
         let _ = log.jitter();
-        let _ = check(
+        // `check`'s judgement of the file itself (the synthetic run has no final snapshot, so
+        // the recording row fails for that alone): the file row, and no damage on the recording
+        // row.
+        passed = check(
             &log,
             &CheckOptions {
                 max_misses: 0,
@@ -150,13 +156,21 @@ fn all_readers(bytes: &[u8]) {
                 percentile: 99.0,
                 allow_incomplete: false,
             },
-        );
+        )
+        .is_ok_and(|r| {
+            r.nodes.iter().all(|n| match n.node.as_str() {
+                "file" => n.verdict == "pass",
+                "recording" => !n.reasons.iter().any(|r| r.starts_with("damaged")),
+                _ => true,
+            })
+        });
     }
     if let Ok(run) = RecordedRun::read(&path) {
-        let _ = verify(&run);
+        verified = verify(&run).is_ok_and(|v| v.verified);
         let _ = resimulate(&run);
     }
     let _ = std::fs::remove_file(&path);
+    (passed, verified)
 }
 
 #[test]
@@ -164,6 +178,8 @@ fn the_whole_recording_verifies_and_resimulates_exactly() {
     let bytes = recording();
     let path = std::env::temp_dir().join(format!("cfmmr-whole-{}.mcap", std::process::id()));
     std::fs::write(&path, &bytes).unwrap();
+    // What the property test's damaged files are held against: the whole file passes both.
+    assert_eq!(all_readers(&bytes), (true, true));
     let run = RecordedRun::read(&path).unwrap();
     let v = verify(&run).unwrap();
     assert!(
@@ -187,7 +203,8 @@ fn fuzz_cases() -> u32 {
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(fuzz_cases()))]
-    /// Flipped bytes, a cut, or both: no reader panics.
+    /// Flipped bytes, a cut, or both: no reader panics, and a file that differs from the one
+    /// written in any byte never passes `check` nor is `verified`.
     #[test]
     fn corrupted_recordings_never_panic(
         flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 0..6),
@@ -203,6 +220,10 @@ proptest! {
         if do_cut {
             bytes.truncate(cut.index(bytes.len()));
         }
-        all_readers(&bytes);
+        let (passed, verified) = all_readers(&bytes);
+        if bytes != *FILE.get_or_init(recording) {
+            prop_assert!(!passed, "check passed a damaged file");
+            prop_assert!(!verified, "verify verified a damaged file");
+        }
     }
 }

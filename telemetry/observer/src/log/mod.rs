@@ -72,6 +72,10 @@ pub struct RecordedRun {
     pub truth: Vec<TruthSample>,
     /// What cut the file short, if anything.
     pub damage: Option<String>,
+    /// Each stretch the pass could not read.
+    pub gaps: Vec<cfmmr_telemetry::read::LogGap>,
+    /// Messages per topic as the file's statistics record them (empty without statistics).
+    pub recorded_counts: std::collections::BTreeMap<String, u64>,
     /// Messages on cfmmr topics that did not decode.
     pub undecodable: u64,
 }
@@ -244,7 +248,9 @@ impl Pass {
 
     /// Takes one message of `topic`; false when it does not decode.
     fn take(&mut self, topic: Topic, timing_index: Option<usize>, m: &LogMessage<'_>) -> bool {
-        let streams = self.streams.as_mut();
+        // The control streams (what verify and resimulate re-run) end at the first gap: a
+        // controller's state cannot be followed across one. Timing covers the rest of the run.
+        let streams = self.streams.as_mut().filter(|_| m.gaps_before == 0);
         match topic {
             Topic::Timing(_) => decode::<LoopTiming>(m)
                 .map(|t| self.timing.on_timing(timing_index.unwrap_or(0), &t))
@@ -337,9 +343,13 @@ impl RunLog {
     /// The control streams of the run (read with [`Streams::Control`]), cut to the configured
     /// axles; an error when the file has no loadable config or the streams were not kept.
     pub fn recorded_run(&self) -> Result<RecordedRun, RunLogError> {
+        // On a damaged file, what is missing may be what the damage took.
         let foreign = |reason: &str| RunLogError::Foreign {
             path: self.path.clone(),
-            reason: reason.to_owned(),
+            reason: match &self.scan.damage {
+                Some(d) => format!("{reason}; {d}"),
+                None => reason.to_owned(),
+            },
         };
         let config = recorded_config(&self.scan)
             .ok_or_else(|| foreign("it has no `config` metadata (the resolved config of the run)"))?
@@ -358,6 +368,8 @@ impl RunLog {
             kinematic: s.kinematic.clone(),
             truth: s.truth.clone(),
             damage: self.scan.damage.clone(),
+            gaps: self.scan.gaps.clone(),
+            recorded_counts: self.scan.recorded_counts.clone(),
             undecodable: self.undecodable,
             config,
         })
@@ -396,6 +408,7 @@ impl RunLog {
             mode: self.mode().map(str::to_owned),
             messages: self.scan.messages,
             damage: self.scan.damage.clone(),
+            gaps: self.scan.gaps.clone(),
             nodes,
             data_age: self.timing.data_age(),
             actuation_skew: self.timing.actuation_skew(),
@@ -437,6 +450,8 @@ pub struct RecordedJitter {
     pub messages: u64,
     /// What cut the file short, if anything (the figures cover what was read).
     pub damage: Option<String>,
+    /// Each stretch that could not be read (the figures cover the rest of the run).
+    pub gaps: Vec<cfmmr_telemetry::read::LogGap>,
     /// Per node, rebuilt from the recorded `timing/<node>` messages.
     pub nodes: Vec<NodeTiming>,
     /// Data age at actuation, all axles (from `truth`).

@@ -17,6 +17,15 @@ pub struct ResimulateReport {
     pub mode: String,
     /// Plant steps compared (the recorded run's, up to its end).
     pub steps: u64,
+    /// Plant steps the recorded config plans.
+    pub planned_steps: u64,
+    /// When fewer steps than planned were compared, or the file is damaged: `N of M steps
+    /// compared`. `None` for a whole run.
+    pub partial: Option<String>,
+    /// What was wrong with the file, as the other readers say it.
+    pub damage: Option<String>,
+    /// Each stretch of the file that could not be read.
+    pub gaps: Vec<cfmmr_telemetry::read::LogGap>,
     /// The centre point O at the end, recorded [x_m, y_m, heading_rad].
     pub recorded_final: [f64; 3],
     /// The same with ideal timing.
@@ -49,6 +58,8 @@ pub fn resimulate(run: &RecordedRun) -> Result<ResimulateReport, ConfigLoadError
     let truth: HashMap<u64, [f64; 3]> = run.truth.iter().map(|t| (t.step, t.centre)).collect();
     let errors: HashMap<u64, f64> = run.kinematic.iter().map(|s| (s.step, s.err[0])).collect();
     let last = run.truth.iter().map(|t| t.step).max().unwrap_or(0);
+    let planned = c.steps_for(c.scenario.duration_s);
+    let compared = truth.len() as u64;
     let (mut max_path, mut max_err) = (0.0f64, 0.0f64);
     let mut ideal_final = [0.0; 3];
     for k in 0..=last {
@@ -78,6 +89,11 @@ pub fn resimulate(run: &RecordedRun) -> Result<ResimulateReport, ConfigLoadError
         file: run.path.clone(),
         mode: run.mode.clone(),
         steps: last + 1,
+        planned_steps: planned,
+        partial: (run.damage.is_some() || compared < planned)
+            .then(|| format!("{compared} of {planned} steps compared")),
+        damage: run.damage.clone(),
+        gaps: run.gaps.clone(),
         recorded_final,
         ideal_final,
         final_position_difference_m: (recorded_final[0] - ideal_final[0])

@@ -75,6 +75,11 @@ pub struct VerifyReport {
     pub fields: Vec<FieldDifference>,
     /// What cut the file short, if anything.
     pub damage: Option<String>,
+    /// On a damaged file, how much was compared: `N of M outputs compared` (M from the file's
+    /// statistics, when it has them). `None` on a whole file.
+    pub partial: Option<String>,
+    /// Each stretch of the file that could not be read.
+    pub gaps: Vec<cfmmr_telemetry::read::LogGap>,
 }
 
 /// The field names of a flat ros2msg schema, one per 8-byte word (`float64[3] err` gives
@@ -294,7 +299,30 @@ pub fn verify(run: &RecordedRun) -> Result<VerifyReport, ConfigLoadError> {
         first_difference: cmp.first,
         fields,
         damage: run.damage.clone(),
+        partial: run
+            .damage
+            .as_ref()
+            .map(|_| partial_outputs(run, cmp.compared)),
+        gaps: run.gaps.clone(),
     })
+}
+
+/// `N of M outputs compared`, M the outputs the file's statistics say it recorded (those of the
+/// kinematic node, its references and the torques).
+fn partial_outputs(run: &RecordedRun, compared: u64) -> String {
+    let recorded: u64 = run
+        .recorded_counts
+        .iter()
+        .filter(|(t, _)| {
+            *t == "kinematic" || t.starts_with("reference/") || t.starts_with("torque/")
+        })
+        .map(|(_, n)| n)
+        .sum();
+    if recorded == 0 {
+        format!("{compared} of an unknown number of outputs compared (the file has no statistics)")
+    } else {
+        format!("{compared} of {recorded} outputs compared")
+    }
 }
 
 #[cfg(test)]

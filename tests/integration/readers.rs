@@ -1,0 +1,265 @@
+//! The readers on damaged files, through the real binary: `check` judges the file's own
+//! bookkeeping, `replay --verify` and `--resimulate` refuse to overclaim (`partial`,
+//! `--allow-partial`), every reader reads past a damaged chunk and reports the gap, and no length
+//! field read from a file drives an allocation, under a 1 GiB address-space limit.
+
+use crate::record::record_lockstep_for;
+use crate::{cfmmr, cfmmr_json, scratch, shared_machine, stdout};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+/// The records of `bytes` from `from` as (opcode, offset, body length), up to the footer.
+fn frames(bytes: &[u8], from: usize) -> Vec<(u8, usize, usize)> {
+    let mut at = from;
+    let mut out = Vec::new();
+    while at + 9 <= bytes.len() {
+        let op = bytes[at];
+        let mut len = [0u8; 8];
+        len.copy_from_slice(&bytes[at + 1..at + 9]);
+        let len = u64::from_le_bytes(len) as usize;
+        out.push((op, at, len));
+        if op == 0x02 || at + 9 + len > bytes.len() {
+            break;
+        }
+        at += 9 + len;
+    }
+    out
+}
+
+/// Where the footer's summary_start field is.
+fn footer_field(bytes: &[u8]) -> usize {
+    bytes.len() - 8 - 29 + 9
+}
+
+fn summary_start(bytes: &[u8]) -> usize {
+    let at = footer_field(bytes);
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&bytes[at..at + 8]);
+    u64::from_le_bytes(b) as usize
+}
+
+/// A lockstep recording of `duration_s` and its bytes.
+fn recording(name: &str, duration_s: &str) -> (PathBuf, Vec<u8>) {
+    let dir = scratch(name);
+    let path = dir.join("run.mcap");
+    record_lockstep_for(&path, name, duration_s);
+    match std::fs::read(&path) {
+        Ok(b) => (dir, b),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+fn write(dir: &Path, name: &str, bytes: &[u8]) -> String {
+    let p = dir.join(name);
+    if let Err(e) = std::fs::write(&p, bytes) {
+        panic!("{e}");
+    }
+    p.display().to_string()
+}
+
+#[test]
+fn check_fails_a_file_whose_indexes_or_footer_disagree_naming_the_field() {
+    let _machine = shared_machine();
+    let (dir, whole) = recording("readers-bookkeeping", "3");
+    let path = write(&dir, "whole.mcap", &whole);
+    let out = cfmmr(["check", &path]);
+    assert_eq!(out.status.code(), Some(0), "{}", stdout(&out));
+    assert!(
+        stdout(&out).contains("file         PASS"),
+        "{}",
+        stdout(&out)
+    );
+    let chunk_index = frames(&whole, summary_start(&whole))
+        .into_iter()
+        .find(|f| f.0 == 0x08)
+        .map_or(0, |f| f.1 + 9);
+    assert!(chunk_index > 0);
+    let patch = |at: usize, value: u64| {
+        let mut b = whole.clone();
+        b[at..at + 8].copy_from_slice(&value.to_le_bytes());
+        b
+    };
+    let footer = footer_field(&whole);
+    for (name, bytes, expected) in [
+        // A chunk index's chunk_start_offset (its third u64), as the issue measured.
+        (
+            "chunk-index.mcap",
+            patch(chunk_index + 16, 12345),
+            "chunk_start_offset 12345",
+        ),
+        (
+            "summary-half.mcap",
+            patch(footer, (whole.len() / 2) as u64),
+            "Footer: summary_start",
+        ),
+        (
+            "summary-2-62.mcap",
+            patch(footer, 1 << 62),
+            "summary_start 4611686018427387904",
+        ),
+    ] {
+        let file = write(&dir, name, &bytes);
+        let out = cfmmr(["check", &file]);
+        let text = stdout(&out);
+        assert_eq!(out.status.code(), Some(1), "{name}: {text}");
+        assert!(
+            text.contains("file         FAIL") && text.contains(expected),
+            "{name}: {text}"
+        );
+        // Every message is still read: the data section is intact.
+        let (code, j) = cfmmr_json(&["jitter", &file, "--json"]);
+        assert_eq!(code, Some(0), "{name}: {j}");
+        assert_eq!(j["gaps"], Value::Array(Vec::new()), "{name}: {j}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn one_damaged_chunk_in_the_middle_loses_that_chunk_only_and_verify_says_partial() {
+    let _machine = shared_machine();
+    let (dir, whole) = recording("readers-mid-chunk", "10");
+    let chunks: Vec<_> = frames(&whole, 8)
+        .into_iter()
+        .filter(|f| f.0 == 0x06)
+        .collect();
+    assert!(chunks.len() >= 10, "{} chunks", chunks.len());
+    let (_, at, len) = chunks[chunks.len() / 2];
+    let mut bytes = whole.clone();
+    bytes[at + 9 + len / 2] ^= 0x40;
+    let path = write(&dir, "mid.mcap", &whole);
+    let (_, all) = cfmmr_json(&["jitter", &path, "--json"]);
+    let file = write(&dir, "mid.mcap", &bytes);
+    let (code, j) = cfmmr_json(&["jitter", &file, "--json"]);
+    assert_eq!(code, Some(0), "{j}");
+    let (read, total) = (j["messages"].as_u64(), all["messages"].as_u64());
+    let (Some(read), Some(total)) = (read, total) else {
+        panic!("{j}")
+    };
+    assert!(read * 10 >= total * 9, "read {read} of {total}");
+    let gaps = j["gaps"].as_array().cloned().unwrap_or_default();
+    assert_eq!(gaps.len(), 1, "{j}");
+    assert_eq!(gaps[0]["at_byte"], at as u64, "{j}");
+    assert_eq!(gaps[0]["messages_lost"], total - read, "{j}");
+    assert!(
+        gaps[0]["from_log_time_ns"].is_u64() && gaps[0]["to_log_time_ns"].is_u64(),
+        "{j}"
+    );
+    // The nodes' figures cover the rest of the run: the plant's loops after the gap count.
+    let loops = j["nodes"][0]["execution"]["count"].as_u64().unwrap_or(0);
+    assert!(loops >= 9000, "{j}");
+
+    let out = cfmmr(["check", &file]);
+    assert_eq!(out.status.code(), Some(1), "{}", stdout(&out));
+    assert!(
+        stdout(&out).contains("recording    FAIL"),
+        "{}",
+        stdout(&out)
+    );
+
+    let (code, v) = cfmmr_json(&["replay", "--verify", &file, "--json"]);
+    assert_eq!(code, Some(1), "{v}");
+    assert_eq!(v["verified"], false, "{v}");
+    let partial = v["partial"].as_str().unwrap_or_default().to_owned();
+    assert!(partial.ends_with("of 50000 outputs compared"), "{v}");
+    let (code, w) = cfmmr_json(&["replay", "--verify", &file, "--json", "--allow-partial"]);
+    assert_eq!(code, Some(0), "{w}");
+    assert_eq!(w["partial"], v["partial"], "{w}");
+    let (code, r) = cfmmr_json(&[
+        "report",
+        &file,
+        "--json",
+        "--out",
+        &dir.join("rep").display().to_string(),
+    ]);
+    assert_eq!(code, Some(0), "{r}");
+    assert!(r["damage"].is_string(), "{r}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn resimulate_of_a_cut_file_is_partial_with_its_damage_and_fails_unless_allowed() {
+    let _machine = shared_machine();
+    let (dir, whole) = recording("readers-cut", "3");
+    let file = write(&dir, "cut.mcap", &whole[..whole.len() / 3]);
+    let (code, r) = cfmmr_json(&["replay", "--resimulate", &file, "--json"]);
+    assert_eq!(code, Some(1), "{r}");
+    let partial = r["partial"].as_str().unwrap_or_default();
+    assert!(partial.ends_with("of 3000 steps compared"), "{r}");
+    assert!(
+        r["damage"]
+            .as_str()
+            .is_some_and(|d| d.contains("cut short")),
+        "{r}"
+    );
+    assert_eq!(r["gaps"].as_array().map(Vec::len), Some(1), "{r}");
+    let out = cfmmr(["replay", "--resimulate", &file, "--allow-partial"]);
+    let text = stdout(&out);
+    assert_eq!(out.status.code(), Some(0), "{text}");
+    assert!(
+        text.contains("  partial: ") && text.contains("  damage: "),
+        "{text}"
+    );
+    // The whole file: nothing partial, exit 0.
+    let file = write(&dir, "whole.mcap", &whole);
+    let (code, r) = cfmmr_json(&["replay", "--resimulate", &file, "--json"]);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["partial"], Value::Null, "{r}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_length_field_of_4_gib_never_aborts_a_reader_under_a_1_gib_limit() {
+    let _machine = shared_machine();
+    let (dir, whole) = recording("readers-lengths", "3");
+    let start = summary_start(&whole);
+    let data = frames(&whole, 8);
+    let summary = frames(&whole, start);
+    let first = |frames: &[(u8, usize, usize)], op: u8| {
+        frames.iter().find(|f| f.0 == op).map_or(0, |f| f.1 + 9)
+    };
+    // The first string length of each: Metadata's name; MetadataIndex's name after two u64;
+    // Schema's name after its u16 id; Channel's topic after two u16.
+    let cases = [
+        ("metadata-name", first(&data, 0x0C)),
+        ("metadata-index-name", first(&summary, 0x0D) + 16),
+        ("summary-schema-name", first(&summary, 0x03) + 2),
+        ("summary-channel-topic", first(&summary, 0x04) + 4),
+    ];
+    let exe = env!("CARGO_BIN_EXE_cfmmr");
+    for (name, at) in cases {
+        assert!(at > 16, "{name}: no such record");
+        let mut bytes = whole.clone();
+        bytes[at..at + 4].copy_from_slice(&[0xFF; 4]);
+        let file = write(&dir, &format!("{name}.mcap"), &bytes);
+        for reader in [
+            "check",
+            "jitter",
+            "replay --verify",
+            "report --json --out rep",
+        ] {
+            let line = format!("ulimit -v 1048576; exec {exe} {reader} {file} > /dev/null 2>&1");
+            let status = match std::process::Command::new("sh")
+                .arg("-c")
+                .arg(&line)
+                .current_dir(&dir)
+                .status()
+            {
+                Ok(s) => s,
+                Err(e) => panic!("sh: {e}"),
+            };
+            // Refused or reported, never an abort: 0, 1 (damage found) or 2 (not usable).
+            assert!(
+                matches!(status.code(), Some(0..=2)),
+                "{name}: {reader}: {status:?}"
+            );
+            if reader == "check" {
+                assert_eq!(
+                    status.code(),
+                    Some(1),
+                    "{name}: check passes a damaged file"
+                );
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
