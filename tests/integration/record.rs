@@ -167,10 +167,11 @@ fn check_passes_a_kept_contract_and_fails_a_broken_one() {
             )
         })
         .collect();
-    // Four nodes, the recording and the run's completeness.
-    assert_eq!(verdicts.len(), 6, "{v}");
+    // Four nodes, the recording, the file's bookkeeping and the run's completeness.
+    assert_eq!(verdicts.len(), 7, "{v}");
     assert!(verdicts.iter().all(|(_, verdict)| verdict == "pass"), "{v}");
-    assert_eq!(verdicts[5].0, "run", "{v}");
+    assert_eq!(verdicts[5].0, "file", "{v}");
+    assert_eq!(verdicts[6].0, "run", "{v}");
     // A data age no real run can meet (1 ns at p50) breaks the axles' contract.
     let out = cfmmr([
         "check",

@@ -192,7 +192,11 @@ fn read_records<S: Source + ?Sized>(
         at = frame.end();
     }
     for (at, o) in offsets {
+        // An empty group (some writers index one) points at nothing.
         let first = groups.get(&o.group_start);
+        if o.group_length == 0 {
+            continue;
+        }
         if first.is_none_or(|(opcode, _)| *opcode != o.group_opcode)
             || o.group_start.saturating_add(o.group_length) > groups_end
         {
