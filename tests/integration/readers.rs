@@ -263,3 +263,44 @@ fn a_length_field_of_4_gib_never_aborts_a_reader_under_a_1_gib_limit() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A clean real-time run is complete and whole: its summary observes a step or two fewer than
+/// the plant ran (it starts at the first kinematic status), which must not read as a cut run.
+#[test]
+fn a_clean_real_time_recording_is_complete_whole_and_not_partial() {
+    let _machine = shared_machine();
+    let dir = scratch("readers-realtime");
+    let path = dir.join("rt.mcap").display().to_string();
+    let run_id = format!("readers-rt-{}", std::process::id());
+    let scout = crate::scout().display().to_string();
+    let out = cfmmr([
+        "launch",
+        &scout,
+        "--duration-s",
+        "2",
+        "--run-id",
+        &run_id,
+        "--record",
+        &path,
+    ]);
+    assert!(out.status.success(), "{}", crate::stderr(&out));
+    // Generous contracts: this shared machine's timing is not what is tested here.
+    let (_, v) = cfmmr_json(&[
+        "check",
+        &path,
+        "--max-misses",
+        "100000",
+        "--max-data-age-us",
+        "1e9",
+        "--json",
+    ]);
+    let rows = v["nodes"].as_array().cloned().unwrap_or_default();
+    for row in ["recording", "file", "run"] {
+        let r = rows.iter().find(|n| n["node"] == row);
+        assert!(r.is_some_and(|r| r["verdict"] == "pass"), "{row}: {v}");
+    }
+    let (code, r) = cfmmr_json(&["replay", "--resimulate", &path, "--json"]);
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["partial"], Value::Null, "{r}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -194,12 +194,21 @@ fn run_verdict(log: &RunLog, allow_incomplete: bool) -> NodeVerdict {
         .config
         .as_ref()
         .map(|c| c.steps_for(c.scenario.duration_s));
+    // The summary counts the steps it observed, from the first kinematic status on: in real
+    // time that is a step or two after the plant's first. The plant's recorded loops count all.
+    let loops = log
+        .nodes()
+        .iter()
+        .find(|n| n.node == "plant")
+        .map_or(0, |n| n.execution.count);
     match (&log.summary, planned) {
         (None, _) => reasons.push("no run summary recorded: the run did not end cleanly".into()),
-        (Some(s), Some(planned)) if s.summary.steps < planned => reasons.push(format!(
-            "the plant ran {} of {planned} planned steps",
-            s.summary.steps
-        )),
+        (Some(s), Some(planned)) if s.summary.steps.max(loops) < planned => {
+            reasons.push(format!(
+                "the plant ran {} of {planned} planned steps",
+                s.summary.steps.max(loops)
+            ));
+        }
         _ => {}
     }
     if let Some(o) = &log.outcome
