@@ -76,7 +76,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         return Ok(republish(&a.file, &opts, a.json));
     }
     let read = RunLog::read_with(&a.file, Streams::Control, progress("reading", &a.file))
-        .and_then(|log| log.recorded_run());
+        .and_then(|mut log| log.recorded_run());
     let run = match read {
         Ok(run) => run,
         Err(e) => {

@@ -25,7 +25,7 @@ pub struct Args {
 /// Reads the recording once, draws the plots, prints the report.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let read = RunLog::read_with(&a.file, Streams::Control, progress("reading", &a.file))
-        .and_then(|log| log.recorded_run().map(|run| (log, run)));
+        .and_then(|mut log| log.recorded_run().map(|run| (log, run)));
     let (log, run) = match read {
         Ok(x) => x,
         Err(e) => {

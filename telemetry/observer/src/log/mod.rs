@@ -170,11 +170,6 @@ pub fn recorded_config(scan: &LogScan) -> Option<Result<Config, ConfigLoadError>
     Some(Config::from_toml_str(toml, "the recorded config", &[]))
 }
 
-/// The streams of the first `n` axles.
-fn first<T: Clone>(per_axle: &[Vec<T>], n: usize) -> Vec<Vec<T>> {
-    per_axle.iter().take(n).cloned().collect()
-}
-
 /// Keeps `v` in `slot`, when the streams are kept.
 fn keep<T>(slot: Option<&mut Vec<T>>, v: T) {
     if let Some(s) = slot {
@@ -341,8 +336,9 @@ impl RunLog {
     }
 
     /// The control streams of the run (read with [`Streams::Control`]), cut to the configured
-    /// axles; an error when the file has no loadable config or the streams were not kept.
-    pub fn recorded_run(&self) -> Result<RecordedRun, RunLogError> {
+    /// axles and moved out of the log (not copied: they are most of a long run's memory); an
+    /// error when the file has no loadable config or the streams were not kept.
+    pub fn recorded_run(&mut self) -> Result<RecordedRun, RunLogError> {
         // On a damaged file, what is missing may be what the damage took.
         let foreign = |reason: &str| RunLogError::Foreign {
             path: self.path.clone(),
@@ -354,19 +350,22 @@ impl RunLog {
         let config = recorded_config(&self.scan)
             .ok_or_else(|| foreign("it has no `config` metadata (the resolved config of the run)"))?
             .map_err(|e| foreign(&format!("its recorded config does not load: {e}")))?;
-        let s = self
+        let mut s = self
             .streams
-            .as_deref()
+            .take()
             .ok_or_else(|| foreign("its control streams were not read"))?;
         let axles = config.robot.n_axles;
+        s.sensors.truncate(axles);
+        s.references.truncate(axles);
+        s.torques.truncate(axles);
         Ok(RecordedRun {
             path: self.path.clone(),
             mode: self.mode().unwrap_or_default().to_owned(),
-            sensors: first(&s.sensors, axles),
-            references: first(&s.references, axles),
-            torques: first(&s.torques, axles),
-            kinematic: s.kinematic.clone(),
-            truth: s.truth.clone(),
+            sensors: s.sensors,
+            references: s.references,
+            torques: s.torques,
+            kinematic: s.kinematic,
+            truth: s.truth,
             damage: self.scan.damage.clone(),
             gaps: self.scan.gaps.clone(),
             recorded_counts: self.scan.recorded_counts.clone(),
