@@ -252,6 +252,18 @@ impl Recorder {
         result.map_err(|e| self.fail(e))
     }
 
+    /// Writes one message already in its channel's encoding (protobuf, say), as it is, numbered
+    /// in its channel's sequence.
+    pub fn write_encoded(
+        &mut self,
+        channel: u16,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), RecordError> {
+        let sequence = self.next_sequence(channel);
+        self.write_raw(channel, sequence, log_time_ns, log_time_ns, data)
+    }
+
     /// Writes one message as it is (no header added), with its own sequence number.
     pub fn write_raw(
         &mut self,

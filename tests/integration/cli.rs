@@ -308,6 +308,8 @@ fn bad_sets() -> Vec<(&'static str, &'static str)> {
         ("record.flush_ms=60001", "record.flush_ms"),
         ("record.flush_ms=-5", "record.flush_ms"),
         ("record.queue_len=1", "record.queue_len"),
+        ("record.scene_hz=1001", "record.scene_hz"),
+        ("record.scene_hz=-1", "record.scene_hz"),
         ("model.mass_kg=10.0", "model.mass_kg"),
         ("model.half_track_m=0", "model.half_track_m"),
         (

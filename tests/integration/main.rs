@@ -99,7 +99,12 @@ pub fn json_field_text(json: &str, key: &str) -> Option<String> {
 }
 
 /// The official Python MCAP readers the tests check recordings with, pinned.
-const PY_READERS: [&str; 2] = ["mcap==1.6.0", "mcap-ros2-support==0.6.0"];
+const PY_READERS: [&str; 4] = [
+    "mcap==1.6.0",
+    "mcap-ros2-support==0.6.0",
+    "mcap-protobuf-support==0.6.0",
+    "protobuf==7.37.0",
+];
 
 /// A Python with the official MCAP readers: a virtual environment under `target/`, made the first
 /// time a test needs it (under a file lock, so tests and test runs in parallel do not race) and
@@ -115,7 +120,7 @@ fn provision_python() -> PathBuf {
     let py = venv.join("bin/python");
     let ready = |py: &Path| {
         Command::new(py)
-            .args(["-c", "import mcap, mcap_ros2"])
+            .args(["-c", "import mcap, mcap_ros2, mcap_protobuf"])
             .output()
             .is_ok_and(|o| o.status.success())
     };

@@ -48,17 +48,25 @@ fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
     let v = record_lockstep(&path, "rec");
     let recording = &v["telemetry"]["recording"];
     let messages = recording["messages"].as_u64().unwrap_or(0);
-    // 12 topics x 3000 steps, 4 node exits, their 4 events, the plant's summary, and at least
-    // the final snapshot.
-    assert!(
-        (12 * 3000 + 4 + 4 + 1 + 1..12 * 3000 + 4 + 4 + 1 + 10).contains(&messages),
-        "{recording}"
-    );
+    // 12 topics x 3000 steps, 4 node exits, their 4 events, the plant's summary, at least the
+    // final snapshot, and 89-91 scenes (30 a second).
+    let base = 12 * 3000 + 4 + 4 + 1 + 89;
+    assert!((base + 1..base + 12).contains(&messages), "{recording}");
     assert!(recording["error"].is_null(), "{recording}");
     let d = decode_mcap(&path);
-    // 12 CDR topics, the supervisor's exits, events, histogram snapshots, the summary and the
-    // run's outcome.
-    assert_eq!(d["summary_channels"], 17, "{d}");
+    // 12 CDR topics, the supervisor's exits, events, histogram snapshots, the summary, the
+    // run's outcome and the 3D scene.
+    assert_eq!(d["summary_channels"], 18, "{d}");
+    // The robot in 3D, 30 times a second of the run, decoded by the official protobuf decoder:
+    // both axles as boxes in `world`, the front one L/2 ahead of O.
+    let scenes = d["topics"]["scene"]["count"].as_u64().unwrap_or(0);
+    assert!((89..=91).contains(&scenes), "{d}");
+    assert_eq!(d["schemas"]["scene"], "foxglove.SceneUpdate", "{d}");
+    assert_eq!(
+        d["scene_first"],
+        serde_json::json!({"entities": ["robot", "target"], "frame_id": "world", "cubes": 2, "axle0": [0.175, 0.0]}),
+        "{d}"
+    );
     // The plant's summary is the one `launch` printed.
     for key in ["final", "converged", "counters", "steps", "manoeuvres"] {
         assert_eq!(d["summary"][key], v[key], "{key}");

@@ -323,6 +323,9 @@ pub struct RecordConfig {
     pub message_indexes: bool,
     /// `stop` (the default: a recording that fails fails the run) or `continue`.
     pub on_error: RecordOnError,
+    /// The robot in 3D (`scene`, a `foxglove.SceneUpdate` over protobuf, as the live view
+    /// shows it) this many times a second of the run's simulated time; 0: none.
+    pub scene_hz: u32,
 }
 
 impl Default for RecordConfig {
@@ -335,6 +338,7 @@ impl Default for RecordConfig {
             queue_len: 4096,
             message_indexes: true,
             on_error: RecordOnError::Stop,
+            scene_hz: 30,
         }
     }
 }

@@ -342,6 +342,12 @@ impl RecordConfig {
             self.queue_len,
             64..=1_048_576,
             "must be in [64, 1048576]",
+        )?;
+        within(
+            "record.scene_hz",
+            self.scene_hz,
+            0..=1000,
+            "must be in [0, 1000] (0: no scene)",
         )
     }
 }

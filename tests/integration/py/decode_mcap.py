@@ -1,15 +1,18 @@
 """Reads an MCAP file with the official `mcap` reader and decodes every message independently of
-cfmmr's own code: CDR with the official ROS 2 decoder (`mcap-ros2-support`), JSON with Python's
-`json`. Prints one JSON object: per topic the message count, the first and last step (or cycle),
+cfmmr's own code: CDR with the official ROS 2 decoder (`mcap-ros2-support`), protobuf (the 3D
+scene) with the official protobuf decoder (`mcap-protobuf-support`), JSON with Python's `json`.
+Prints one JSON object: per topic the message count, the first and last step (or cycle),
 a few decoded fields, the events, and the final histogram snapshot."""
 import json
 import sys
 
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory
 
 out = {"topics": {}, "metadata": {}, "schemas": {}, "events": [], "snapshots": 0, "final_snapshot": None}
 cdr = DecoderFactory()
+protobuf = ProtobufDecoderFactory()
 decoders = {}
 with open(sys.argv[1], "rb") as f:
     reader = make_reader(f)
@@ -21,7 +24,8 @@ with open(sys.argv[1], "rb") as f:
             decoded = json.loads(message.data)
         else:
             if channel.id not in decoders:
-                decoders[channel.id] = cdr.decoder_for(channel.message_encoding, schema)
+                factory = protobuf if channel.message_encoding == "protobuf" else cdr
+                decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
             decoded = decoders[channel.id](message.data)
         t = out["topics"].setdefault(channel.topic, {"count": 0, "first": None, "last": None})
         t["count"] += 1
@@ -36,6 +40,16 @@ with open(sys.argv[1], "rb") as f:
             out["snapshots"] += 1
             if decoded["final"]:
                 out["final_snapshot"] = decoded
+            continue
+        if channel.topic == "scene":
+            if t["count"] == 1:
+                robot = [e for e in decoded.entities if e.id == "robot"][0]
+                out["scene_first"] = {
+                    "entities": [e.id for e in decoded.entities],
+                    "frame_id": robot.frame_id,
+                    "cubes": len(robot.cubes),
+                    "axle0": [robot.cubes[0].pose.position.x, robot.cubes[0].pose.position.y],
+                }
             continue
         if channel.topic.startswith("timing/"):
             seq = decoded.cycle

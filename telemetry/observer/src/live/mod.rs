@@ -10,7 +10,7 @@
 //! threads, and neither process is one.
 
 mod node;
-mod scene;
+pub(crate) mod scene;
 
 pub use node::{LiveRunError, run};
 

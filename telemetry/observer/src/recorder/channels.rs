@@ -3,10 +3,13 @@
 //! epoch, host).
 
 use super::follow::Follow;
+use super::writer::SceneChannel;
 use cfmmr_runtime::config::RecordCompression;
 use cfmmr_runtime::node::RunArgs;
 use cfmmr_runtime::wire::{Message, TimingSource, Topic};
 use cfmmr_telemetry::record::{Compression, RecordError, RecordOptions, Recorder};
+use foxglove::Encode;
+use foxglove::messages::SceneUpdate;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -38,13 +41,14 @@ fn add(rec: &mut Recorder, topic: Topic) -> Result<u16, RecordError> {
 
 /// Creates the recording at `path`: a channel per followed topic (each told its channel), then
 /// the OS baseline's timing (`with_baseline`), the events, the histogram snapshots, the summary
-/// and the run's outcome; then the metadata.
+/// and the run's outcome, and the 3D scene drawn from the truth (`record.scene_hz`); then the
+/// metadata.
 pub(super) fn create(
     path: &Path,
     run: &RunArgs,
     followed: &mut [Box<dyn Follow>],
     with_baseline: bool,
-) -> Result<(Recorder, OwnChannels), RecordError> {
+) -> Result<(Recorder, OwnChannels, Option<SceneChannel>), RecordError> {
     let r = &run.config.record;
     let options = RecordOptions {
         compression: match r.compression {
@@ -57,8 +61,12 @@ pub(super) fn create(
         message_indexes: r.message_indexes,
     };
     let mut rec = Recorder::create_with(path, &options)?;
+    let mut truth = None;
     for f in followed.iter_mut() {
         let channel = add(&mut rec, f.topic())?;
+        if f.topic() == Topic::Truth {
+            truth = Some(channel);
+        }
         f.record_on(channel);
     }
     let baseline = match with_baseline {
@@ -72,8 +80,26 @@ pub(super) fn create(
         summary: Some(add(&mut rec, Topic::Summary)?),
         outcome: Some(add(&mut rec, Topic::Outcome)?),
     };
+    let scene = match (truth, r.scene_hz) {
+        (Some(truth), hz) if hz > 0 => {
+            let schema = SceneUpdate::get_schema().unwrap_or_else(|| foxglove::Schema {
+                name: "foxglove.SceneUpdate".into(),
+                encoding: "protobuf".into(),
+                data: Vec::new().into(),
+            });
+            let channel = rec.add_channel_as(
+                "scene",
+                &schema.name,
+                &schema.encoding,
+                &schema.data,
+                &SceneUpdate::get_message_encoding(),
+            )?;
+            Some(SceneChannel::new(channel, truth, hz, &run.config))
+        }
+        _ => None,
+    };
     write_metadata(&mut rec, run)?;
-    Ok((rec, own))
+    Ok((rec, own, scene))
 }
 
 /// The `config` (the resolved TOML) and `run` (versions, id, mode, host) metadata records.

@@ -2,10 +2,63 @@
 //! queue (a slow disk never slows that loop; a full queue is a counted drop in real time, a wait
 //! in lockstep), go into the MCAP file, and the file is finalised when the queue closes.
 
+use cfmmr_runtime::config::Config;
 use cfmmr_runtime::node::report::RecordingReport;
-use cfmmr_runtime::wire::{MAX_MESSAGE_BYTES, WireMessage};
+use cfmmr_runtime::wire::{MAX_MESSAGE_BYTES, TruthSample, WireMessage};
 use cfmmr_telemetry::record::Recorder;
+use foxglove::Encode;
 use std::time::Duration;
+
+/// The robot in 3D beside the truth it is drawn from: a `foxglove.SceneUpdate` (the live view's
+/// scene) at most every `period_ns` of the run's simulated time (a lockstep run's log time is
+/// squeezed), logged at its truth's log time, built and encoded here on the writer thread, never
+/// in the telemetry loop.
+pub(super) struct SceneChannel {
+    channel: u16,
+    truth: u16,
+    period_ns: u64,
+    next_ns: u64,
+    target: [f64; 3],
+    half_track_m: f64,
+    buf: Vec<u8>,
+    /// Scenes handed out to be written.
+    written: u64,
+}
+
+impl SceneChannel {
+    /// `hz` scenes a second on `channel`, drawn from the truth of channel `truth`.
+    pub(super) fn new(channel: u16, truth: u16, hz: u32, config: &Config) -> Self {
+        Self {
+            channel,
+            truth,
+            period_ns: 1_000_000_000 / u64::from(hz.max(1)),
+            next_ns: 0,
+            target: config.scenario.target,
+            half_track_m: config.robot.half_track_m,
+            buf: Vec::with_capacity(4096),
+            written: 0,
+        }
+    }
+
+    /// The scene of the truth sample `bytes`, when one is due.
+    fn of(&mut self, channel: u16, bytes: &[u8]) -> Option<&[u8]> {
+        if channel != self.truth {
+            return None;
+        }
+        let t = TruthSample::from_bytes(bytes)?;
+        let sim_ns = (t.sim_time_s.max(0.0) * 1e9) as u64;
+        if sim_ns < self.next_ns {
+            return None;
+        }
+        self.next_ns = sim_ns.saturating_add(self.period_ns);
+        self.buf.clear();
+        crate::live::scene::scene(&t, self.target, self.half_track_m)
+            .encode(&mut self.buf)
+            .ok()?;
+        self.written += 1;
+        Some(&self.buf)
+    }
+}
 
 /// One record on its way to the writer thread: a fixed-size value, so queueing a wire sample
 /// never allocates.
@@ -132,12 +185,13 @@ pub(super) fn write_records(
     rx: &crossbeam_channel::Receiver<Rec>,
     path: String,
     flush: Option<Duration>,
-    forged: ForgedChannels,
+    (forged, scene): (ForgedChannels, Option<SceneChannel>),
     failed: &std::sync::atomic::AtomicBool,
 ) -> RecordingReport {
     let mut w = Writer {
         rec,
         forged,
+        scene,
         messages: 0,
         unwritten: 0,
         error: None,
@@ -180,6 +234,7 @@ pub(super) fn write_records(
 struct Writer {
     rec: Recorder,
     forged: ForgedChannels,
+    scene: Option<SceneChannel>,
     messages: u64,
     /// Records not written because writing had failed.
     unwritten: u64,
@@ -205,7 +260,18 @@ impl Writer {
                 log_time_ns,
                 len,
                 bytes,
-            } => rec.write(*channel, *log_time_ns, *log_time_ns, &bytes[..*len]),
+            } => rec
+                .write(*channel, *log_time_ns, *log_time_ns, &bytes[..*len])
+                .and_then(|()| {
+                    let Some(s) = self.scene.as_mut() else {
+                        return Ok(());
+                    };
+                    let scene_channel = s.channel;
+                    match s.of(*channel, &bytes[..*len]) {
+                        Some(scene) => rec.write_encoded(scene_channel, *log_time_ns, scene),
+                        None => Ok(()),
+                    }
+                }),
             Rec::Forged {
                 slot,
                 log_time_ns,
@@ -246,7 +312,8 @@ impl Writer {
         let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
         RecordingReport {
             path,
-            messages: self.messages,
+            // The scenes are messages of the file too.
+            messages: self.messages + self.scene.as_ref().map_or(0, |s| s.written),
             bytes,
             error,
             unwritten: self.unwritten,
