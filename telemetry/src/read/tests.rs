@@ -15,26 +15,37 @@ fn xorshift_payload(state: &mut u64, words: usize) -> Vec<u8> {
         .collect()
 }
 
-/// A small real recording: 3000 messages on two channels, in several chunks.
-fn sample_file() -> Vec<u8> {
+/// A small real recording: 3000 messages of 1 KiB, alternating over `channels` channels (1 or
+/// 2), in chunks of `chunk_bytes`.
+fn recording(channels: usize, chunk_bytes: u64) -> Vec<u8> {
     let dir = std::env::temp_dir().join(format!("cfmmr-read-{}", std::process::id()));
     let _ = std::fs::create_dir_all(&dir);
-    let path = dir.join(format!("{:?}.mcap", std::thread::current().id()));
-    let mut r = Recorder::create(&path).unwrap();
-    let a = r.add_channel("/a", "t/msg/A", "uint64 a\n").unwrap();
-    let b = r.add_channel("/b", "t/msg/B", "uint64 b\n").unwrap();
+    let path = dir.join(format!("{:?}-{chunk_bytes}.mcap", std::thread::current().id()));
+    let options = crate::record::RecordOptions {
+        chunk_bytes,
+        ..Default::default()
+    };
+    let mut r = Recorder::create_with(&path, &options).unwrap();
+    let mut ids = vec![r.add_channel("/a", "t/msg/A", "uint64 a\n").unwrap()];
+    if channels > 1 {
+        ids.push(r.add_channel("/b", "t/msg/B", "uint64 b\n").unwrap());
+    }
     r.metadata("run", BTreeMap::from([("k".to_owned(), "v".to_owned())]))
         .unwrap();
     let mut x = 0x9E37_79B9_7F4A_7C15u64;
     for i in 0..3000u64 {
         let payload = xorshift_payload(&mut x, 128);
-        r.write(if i % 2 == 0 { a } else { b }, i, i, &payload)
-            .unwrap();
+        r.write(ids[i as usize % ids.len()], i, i, &payload).unwrap();
     }
     r.finish().unwrap();
     let bytes = std::fs::read(&path).unwrap();
     let _ = std::fs::remove_file(&path);
     bytes
+}
+
+/// [`recording`] on two channels in the recorder's default chunks (768 KiB: a few).
+fn sample_file() -> Vec<u8> {
+    recording(2, crate::record::RecordOptions::default().chunk_bytes)
 }
 
 fn count(bytes: &[u8]) -> Result<LogScan, LogError> {
@@ -90,27 +101,9 @@ fn empty_and_foreign_files_are_errors_naming_the_file() {
     }
 }
 
-/// 3000 messages of 1 KiB in chunks of 64 KiB: about 47 chunks.
+/// 3000 messages of 1 KiB on one channel in chunks of 64 KiB: about 47 chunks.
 fn many_chunks() -> Vec<u8> {
-    let dir = std::env::temp_dir().join(format!("cfmmr-read-many-{}", std::process::id()));
-    let _ = std::fs::create_dir_all(&dir);
-    let path = dir.join(format!("{:?}.mcap", std::thread::current().id()));
-    let options = crate::record::RecordOptions {
-        chunk_bytes: 64 * 1024,
-        ..Default::default()
-    };
-    let mut r = Recorder::create_with(&path, &options).unwrap();
-    let a = r.add_channel("/a", "t/msg/A", "uint64 a\n").unwrap();
-    r.metadata("run", BTreeMap::from([("k".to_owned(), "v".to_owned())]))
-        .unwrap();
-    let mut x = 0x9E37_79B9_7F4A_7C15u64;
-    for i in 0..3000u64 {
-        r.write(a, i, i, &xorshift_payload(&mut x, 128)).unwrap();
-    }
-    r.finish().unwrap();
-    let bytes = std::fs::read(&path).unwrap();
-    let _ = std::fs::remove_file(&path);
-    bytes
+    recording(1, 64 * 1024)
 }
 
 /// The records of `bytes` from `from` as (opcode, offset, length), up to the footer.
