@@ -38,6 +38,12 @@ fn summary_start(bytes: &[u8]) -> usize {
     u64::from_le_bytes(b) as usize
 }
 
+/// `cfmmr check FILE` with a data-age contract no run misses: the file is what is judged here,
+/// not this shared machine's timing.
+fn check(file: &str) -> std::process::Output {
+    cfmmr(["check", file, "--max-data-age-us", "1e9"])
+}
+
 /// A lockstep recording of `duration_s` and its bytes.
 fn recording(name: &str, duration_s: &str) -> (PathBuf, Vec<u8>) {
     let dir = scratch(name);
@@ -62,7 +68,7 @@ fn check_fails_a_file_whose_indexes_or_footer_disagree_naming_the_field() {
     let _machine = shared_machine();
     let (dir, whole) = recording("readers-bookkeeping", "3");
     let path = write(&dir, "whole.mcap", &whole);
-    let out = cfmmr(["check", &path]);
+    let out = check(&path);
     assert_eq!(out.status.code(), Some(0), "{}", stdout(&out));
     assert!(
         stdout(&out).contains("file         PASS"),
@@ -99,7 +105,7 @@ fn check_fails_a_file_whose_indexes_or_footer_disagree_naming_the_field() {
         ),
     ] {
         let file = write(&dir, name, &bytes);
-        let out = cfmmr(["check", &file]);
+        let out = check(&file);
         let text = stdout(&out);
         assert_eq!(out.status.code(), Some(1), "{name}: {text}");
         assert!(
@@ -148,7 +154,7 @@ fn one_damaged_chunk_in_the_middle_loses_that_chunk_only_and_verify_says_partial
     let loops = j["nodes"][0]["execution"]["count"].as_u64().unwrap_or(0);
     assert!(loops >= 9000, "{j}");
 
-    let out = cfmmr(["check", &file]);
+    let out = check(&file);
     assert_eq!(out.status.code(), Some(1), "{}", stdout(&out));
     assert!(
         stdout(&out).contains("recording    FAIL"),
@@ -252,7 +258,7 @@ fn a_length_field_of_4_gib_never_aborts_a_reader_under_a_1_gib_limit() {
                 matches!(status.code(), Some(0..=2)),
                 "{name}: {reader}: {status:?}"
             );
-            if reader == "check" {
+            if reader.starts_with("check") {
                 assert_eq!(
                     status.code(),
                     Some(1),
@@ -302,5 +308,29 @@ fn a_clean_real_time_recording_is_complete_whole_and_not_partial() {
     let (code, r) = cfmmr_json(&["replay", "--resimulate", &path, "--json"]);
     assert_eq!(code, Some(0), "{r}");
     assert_eq!(r["partial"], Value::Null, "{r}");
+    // Every log time is the sample's CLOCK_MONOTONIC stamp moved to CLOCK_REALTIME by one
+    // offset, which the `run` metadata holds.
+    let mut offsets = std::collections::BTreeSet::new();
+    let mut metadata = None;
+    let scan = cfmmr_telemetry::read::read_log(std::path::Path::new(&path), |m| {
+        if m.channel.topic == "truth" && m.data.len() >= 4 + 24 {
+            let mut stamp = [0u8; 8];
+            stamp.copy_from_slice(&m.data[4 + 16..4 + 24]);
+            offsets.insert(m.log_time_ns.wrapping_sub(u64::from_le_bytes(stamp)));
+        }
+    });
+    if let Ok(scan) = scan {
+        metadata = scan.metadata.get("run").cloned();
+    }
+    assert_eq!(offsets.len(), 1, "{offsets:?}");
+    let run = metadata.unwrap_or_default();
+    let offset = run
+        .get("log_time_offset_ns")
+        .and_then(|v| v.parse::<u64>().ok());
+    assert_eq!(offset, offsets.first().copied(), "{run:?}");
+    assert!(
+        run.contains_key("epoch_wall_ns") && run.contains_key("epoch_ns"),
+        "{run:?}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -105,6 +105,20 @@ fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
         serde_json::json!([0.175, 0.0, 0.0])
     );
     assert_eq!(d["torque0_last"]["step"], 2999);
+    // Timing carries the simulated time of its step (the plant's 1 kHz).
+    assert_eq!(
+        d["timing_plant_last"],
+        serde_json::json!({"step": 2999, "sim_time_s": 2.999}),
+        "{d}"
+    );
+    // Log times are on the wall clock (2025 or later, not 1970), and a lockstep run's timeline
+    // has its simulated length: the truth from step 0 to 2999 spans 2.999 s.
+    let (first, last) = (
+        d["truth_log_time"][0].as_u64().unwrap_or(0),
+        d["truth_log_time"][1].as_u64().unwrap_or(0),
+    );
+    assert!(first > 1_735_689_600_000_000_000, "{d}");
+    assert_eq!(last - first, 2_999_000_000, "{d}");
     for (name, key) in [("config", "toml"), ("run", "cfmmr"), ("run", "host")] {
         assert!(
             d["metadata"][name]

@@ -18,6 +18,8 @@ pub(super) struct Timer {
     sum_latency: f64,
     sum_exec: f64,
     timing: Pub<LoopTiming>,
+    /// The plant's period (s): a step's simulated time.
+    plant_dt_s: f64,
 }
 
 impl Timer {
@@ -39,6 +41,7 @@ impl Timer {
             skipped: s.skipped,
             rejected: s.rejected.total(),
             stale_inputs: s.stale_reference_cycles,
+            sim_time_s: step as f64 * self.plant_dt_s,
         });
     }
 
@@ -244,6 +247,7 @@ pub(super) fn start(run: &RunArgs, kind: NodeKind) -> Result<Started, NodeRunErr
         sum_latency: 0.0,
         sum_exec: 0.0,
         timing: ports.publisher(&topic.name())?,
+        plant_dt_s: 1.0 / f64::from(run.config.rates.plant_hz),
     };
     Ok(Started {
         stop,

@@ -212,6 +212,9 @@ pub struct LoopTiming {
     /// Cycles the node held its output safe so far because an input was stale (an axle with no
     /// fresh reference holds zero torque). Appended in protocol 2: absent (zero) before.
     pub stale_inputs: u64,
+    /// Simulated time of `step` (s), to plot the loop's timing against the run's time.
+    /// Appended in protocol 3: absent (zero) before, and zero for the OS baseline.
+    pub sim_time_s: f64,
 }
 
 /// A node of the run ended, as its supervisor saw it (topic `supervisor/exits`).
@@ -292,7 +295,7 @@ const _: () = assert!(size_of::<TruthSample>() == 12 * 8 + MAX_AXLES * 12 * 8);
 const _: () = assert!(size_of::<AxleReferenceMsg>() == 10 * 8);
 const _: () = assert!(size_of::<KinematicStatus>() == 39 * 8);
 const _: () = assert!(size_of::<TorqueCommand>() == 19 * 8);
-const _: () = assert!(size_of::<LoopTiming>() == 9 * 8);
+const _: () = assert!(size_of::<LoopTiming>() == 10 * 8);
 const _: () = assert!(size_of::<NodeExit>() == 5 * 8);
 const _: () = assert!(align_of::<TruthSample>() == 8 && align_of::<KinematicStatus>() == 8);
 
@@ -341,8 +344,8 @@ unsafe impl WireMessage for TorqueCommand {
 
 unsafe impl WireMessage for LoopTiming {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/LoopTiming";
-    const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\nuint64 rejected\nuint64 stale_inputs\n";
-    const PREVIOUS_SIZES: &'static [usize] = &[8 * 8];
+    const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\nuint64 rejected\nuint64 stale_inputs\nfloat64 sim_time_s\n";
+    const PREVIOUS_SIZES: &'static [usize] = &[8 * 8, 9 * 8];
     fn any(&self) -> AnySample<'_> {
         AnySample::Timing(self)
     }

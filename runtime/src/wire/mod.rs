@@ -168,6 +168,21 @@ impl AnySample<'_> {
             Self::Exit(s) => s.stamp_ns,
         }
     }
+
+    /// The simulated time of the plant step the sample belongs to (ns); `None` for what has
+    /// none (a node's exit, the OS baseline's timing, a timing sample of step 0).
+    pub fn sim_time_ns(self) -> Option<u64> {
+        let s = match self {
+            Self::Sensor(s) => s.sim_time_s,
+            Self::Truth(s) => s.sim_time_s,
+            Self::Reference(s) => s.sim_time_s,
+            Self::Kinematic(s) => s.sim_time_s,
+            Self::Torque(s) => s.sim_time_s,
+            Self::Timing(s) if s.sim_time_s > 0.0 => s.sim_time_s,
+            Self::Timing(_) | Self::Exit(_) => return None,
+        };
+        (s.is_finite() && s >= 0.0).then(|| (s * 1e9).round() as u64)
+    }
 }
 
 /// The largest wire message, in bytes: a buffer this large holds any of them.

@@ -4,8 +4,9 @@
 //!
 //! Damage does not end the pass: after a record that cannot be read (a chunk whose CRC fails, a
 //! length that runs past the file, an unknown opcode where a chunk should be) the pass resumes at
-//! the next intact chunk, found from the summary's chunk index when the footer and summary are
-//! intact, else by scanning for a record that is one, and reports each gap ([`LogGap`]). Every
+//! the next record the summary indexes (its chunk and metadata indexes) when the footer and
+//! summary are intact, else at the next intact chunk a scan finds, and reports each gap
+//! ([`LogGap`]). The summary's channels stand in for those a damaged chunk declared. Every
 //! length field is checked against the record holding it before anything is allocated, so a bad
 //! length is damage like any other. The file's bookkeeping (footer, summary, chunk and message
 //! indexes, statistics) is checked against what the pass read ([`LogScan::bookkeeping`]). The

@@ -20,7 +20,10 @@ fn xorshift_payload(state: &mut u64, words: usize) -> Vec<u8> {
 fn recording(channels: usize, chunk_bytes: u64) -> Vec<u8> {
     let dir = std::env::temp_dir().join(format!("cfmmr-read-{}", std::process::id()));
     let _ = std::fs::create_dir_all(&dir);
-    let path = dir.join(format!("{:?}-{chunk_bytes}.mcap", std::thread::current().id()));
+    let path = dir.join(format!(
+        "{:?}-{chunk_bytes}.mcap",
+        std::thread::current().id()
+    ));
     let options = crate::record::RecordOptions {
         chunk_bytes,
         ..Default::default()
@@ -35,7 +38,8 @@ fn recording(channels: usize, chunk_bytes: u64) -> Vec<u8> {
     let mut x = 0x9E37_79B9_7F4A_7C15u64;
     for i in 0..3000u64 {
         let payload = xorshift_payload(&mut x, 128);
-        r.write(ids[i as usize % ids.len()], i, i, &payload).unwrap();
+        r.write(ids[i as usize % ids.len()], i, i, &payload)
+            .unwrap();
     }
     r.finish().unwrap();
     let bytes = std::fs::read(&path).unwrap();

@@ -60,6 +60,10 @@ with open(sys.argv[1], "rb") as f:
         t["last"] = seq
         if channel.topic == "truth" and t["count"] == 1:
             out["truth_first"] = {"n_axles": decoded.n_axles, "axle0_pose": list(decoded.axles[0].pose), "centre": list(decoded.centre)}
+        if channel.topic == "timing/plant":
+            out["timing_plant_last"] = {"step": decoded.step, "sim_time_s": decoded.sim_time_s}
+        if channel.topic == "truth":
+            out.setdefault("truth_log_time", [message.log_time, message.log_time])[1] = message.log_time
         if channel.topic == "torque/0":
             out["torque0_last"] = {"step": decoded.step, "left_nm": decoded.left_nm, "right_nm": decoded.right_nm}
     for m in reader.iter_metadata():

@@ -3,7 +3,7 @@
 //! epoch, host).
 
 use super::follow::Follow;
-use super::writer::SceneChannel;
+use super::writer::{LogClock, SceneChannel};
 use cfmmr_runtime::config::RecordCompression;
 use cfmmr_runtime::node::RunArgs;
 use cfmmr_runtime::wire::{Message, TimingSource, Topic};
@@ -48,7 +48,7 @@ pub(super) fn create(
     run: &RunArgs,
     followed: &mut [Box<dyn Follow>],
     with_baseline: bool,
-) -> Result<(Recorder, OwnChannels, Option<SceneChannel>), RecordError> {
+) -> Result<(Recorder, OwnChannels, Option<SceneChannel>, LogClock), RecordError> {
     let r = &run.config.record;
     let options = RecordOptions {
         compression: match r.compression {
@@ -98,12 +98,14 @@ pub(super) fn create(
         }
         _ => None,
     };
-    write_metadata(&mut rec, run)?;
-    Ok((rec, own, scene))
+    let clock = LogClock::start(run.mode);
+    write_metadata(&mut rec, run, &clock)?;
+    Ok((rec, own, scene, clock))
 }
 
-/// The `config` (the resolved TOML) and `run` (versions, id, mode, host) metadata records.
-fn write_metadata(rec: &mut Recorder, run: &RunArgs) -> Result<(), RecordError> {
+/// The `config` (the resolved TOML) and `run` (versions, id, mode, host, both epochs and how log
+/// times are made) metadata records.
+fn write_metadata(rec: &mut Recorder, run: &RunArgs, clock: &LogClock) -> Result<(), RecordError> {
     let c = &run.config;
     let meta = |pairs: &[(&str, String)]| -> BTreeMap<String, String> {
         pairs
@@ -115,7 +117,7 @@ fn write_metadata(rec: &mut Recorder, run: &RunArgs) -> Result<(), RecordError> 
     rec.metadata("config", meta(&[("toml", config)]))?;
     let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
     let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
-    let entries = meta(&[
+    let mut entries = meta(&[
         ("cfmmr", env!("CARGO_PKG_VERSION").to_owned()),
         ("run_id", run.run_id.clone()),
         ("mode", run.mode.name().to_owned()),
@@ -131,5 +133,6 @@ fn write_metadata(rec: &mut Recorder, run: &RunArgs) -> Result<(), RecordError> 
                 .to_string(),
         ),
     ]);
+    entries.extend(clock.metadata(run.epoch_ns).map(|(k, v)| (k.to_owned(), v)));
     rec.metadata("run", entries)
 }

@@ -322,7 +322,7 @@ fn open(
     let mut not_begun = None;
     if let Some(path) = record {
         match channels::create(path, run, &mut followed, with_baseline) {
-            Ok((rec, channels, scene)) => {
+            Ok((rec, channels, scene, clock)) => {
                 own = channels;
                 let (tx, rx) = crossbeam_channel::bounded::<Rec>(c.record.queue_len as usize);
                 sink = Some(Sink {
@@ -335,7 +335,7 @@ fn open(
                 let forged = writer::ForgedChannels::new(forged);
                 let failed = Arc::clone(&write_failed);
                 writer = Some(std::thread::spawn(move || {
-                    writer::write_records(rec, &rx, path, flush, (forged, scene), &failed)
+                    writer::write_records(rec, &rx, path, flush, (forged, scene, clock), &failed)
                 }));
             }
             Err(e) => {

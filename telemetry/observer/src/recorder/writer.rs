@@ -9,6 +9,73 @@ use cfmmr_telemetry::record::Recorder;
 use foxglove::Encode;
 use std::time::Duration;
 
+/// Every log time on the wall clock, so a viewer shows the run on the day it happened.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum LogClock {
+    /// A real-time run: a record's CLOCK_MONOTONIC stamp moved by `offset_ns`, CLOCK_REALTIME
+    /// minus CLOCK_MONOTONIC read at the start.
+    Realtime { offset_ns: i64 },
+    /// A lockstep run: the wall-clock start plus the simulated time of the record's step (or of
+    /// the newest step, for what has none), so the timeline has the run's simulated length.
+    Lockstep { wall_start_ns: u64, sim_ns: u64 },
+}
+
+impl LogClock {
+    /// The clock of a run of `mode`, read now.
+    pub(super) fn start(mode: cfmmr_runtime::node::DriveMode) -> Self {
+        let wall = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        match mode {
+            cfmmr_runtime::node::DriveMode::Realtime => Self::Realtime {
+                offset_ns: (wall as i128 - i128::from(cfmmr_runtime::rt::now_ns())) as i64,
+            },
+            cfmmr_runtime::node::DriveMode::Lockstep => Self::Lockstep {
+                wall_start_ns: wall,
+                sim_ns: 0,
+            },
+        }
+    }
+
+    /// The log time of a record stamped `stamp_ns` whose step's simulated time is `sim_ns`.
+    pub(super) fn log_time(&mut self, stamp_ns: u64, sim: Option<u64>) -> u64 {
+        match self {
+            Self::Realtime { offset_ns } => stamp_ns.saturating_add_signed(*offset_ns),
+            Self::Lockstep {
+                wall_start_ns,
+                sim_ns,
+            } => {
+                if let Some(s) = sim {
+                    *sim_ns = (*sim_ns).max(s);
+                }
+                wall_start_ns.saturating_add(sim.unwrap_or(*sim_ns))
+            }
+        }
+    }
+
+    /// What the `run` metadata says of it: the clock and its constant.
+    pub(super) fn metadata(&self, epoch_ns: u64) -> [(&'static str, String); 3] {
+        match self {
+            Self::Realtime { offset_ns } => [
+                (
+                    "log_time",
+                    "CLOCK_REALTIME: stamp_ns + log_time_offset_ns".to_owned(),
+                ),
+                ("log_time_offset_ns", offset_ns.to_string()),
+                (
+                    "epoch_wall_ns",
+                    epoch_ns.saturating_add_signed(*offset_ns).to_string(),
+                ),
+            ],
+            Self::Lockstep { wall_start_ns, .. } => [
+                ("log_time", "wall_start_ns + simulated time".to_owned()),
+                ("wall_start_ns", wall_start_ns.to_string()),
+                ("epoch_wall_ns", wall_start_ns.to_string()),
+            ],
+        }
+    }
+}
+
 /// The robot in 3D beside the truth it is drawn from: a `foxglove.SceneUpdate` (the live view's
 /// scene) at most every `period_ns` of the run's simulated time (a lockstep run's log time is
 /// squeezed), logged at its truth's log time, built and encoded here on the writer thread, never
@@ -66,10 +133,12 @@ impl SceneChannel {
 // boxing it would allocate per message.
 #[allow(clippy::large_enum_variant)]
 pub(super) enum Rec {
-    /// A wire message: its struct's bytes (the writer adds the CDR header).
+    /// A wire message: its struct's bytes (the writer adds the CDR header), its stamp and the
+    /// simulated time of its step (what the writer's [`LogClock`] makes its log time of).
     Wire {
         channel: u16,
         log_time_ns: u64,
+        sim_ns: Option<u64>,
         len: usize,
         bytes: [u8; MAX_MESSAGE_BYTES],
     },
@@ -78,6 +147,7 @@ pub(super) enum Rec {
     Forged {
         slot: usize,
         log_time_ns: u64,
+        sim_ns: Option<u64>,
         len: usize,
         bytes: [u8; MAX_MESSAGE_BYTES],
     },
@@ -100,12 +170,13 @@ fn copy<T: WireMessage>(v: &T) -> (usize, [u8; MAX_MESSAGE_BYTES]) {
 }
 
 impl Rec {
-    /// A wire message on `channel`, logged at its stamp.
+    /// A wire message on `channel` with its stamp.
     pub(super) fn wire<T: WireMessage>(channel: u16, log_time_ns: u64, v: &T) -> Self {
         let (len, bytes) = copy(v);
         Self::Wire {
             channel,
             log_time_ns,
+            sim_ns: v.any().sim_time_ns(),
             len,
             bytes,
         }
@@ -117,6 +188,7 @@ impl Rec {
         Self::Forged {
             slot,
             log_time_ns,
+            sim_ns: v.any().sim_time_ns(),
             len,
             bytes,
         }
@@ -185,13 +257,14 @@ pub(super) fn write_records(
     rx: &crossbeam_channel::Receiver<Rec>,
     path: String,
     flush: Option<Duration>,
-    (forged, scene): (ForgedChannels, Option<SceneChannel>),
+    (forged, scene, clock): (ForgedChannels, Option<SceneChannel>, LogClock),
     failed: &std::sync::atomic::AtomicBool,
 ) -> RecordingReport {
     let mut w = Writer {
         rec,
         forged,
         scene,
+        clock,
         messages: 0,
         unwritten: 0,
         error: None,
@@ -235,6 +308,7 @@ struct Writer {
     rec: Recorder,
     forged: ForgedChannels,
     scene: Option<SceneChannel>,
+    clock: LogClock,
     messages: u64,
     /// Records not written because writing had failed.
     unwritten: u64,
@@ -249,36 +323,43 @@ impl Writer {
             return;
         }
         let rec = &mut self.rec;
+        let clock = &mut self.clock;
         let written = match r {
             Rec::Json {
                 channel,
                 log_time_ns,
                 text,
-            } => rec.write_json(*channel, *log_time_ns, text),
+            } => rec.write_json(*channel, clock.log_time(*log_time_ns, None), text),
             Rec::Wire {
                 channel,
                 log_time_ns,
+                sim_ns,
                 len,
                 bytes,
-            } => rec
-                .write(*channel, *log_time_ns, *log_time_ns, &bytes[..*len])
-                .and_then(|()| {
+            } => {
+                let t = clock.log_time(*log_time_ns, *sim_ns);
+                rec.write(*channel, t, t, &bytes[..*len]).and_then(|()| {
                     let Some(s) = self.scene.as_mut() else {
                         return Ok(());
                     };
                     let scene_channel = s.channel;
                     match s.of(*channel, &bytes[..*len]) {
-                        Some(scene) => rec.write_encoded(scene_channel, *log_time_ns, scene),
+                        Some(scene) => rec.write_encoded(scene_channel, t, scene),
                         None => Ok(()),
                     }
-                }),
+                })
+            }
             Rec::Forged {
                 slot,
                 log_time_ns,
+                sim_ns,
                 len,
                 bytes,
             } => match self.forged.channel(rec, *slot) {
-                Some(c) => rec.write(c, *log_time_ns, *log_time_ns, &bytes[..*len]),
+                Some(c) => {
+                    let t = clock.log_time(*log_time_ns, *sim_ns);
+                    rec.write(c, t, t, &bytes[..*len])
+                }
                 None => Ok(()),
             },
         };
