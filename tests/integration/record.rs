@@ -40,6 +40,34 @@ pub(crate) fn record_lockstep_for(path: &Path, name: &str, duration_s: &str) -> 
     json(&out)
 }
 
+/// What the official readers make of a 3 s lockstep recording's scene and clock.
+fn assert_scene_and_wall_clock(d: &Value) {
+    // The robot in 3D, 30 times a second of the run, decoded by the official protobuf decoder:
+    // both axles as boxes in `world`, the front one L/2 ahead of O.
+    let scenes = d["topics"]["scene"]["count"].as_u64().unwrap_or(0);
+    assert!((89..=91).contains(&scenes), "{d}");
+    assert_eq!(d["schemas"]["scene"], "foxglove.SceneUpdate", "{d}");
+    assert_eq!(
+        d["scene_first"],
+        serde_json::json!({"entities": ["robot", "target"], "frame_id": "world", "cubes": 2, "axle0": [0.175, 0.0]}),
+        "{d}"
+    );
+    // Timing carries the simulated time of its step (the plant's 1 kHz).
+    assert_eq!(
+        d["timing_plant_last"],
+        serde_json::json!({"step": 2999, "sim_time_s": 2.999}),
+        "{d}"
+    );
+    // Log times are on the wall clock (2025 or later, not 1970), and a lockstep run's timeline
+    // has its simulated length: the truth from step 0 to 2999 spans 2.999 s.
+    let (first, last) = (
+        d["truth_log_time"][0].as_u64().unwrap_or(0),
+        d["truth_log_time"][1].as_u64().unwrap_or(0),
+    );
+    assert!(first > 1_735_689_600_000_000_000, "{d}");
+    assert_eq!(last - first, 2_999_000_000, "{d}");
+}
+
 #[test]
 fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
     let _machine = crate::shared_machine();
@@ -57,16 +85,7 @@ fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
     // 12 CDR topics, the supervisor's exits, events, histogram snapshots, the summary, the
     // run's outcome and the 3D scene.
     assert_eq!(d["summary_channels"], 18, "{d}");
-    // The robot in 3D, 30 times a second of the run, decoded by the official protobuf decoder:
-    // both axles as boxes in `world`, the front one L/2 ahead of O.
-    let scenes = d["topics"]["scene"]["count"].as_u64().unwrap_or(0);
-    assert!((89..=91).contains(&scenes), "{d}");
-    assert_eq!(d["schemas"]["scene"], "foxglove.SceneUpdate", "{d}");
-    assert_eq!(
-        d["scene_first"],
-        serde_json::json!({"entities": ["robot", "target"], "frame_id": "world", "cubes": 2, "axle0": [0.175, 0.0]}),
-        "{d}"
-    );
+    assert_scene_and_wall_clock(&d);
     // The plant's summary is the one `launch` printed.
     for key in ["final", "converged", "counters", "steps", "manoeuvres"] {
         assert_eq!(d["summary"][key], v[key], "{key}");
@@ -105,20 +124,6 @@ fn a_recording_reads_with_the_official_mcap_and_ros2_decoders() {
         serde_json::json!([0.175, 0.0, 0.0])
     );
     assert_eq!(d["torque0_last"]["step"], 2999);
-    // Timing carries the simulated time of its step (the plant's 1 kHz).
-    assert_eq!(
-        d["timing_plant_last"],
-        serde_json::json!({"step": 2999, "sim_time_s": 2.999}),
-        "{d}"
-    );
-    // Log times are on the wall clock (2025 or later, not 1970), and a lockstep run's timeline
-    // has its simulated length: the truth from step 0 to 2999 spans 2.999 s.
-    let (first, last) = (
-        d["truth_log_time"][0].as_u64().unwrap_or(0),
-        d["truth_log_time"][1].as_u64().unwrap_or(0),
-    );
-    assert!(first > 1_735_689_600_000_000_000, "{d}");
-    assert_eq!(last - first, 2_999_000_000, "{d}");
     for (name, key) in [("config", "toml"), ("run", "cfmmr"), ("run", "host")] {
         assert!(
             d["metadata"][name]

@@ -252,7 +252,25 @@ pub struct Seen {
 
 /// Compares the summary with the data section; counts only when the data section was whole.
 pub fn compare(s: &Summary, seen: &Seen, damaged: &[u64], problems: &mut Problems) {
-    let whole = damaged.is_empty();
+    compare_chunk_indexes(s, seen, damaged, problems);
+    for (i, m) in s.metadata_indexes.iter().enumerate() {
+        match seen.metadata.get(&m.offset) {
+            Some((name, length)) if *name == m.name && *length == m.length => {}
+            _ => problems.push(format!(
+                "MetadataIndex {i} ({:?}): offset {} length {} is not that Metadata record",
+                m.name, m.offset, m.length
+            )),
+        }
+    }
+    if let Some(st) = &s.statistics
+        && damaged.is_empty()
+    {
+        compare_statistics(s, st, seen, problems);
+    }
+}
+
+/// Each chunk index against the chunk at its offset (a damaged one is a gap, not a problem).
+fn compare_chunk_indexes(s: &Summary, seen: &Seen, damaged: &[u64], problems: &mut Problems) {
     let by_offset: BTreeMap<u64, &SeenChunk> =
         seen.chunks.iter().map(|c| (c.frame.offset, c)).collect();
     for (i, ci) in s.chunk_indexes.iter().enumerate() {
@@ -314,19 +332,10 @@ pub fn compare(s: &Summary, seen: &Seen, damaged: &[u64], problems: &mut Problem
             }
         }
     }
-    for (i, m) in s.metadata_indexes.iter().enumerate() {
-        match seen.metadata.get(&m.offset) {
-            Some((name, length)) if *name == m.name && *length == m.length => {}
-            _ => problems.push(format!(
-                "MetadataIndex {i} ({:?}): offset {} length {} is not that Metadata record",
-                m.name, m.offset, m.length
-            )),
-        }
-    }
-    let Some(st) = &s.statistics else { return };
-    if !whole {
-        return;
-    }
+}
+
+/// The statistics' counts and times against what a whole data section held.
+fn compare_statistics(s: &Summary, st: &Statistics, seen: &Seen, problems: &mut Problems) {
     if !s.chunk_indexes.is_empty() && s.chunk_indexes.len() != seen.chunks.len() {
         problems.push(format!(
             "summary section: {} ChunkIndex records for {} chunks",
