@@ -163,8 +163,9 @@ impl LiveSink {
         self.buf = buf;
     }
 
-    /// Updates the 3D scene from a truth sample, at most 30 times a second of its stamps.
-    pub fn on_truth(&mut self, t: &TruthSample) {
+    /// Updates the 3D scene from a truth sample, at most 30 times a second of its stamps, logged
+    /// at `log_time_ns` (the truth's own log time: its stamp live, the file's in a replay).
+    pub fn on_truth(&mut self, t: &TruthSample, log_time_ns: u64) {
         // (A looped replay starts its stamps over: a stamp before the last one starts a new pass.)
         if self
             .last_scene_ns
@@ -175,7 +176,7 @@ impl LiveSink {
         self.last_scene_ns = Some(t.stamp_ns);
         let update = scene::scene(t, self.target, self.half_track_m);
         self.scene
-            .log_with_meta(&update, PartialMetadata::with_log_time(t.stamp_ns));
+            .log_with_meta(&update, PartialMetadata::with_log_time(log_time_ns));
         self.report.scenes += 1;
     }
 

@@ -57,7 +57,7 @@ impl<T: WireMessage> Forward for Forwarded<T> {
             let any = v.any();
             live.log_message(channel, any.stamp_ns(), v);
             if let AnySample::Truth(t) = any {
-                live.on_truth(t);
+                live.on_truth(t, t.stamp_ns);
             }
         });
     }

@@ -336,7 +336,7 @@ fn send_all(
                 if is_truth[s.out]
                     && let Some(t) = TruthSample::from_cdr(&s.data)
                 {
-                    v.on_truth(&t);
+                    v.on_truth(&t, s.log_time_ns);
                 }
             }
             let now = rt::now_ns();
