@@ -169,8 +169,8 @@ impl AnySample<'_> {
         }
     }
 
-    /// The simulated time of the plant step the sample belongs to (ns); `None` for what has
-    /// none (a node's exit, the OS baseline's timing, a timing sample of step 0).
+    /// The simulated time of the plant step the sample belongs to (ns); `None` for a node's
+    /// exit, which has none. (The OS baseline's timing says 0: its recorder knows it has none.)
     pub fn sim_time_ns(self) -> Option<u64> {
         let s = match self {
             Self::Sensor(s) => s.sim_time_s,
@@ -178,8 +178,8 @@ impl AnySample<'_> {
             Self::Reference(s) => s.sim_time_s,
             Self::Kinematic(s) => s.sim_time_s,
             Self::Torque(s) => s.sim_time_s,
-            Self::Timing(s) if s.sim_time_s > 0.0 => s.sim_time_s,
-            Self::Timing(_) | Self::Exit(_) => return None,
+            Self::Timing(s) => s.sim_time_s,
+            Self::Exit(_) => return None,
         };
         (s.is_finite() && s >= 0.0).then(|| (s * 1e9).round() as u64)
     }

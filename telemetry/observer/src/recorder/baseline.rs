@@ -72,7 +72,7 @@ pub(super) fn drain_baseline(
         stats.received += 1;
         timing.on_timing(index, &v);
         if let (Some(sink), Some(channel)) = (sink, channel)
-            && !sink.push(Rec::wire(channel, v.stamp_ns, &v))
+            && !sink.push(Rec::wire_at(channel, v.stamp_ns, None, &v))
         {
             stats.record_dropped += 1;
         }

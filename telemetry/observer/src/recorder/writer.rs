@@ -172,11 +172,22 @@ fn copy<T: WireMessage>(v: &T) -> (usize, [u8; MAX_MESSAGE_BYTES]) {
 impl Rec {
     /// A wire message on `channel` with its stamp.
     pub(super) fn wire<T: WireMessage>(channel: u16, log_time_ns: u64, v: &T) -> Self {
+        Self::wire_at(channel, log_time_ns, v.any().sim_time_ns(), v)
+    }
+
+    /// A wire message on `channel` with its stamp and the simulated time it belongs to (`None`:
+    /// none, as for the OS baseline's timing).
+    pub(super) fn wire_at<T: WireMessage>(
+        channel: u16,
+        log_time_ns: u64,
+        sim_ns: Option<u64>,
+        v: &T,
+    ) -> Self {
         let (len, bytes) = copy(v);
         Self::Wire {
             channel,
             log_time_ns,
-            sim_ns: v.any().sim_time_ns(),
+            sim_ns,
             len,
             bytes,
         }
