@@ -5,7 +5,7 @@
 //! (`cargo test --release drill -- --nocapture`), and asserted only against bounds loose enough
 //! never to flake on a shared machine: the figures belong in the table, not in a verdict.
 
-use crate::launch::{args, json, pids_with, scout_arg, unique, wait_for_nodes, wait_with_timeout};
+use crate::launch::{json, launch_args, pids_with, unique, wait_for_nodes, wait_with_timeout};
 use crate::stderr;
 use cfmmr_runtime::rt::now_ns;
 use cfmmr_runtime::wire::{
@@ -156,22 +156,6 @@ fn events_of<'a>(rec: &'a Recorded, kind: &str, node: &str) -> Vec<&'a Value> {
         .iter()
         .filter(|e| e["kind"] == kind && e["node"] == node)
         .collect()
-}
-
-fn launch_args(run_id: &str, mode: &str, duration_s: &str, record: &Path) -> Vec<String> {
-    args(&[
-        "launch",
-        &scout_arg(),
-        "--json",
-        "--mode",
-        mode,
-        "--duration-s",
-        duration_s,
-        "--run-id",
-        run_id,
-        "--record",
-        &record.display().to_string(),
-    ])
 }
 
 /// Drill 1: `kill -9` of each node kind, in real time and in lockstep.

@@ -5,6 +5,7 @@
 
 use crate::{cfmmr, scout, stderr, stdout};
 use serde_json::Value;
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -71,6 +72,28 @@ pub(crate) fn wait_with_timeout(mut child: Child, limit: Duration) -> Output {
 
 pub(crate) fn args(list: &[&str]) -> Vec<String> {
     list.iter().map(|s| (*s).to_owned()).collect()
+}
+
+/// `launch` of the scout in `mode` for `duration_s`, as `run_id`, recorded to `record`.
+pub(crate) fn launch_args(
+    run_id: &str,
+    mode: &str,
+    duration_s: &str,
+    record: &Path,
+) -> Vec<String> {
+    args(&[
+        "launch",
+        &scout_arg(),
+        "--json",
+        "--mode",
+        mode,
+        "--duration-s",
+        duration_s,
+        "--run-id",
+        run_id,
+        "--record",
+        &record.display().to_string(),
+    ])
 }
 
 pub(crate) fn with_sets(mut base: Vec<String>, sets: &[&str]) -> Vec<String> {
@@ -353,17 +376,7 @@ fn ctrl_c_stops_every_node_cleanly() {
     let run_id = unique("int");
     let dir = crate::scratch("interrupted");
     let path = dir.join("int.mcap");
-    let child = spawn(&args(&[
-        "launch",
-        &scout_arg(),
-        "--json",
-        "--duration-s",
-        "600",
-        "--run-id",
-        &run_id,
-        "--record",
-        &path.display().to_string(),
-    ]));
+    let child = spawn(&launch_args(&run_id, "realtime", "600", &path));
     let pid = child.id();
     wait_for_nodes(&run_id, 5, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(700));

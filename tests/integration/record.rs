@@ -21,19 +21,7 @@ fn record_lockstep(path: &Path, name: &str) -> Value {
 /// object.
 pub(crate) fn record_lockstep_for(path: &Path, name: &str, duration_s: &str) -> Value {
     let out = run_with_timeout(
-        &args(&[
-            "launch",
-            &scout_arg(),
-            "--json",
-            "--mode",
-            "lockstep",
-            "--duration-s",
-            duration_s,
-            "--run-id",
-            &unique(name),
-            "--record",
-            &path.display().to_string(),
-        ]),
+        &crate::launch::launch_args(&unique(name), "lockstep", duration_s, path),
         Duration::from_secs(60),
     );
     assert!(out.status.success(), "{}", stderr(&out));
@@ -346,19 +334,9 @@ fn a_killed_telemetry_process_leaves_a_file_that_is_recovered_whole() {
     let dir = crate::scratch("killtelemetry");
     let path = dir.join("run.mcap");
     let run_id = unique("killtel");
-    let child = spawn(&args(&[
-        "launch",
-        &scout_arg(),
-        "--json",
-        "--mode",
-        "lockstep",
-        "--duration-s",
-        "600",
-        "--run-id",
-        &run_id,
-        "--record",
-        &path.display().to_string(),
-    ]));
+    let child = spawn(&crate::launch::launch_args(
+        &run_id, "lockstep", "600", &path,
+    ));
     // Let it write a few chunks, then SIGKILL the telemetry process: no summary, no footer.
     let began = Instant::now();
     while std::fs::metadata(&path).map_or(0, |m| m.len()) < 4_000_000 {
@@ -646,19 +624,9 @@ fn check_fails_a_run_that_did_not_complete() {
     let dir = crate::scratch("check-incomplete");
     let path = dir.join("killed.mcap");
     let run_id = crate::launch::unique("chkkill");
-    let child = crate::drills::spawn_group(&crate::launch::args(&[
-        "launch",
-        &crate::launch::scout_arg(),
-        "--mode",
-        "lockstep",
-        "--json",
-        "--duration-s",
-        "600",
-        "--run-id",
-        &run_id,
-        "--record",
-        &path.display().to_string(),
-    ]));
+    let child = crate::drills::spawn_group(&crate::launch::launch_args(
+        &run_id, "lockstep", "600", &path,
+    ));
     let pgid = child.id();
     crate::launch::wait_for_nodes(&run_id, 5, std::time::Duration::from_secs(20));
     std::thread::sleep(std::time::Duration::from_millis(1500));
