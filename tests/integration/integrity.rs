@@ -22,21 +22,10 @@ fn the_pid(needles: &[&str]) -> u32 {
 
 /// A real-time scout run of `duration_s`, recorded to `record`.
 fn realtime(run_id: &str, duration_s: &str, record: &Path, sets: &[&str]) -> Vec<String> {
-    let mut a = args(&[
-        "launch",
-        &scout_arg(),
-        "--json",
-        "--duration-s",
-        duration_s,
-        "--run-id",
-        run_id,
-        "--record",
-        &record.display().to_string(),
-    ]);
-    for s in sets {
-        a.extend(["--set".to_owned(), (*s).to_owned()]);
-    }
-    a
+    crate::launch::with_sets(
+        crate::launch::launch_args(run_id, "realtime", duration_s, record),
+        sets,
+    )
 }
 
 /// The JSON messages of `topic` in a recording.
