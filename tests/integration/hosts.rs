@@ -109,9 +109,54 @@ fn holder(netns: Option<&str>, own_iceoryx2: bool) -> io::Result<Child> {
     }
 }
 
+/// The tools the hosts are made with, `ip` (iproute2) and `unshare`/`nsenter` (util-linux):
+/// installed with apt the first time a test needs them and finds one missing (under a file lock,
+/// so parallel tests and test runs do not race), as the Python readers are. A fresh Debian
+/// machine needs only root and its package mirror.
+fn provision_tools() -> io::Result<()> {
+    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    let have = || {
+        ["ip", "unshare", "nsenter"].iter().all(|tool| {
+            Command::new("sh")
+                .args(["-c", &format!("command -v {tool}")])
+                .stdout(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        })
+    };
+    let done = DONE.get_or_init(|| {
+        if have() {
+            return Ok(());
+        }
+        let target = Path::new(env!("CARGO_MANIFEST_DIR")).join("target");
+        let _ = std::fs::create_dir_all(&target);
+        let lock =
+            std::fs::File::create(target.join("host-tools.lock")).map_err(|e| e.to_string())?;
+        lock.lock().map_err(|e| e.to_string())?;
+        if have() {
+            return Ok(());
+        }
+        let apt = "apt-get update -qq && apt-get install -y -qq iproute2 util-linux";
+        let out = Command::new("sh")
+            .args(["-c", apt])
+            .output()
+            .map_err(|e| e.to_string())?;
+        if !out.status.success() || !have() {
+            return Err(format!(
+                "the bridge tests need ip (iproute2) and unshare/nsenter (util-linux), and `{apt}` \
+                 failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            ));
+        }
+        Ok(())
+    });
+    done.clone().map_err(io::Error::other)
+}
+
 impl Hosts {
     /// Host A is this machine; host B has its own iceoryx2 and shares the loopback network.
     pub fn loopback() -> io::Result<Self> {
+        provision_tools()?;
         Ok(Self {
             a: Host {
                 holder: None,
@@ -129,6 +174,7 @@ impl Hosts {
     /// Two network namespaces joined by a veth pair (10.231.N.1 and .2). Host A keeps this
     /// machine's iceoryx2 (a test can listen in on it); host B has its own.
     pub fn netns() -> io::Result<Self> {
+        provision_tools()?;
         let n = (std::process::id() + NEXT.fetch_add(1, Ordering::Relaxed)) % 250;
         let tag = format!("{}{n}", std::process::id() % 1000);
         let (ns_a, ns_b) = (format!("cfmmr-{tag}-a"), format!("cfmmr-{tag}-b"));
