@@ -410,7 +410,22 @@ fn a_killed_supervisor_leaves_no_panic_and_a_frozen_peer_is_named() {
         "the run directory of the killed launch is left"
     );
     // Lockstep: the kinematic node frozen; the axles and the plant time out waiting for it.
-    let frozen = unique("lsfrozen");
+    a_frozen_lockstep_node_is_named("kinematic", "node kinematic ");
+}
+
+/// Lockstep: an axle frozen; the plant times out waiting for its torque, and the other nodes
+/// (which wait for the plant's sensors, and time out first) name the plant: the supervisor
+/// follows them to the axle.
+#[test]
+fn a_frozen_axle_is_named_not_the_plant_that_waited_for_it() {
+    let _machine = crate::shared_machine();
+    a_frozen_lockstep_node_is_named("axle2", "node axle --index 1 ");
+}
+
+/// Freezes (SIGSTOP) node `name` (its command line has `command_line`) of a lockstep run and asserts the
+/// run's failure names it.
+fn a_frozen_lockstep_node_is_named(name: &str, command_line: &str) {
+    let frozen = unique(&format!("frozen-{name}"));
     let child = spawn(&args(&[
         "launch",
         &scout_arg(),
@@ -426,7 +441,7 @@ fn a_killed_supervisor_leaves_no_panic_and_a_frozen_peer_is_named() {
     ]));
     wait_for_nodes(&frozen, 5, Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(300));
-    let pid = the_pid(&["node kinematic ", &frozen]);
+    let pid = the_pid(&[command_line, &frozen]);
     signal_now(pid, libc::SIGSTOP);
     let out = wait_with_timeout(child, Duration::from_secs(40));
     let _ = cfmmr_runtime::rt::send_signal(pid, libc::SIGCONT);
@@ -434,7 +449,7 @@ fn a_killed_supervisor_leaves_no_panic_and_a_frozen_peer_is_named() {
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     let failure = v["failure"].as_str().unwrap_or_default();
     assert!(
-        failure.starts_with(&format!("kinematic (pid {pid})")),
+        failure.starts_with(&format!("{name} (pid {pid})")),
         "the frozen node is named: {failure}"
     );
 }

@@ -8,6 +8,7 @@
 //! [`Prepared::run`] starts, watches and stops it.
 
 mod children;
+mod verdict;
 
 use crate::config::{Config, RecordOnError};
 use crate::ipc::claim::{Claim, ClaimError, run_dir, sweep};
@@ -27,6 +28,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 use thiserror::Error;
+use verdict::Watched;
 
 /// Launching the run failed before it started.
 #[derive(Debug, Error)]
@@ -265,62 +267,6 @@ pub fn prepare(config: &Config, options: LaunchOptions) -> Result<Prepared, Laun
     })
 }
 
-/// What the supervisor saw of the run while it watched.
-#[derive(Debug, Default)]
-struct Watched {
-    outcome: Option<Outcome>,
-    failure: Option<String>,
-    failure_detected_ns: Option<u64>,
-}
-
-impl Watched {
-    /// The outcome so far as the JSON `supervisor/outcome` carries.
-    fn json(&self) -> String {
-        let o = RunOutcome {
-            outcome: self.outcome.unwrap_or(Outcome::NodeFailed),
-            failure: self.failure.clone(),
-            failure_detected_ns: self.failure_detected_ns,
-        };
-        serde_json::to_string(&o).unwrap_or_default()
-    }
-
-    /// The first failure of the run: `r` (of `all`) ended before its part was done. A node that
-    /// gave up because a peer fell silent names that peer, and the peer is blamed.
-    fn failed(&mut self, all: &[Running], r: usize, steps: u64) -> NodeKind {
-        self.failure_detected_ns = Some(rt::now_ns());
-        self.outcome = Some(Outcome::NodeFailed);
-        let node = &all[r];
-        if let Some(e) = recording_error(node) {
-            self.outcome = Some(Outcome::RecordingFailed);
-            self.failure = Some(e);
-            return node.kind;
-        }
-        let silent = node.failure.as_ref().and_then(|f| f.silent.as_ref());
-        let peer = silent.and_then(|s| {
-            let kind = NodeKind::parse(&s.peer)?;
-            all.iter().find(|p| p.kind == kind).map(|p| (p, s))
-        });
-        match peer {
-            Some((p, s)) => {
-                self.failure = Some(format!(
-                    "{} (pid {}) fell silent at step {}: {} waited {} s for its {}",
-                    p.kind.name(),
-                    p.child.id(),
-                    s.step,
-                    node.kind.name(),
-                    s.waited_s,
-                    s.what
-                ));
-                p.kind
-            }
-            None => {
-                self.failure = Some(node.end(steps));
-                node.kind
-            }
-        }
-    }
-}
-
 impl Prepared {
     /// The run's id.
     pub fn run_id(&self) -> &str {
@@ -464,11 +410,12 @@ impl Prepared {
                     continue;
                 }
                 if !running[i].ended_well(self.steps) {
-                    failed_kind = Some(w.failed(running, i, self.steps));
-                } else if running[i].kind == NodeKind::Plant {
+                    failed_kind = w.ended_badly(running, i, self.steps).or(failed_kind);
+                } else if running[i].kind == NodeKind::Plant && !w.weighing() {
                     w.outcome = Some(Outcome::Completed);
                 }
             }
+            failed_kind = w.settle(running, self.steps).or(failed_kind);
             announce_exits(running, tell);
             match w.outcome {
                 Some(Outcome::NodeFailed | Outcome::RecordingFailed) => {
