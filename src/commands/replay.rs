@@ -5,10 +5,9 @@
 use super::bad_input;
 use super::parse::parse_live;
 use super::print::{print_json, progress};
-use anyhow::Context;
 use cfmmr_observer::log::republish::{ReplayOptions, replay};
-use cfmmr_observer::log::resimulate::{ResimulateReport, resimulate};
-use cfmmr_observer::log::verify::{VerifyReport, verify};
+use cfmmr_observer::log::resimulate::ResimulateReport;
+use cfmmr_observer::log::verify::VerifyReport;
 use cfmmr_observer::log::{RunLog, Streams};
 use cfmmr_runtime::rt::stop_on_signals;
 use std::path::{Path, PathBuf};
@@ -75,23 +74,23 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         };
         return Ok(republish(&a.file, &opts, a.json));
     }
-    let read = RunLog::read_with(&a.file, Streams::Control, progress("reading", &a.file))
-        .and_then(|mut log| log.recorded_run());
-    let run = match read {
-        Ok(run) => run,
+    // The controllers (or the ideal loop) run while the file is read.
+    let streams = match a.verify {
+        true => Streams::Verify,
+        false => Streams::Resimulate,
+    };
+    let read = RunLog::read_with(&a.file, streams, progress("reading", &a.file));
+    let done = read.and_then(|mut log| match a.verify {
+        true => log.verify().map(Ok),
+        false => log.resimulate().map(Err),
+    });
+    match done {
+        Ok(Ok(r)) => print_verify(&r, a.json, a.allow_partial),
+        Ok(Err(r)) => print_resimulate(&r, a.json, a.allow_partial),
         Err(e) => {
             eprintln!("cfmmr replay: {e}");
-            return Ok(bad_input());
+            Ok(bad_input())
         }
-    };
-    if a.verify {
-        verify(&run)
-            .context("re-running the controllers")
-            .and_then(|r| print_verify(&r, a.json, a.allow_partial))
-    } else {
-        resimulate(&run)
-            .context("re-running the loop")
-            .and_then(|r| print_resimulate(&r, a.json, a.allow_partial))
     }
 }
 

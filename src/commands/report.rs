@@ -24,8 +24,8 @@ pub struct Args {
 
 /// Reads the recording once, draws the plots, prints the report.
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let read = RunLog::read_with(&a.file, Streams::Control, progress("reading", &a.file))
-        .and_then(|mut log| log.recorded_run().map(|run| (log, run)));
+    let read = RunLog::read_with(&a.file, Streams::Report, progress("reading", &a.file))
+        .and_then(|mut log| log.lines().map(|lines| (log, lines)));
     let (log, run) = match read {
         Ok(x) => x,
         Err(e) => {

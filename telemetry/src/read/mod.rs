@@ -80,6 +80,9 @@ pub struct LogMessage<'a> {
     /// Gaps the pass went past before this message (0 before any damage): a reader that follows
     /// a node's state from message to message cannot follow it across one.
     pub gaps_before: usize,
+    /// The metadata records read so far, by name (a recorder writes its own before its first
+    /// message): what a reader that works while it reads needs to know of the run.
+    pub metadata: &'a BTreeMap<String, BTreeMap<String, String>>,
 }
 
 /// What a pass over a log found.
@@ -451,6 +454,7 @@ impl<S: Source + ?Sized> Pass<'_, S> {
             publish_time_ns: m.publish_time,
             data: m.data,
             gaps_before: self.scan.gaps.len(),
+            metadata: &self.scan.metadata,
         });
         self.scan.messages += 1;
         *self.seen.per_channel.entry(m.channel_id).or_default() += 1;

@@ -2,11 +2,9 @@
 //! random; every reader must give an error or a partial result, never panic.
 
 use super::check::{CheckOptions, check};
-use super::resimulate::resimulate;
-use super::verify::verify;
-use super::{RecordedRun, RunLog};
+use super::{RunLog, Streams};
 use cfmmr_runtime::Config;
-use cfmmr_runtime::step::{AxleStep, KinematicStep, PlantStep, SimulationReport};
+use cfmmr_runtime::step::SimulationReport;
 use cfmmr_runtime::wire::{
     AxleReferenceMsg, KinematicStatus, LoopTiming, SensorSample, TorqueCommand, TruthSample,
     WireMessage,
@@ -17,6 +15,11 @@ use std::collections::BTreeMap;
 
 /// 400 lockstep steps of the scout, every topic the telemetry process records.
 fn recording() -> Vec<u8> {
+    recording_with(true)
+}
+
+/// [`recording`], with its metadata written before the messages (as the recorder does) or after.
+fn recording_with(metadata_first: bool) -> Vec<u8> {
     let c = Config::default();
     let n = c.robot.n_axles;
     // One file per caller: the tests run in parallel.
@@ -72,48 +75,40 @@ fn recording() -> Vec<u8> {
             .map(|(k, v)| ((*k).to_owned(), v.clone()))
             .collect()
     };
-    rec.metadata("config", meta(&[("toml", c.to_toml().unwrap())]))
-        .unwrap();
-    rec.metadata(
-        "run",
-        meta(&[("mode", "lockstep".into()), ("run_id", "t".into())]),
-    )
-    .unwrap();
-    let mut plant = PlantStep::new(&c, c.start_pose()).unwrap();
-    let mut kinematic = KinematicStep::new(&c).unwrap();
-    let mut axles: Vec<AxleStep> = (0..n).map(|i| AxleStep::new(&c, i).unwrap()).collect();
-    let mut sensors = vec![SensorSample::default(); n];
-    let mut refs = vec![AxleReferenceMsg::default(); n];
-    for k in 0..400u64 {
-        let t = 1_000_000 * (k + 1);
-        plant.sensors(t, &mut sensors);
-        for (s, chn) in sensors.iter().zip(&sensor_ch) {
-            rec.write(*chn, t, t, s.as_bytes()).unwrap();
-        }
-        rec.write(truth_ch, t, t, plant.truth(t).as_bytes())
+    let metadata = |rec: &mut Recorder| {
+        rec.metadata("config", meta(&[("toml", c.to_toml().unwrap())]))
             .unwrap();
-        let status = kinematic.step(&sensors, &mut refs);
-        rec.write(kin_ch, t, t, status.as_bytes()).unwrap();
-        plant.on_kinematic(&status);
-        for ((a, r), chn) in axles.iter_mut().zip(&refs).zip(&ref_ch) {
-            rec.write(*chn, t, t, r.as_bytes()).unwrap();
-            a.on_reference(r);
+        rec.metadata(
+            "run",
+            meta(&[("mode", "lockstep".into()), ("run_id", "t".into())]),
+        )
+        .unwrap();
+    };
+    if metadata_first {
+        metadata(&mut rec);
+    }
+    let plant = super::fixture::lockstep(&c, 400, |s| {
+        let t = s.t;
+        for (v, chn) in s.sensors.iter().zip(&sensor_ch) {
+            rec.write(*chn, t, t, v.as_bytes()).unwrap();
         }
-        for ((a, s), chn) in axles.iter_mut().zip(&sensors).zip(&torque_ch) {
-            let tq = a.step(s, t + 1);
+        rec.write(truth_ch, t, t, s.truth.as_bytes()).unwrap();
+        rec.write(kin_ch, t, t, s.status.as_bytes()).unwrap();
+        for (r, chn) in s.references.iter().zip(&ref_ch) {
+            rec.write(*chn, t, t, r.as_bytes()).unwrap();
+        }
+        for (tq, chn) in s.torques.iter().zip(&torque_ch) {
             rec.write(*chn, t, t, tq.as_bytes()).unwrap();
-            plant.on_torque(&tq);
         }
         let timing = LoopTiming {
-            cycle: k + 1,
-            step: k,
+            cycle: s.k + 1,
+            step: s.k,
             stamp_ns: t,
             exec_ns: 1000,
             ..Default::default()
         };
         rec.write(timing_ch, t, t, timing.as_bytes()).unwrap();
-        plant.advance();
-    }
+    });
     let summary = SimulationReport::from_plant(&plant, c.scenario.case);
     rec.write_json(
         summary_ch,
@@ -127,6 +122,9 @@ fn recording() -> Vec<u8> {
         r#"{"time_ns":1,"kind":"overrun","node":"plant","step":3,"count":1,"detail":"x"}"#,
     )
     .unwrap();
+    if !metadata_first {
+        metadata(&mut rec);
+    }
     rec.finish().unwrap();
     let bytes = std::fs::read(&path).unwrap();
     let _ = std::fs::remove_file(&path);
@@ -165,9 +163,11 @@ fn all_readers(bytes: &[u8]) -> (bool, bool) {
             })
         });
     }
-    if let Ok(run) = RecordedRun::read(&path) {
-        verified = verify(&run).is_ok_and(|v| v.verified);
-        let _ = resimulate(&run);
+    if let Ok(mut log) = RunLog::read_with(&path, Streams::Verify, |_, _| {}) {
+        verified = log.verify().is_ok_and(|v| v.verified);
+    }
+    if let Ok(mut log) = RunLog::read_with(&path, Streams::Resimulate, |_, _| {}) {
+        let _ = log.resimulate();
     }
     let _ = std::fs::remove_file(&path);
     (passed, verified)
@@ -180,16 +180,32 @@ fn the_whole_recording_verifies_and_resimulates_exactly() {
     std::fs::write(&path, &bytes).unwrap();
     // What the property test's damaged files are held against: the whole file passes both.
     assert_eq!(all_readers(&bytes), (true, true));
-    let run = RecordedRun::read(&path).unwrap();
-    let v = verify(&run).unwrap();
+    let read = |streams| RunLog::read_with(&path, streams, |_, _| {}).unwrap();
+    let v = read(Streams::Verify).verify().unwrap();
     assert!(
         v.identical && v.compared == 400 * 5 && v.unverifiable == 0,
         "{v:?}"
     );
-    let r = resimulate(&run).unwrap();
+    let r = read(Streams::Resimulate).resimulate().unwrap();
     assert_eq!(r.max_path_difference_m, 0.0, "{r:?}");
     let log = RunLog::read(&path).unwrap();
     assert!(log.summary.is_some() && log.events.len() == 1);
+    let _ = std::fs::remove_file(&path);
+}
+
+#[test]
+fn a_config_recorded_after_the_messages_is_read_in_a_second_pass() {
+    // The re-runs need the config from the first control message on; a file written by another
+    // tool may put its metadata at the end.
+    let path = std::env::temp_dir().join(format!("cfmmr-late-{}.mcap", std::process::id()));
+    std::fs::write(&path, recording_with(false)).unwrap();
+    let read = |streams| RunLog::read_with(&path, streams, |_, _| {}).unwrap();
+    let v = read(Streams::Verify).verify().unwrap();
+    assert!(v.verified && v.compared == 400 * 5, "{v:?}");
+    let r = read(Streams::Resimulate).resimulate().unwrap();
+    assert_eq!((r.steps, r.max_path_difference_m), (400, 0.0), "{r:?}");
+    let lines = read(Streams::Report).lines().unwrap();
+    assert_eq!(lines.config.robot.n_axles, 2);
     let _ = std::fs::remove_file(&path);
 }
 

@@ -1,8 +1,9 @@
 //! Reading a run back from its recording, in one pass over the file: the resolved config, the
 //! per-node timing rebuilt from the recorded `timing/*`, `truth` and `torque/*` messages (the same
 //! [`RunTiming`] that telemetry fed live), the events, the final histogram snapshot, the summary,
-//! and, when asked for, the control streams that `replay --verify`, `--resimulate` and `report`
-//! re-run and draw ([`RecordedRun`]). Every message is dispatched by its topic in the table.
+//! and, when asked for, what `replay --verify`, `--resimulate` and `report` make of the control
+//! streams while they are read ([`control`]). Every message is dispatched by its topic in the
+//! table. Nothing grows with the run's length but the events.
 //!
 //! A damaged file (telemetry killed, disk full, a bad chunk) is read up to the damage and says so;
 //! a file that is not MCAP, or an MCAP file without cfmmr's topics, is an error naming it.
@@ -11,13 +12,19 @@
 //! --verify`, `--resimulate`), [`republish`] (`cfmmr replay`), [`report`] (`cfmmr report`).
 
 pub mod check;
+mod control;
 pub mod report;
 pub mod republish;
 pub mod resimulate;
 pub mod verify;
+mod window;
 
 #[cfg(test)]
 mod corruption;
+#[cfg(test)]
+mod fixture;
+
+pub use control::Streams;
 
 use crate::observe::{Event, RunTiming, TimingSnapshot};
 use cfmmr_runtime::config::{Config, ConfigLoadError};
@@ -25,9 +32,10 @@ use cfmmr_runtime::node::report::{NodeTiming, TopicStats};
 use cfmmr_runtime::step::SimulationReport;
 use cfmmr_runtime::supervise::RunOutcome;
 use cfmmr_runtime::wire::{
-    AxleReferenceMsg, KinematicStatus, LoopTiming, MAX_AXLES, OS_BASELINE, SensorSample, Topic,
+    AxleReferenceMsg, KinematicStatus, LoopTiming, OS_BASELINE, SensorSample, Topic,
     TorqueCommand, TruthSample, WireMessage,
 };
+use control::{Control, Decoded, Reader};
 use cfmmr_telemetry::read::{LogError, LogMessage, LogScan, read_log_with_progress};
 use cfmmr_telemetry::timing::Percentiles;
 use serde::Serialize;
@@ -51,37 +59,22 @@ pub enum RunLogError {
     },
 }
 
-/// The recorded control streams of a run, each in recorded order.
+/// What the readers that re-run a recording say of its file besides their comparison.
 #[derive(Debug, Clone, Default)]
-pub struct RecordedRun {
+pub struct FileFacts {
     /// The file.
     pub path: String,
-    /// The resolved config of the run.
-    pub config: Config,
     /// `realtime` or `lockstep`.
     pub mode: String,
-    /// `sensors/<i>`, per axle.
-    pub sensors: Vec<Vec<SensorSample>>,
-    /// `reference/<i>`, per axle.
-    pub references: Vec<Vec<AxleReferenceMsg>>,
-    /// `kinematic`.
-    pub kinematic: Vec<KinematicStatus>,
-    /// `torque/<i>`, per axle.
-    pub torques: Vec<Vec<TorqueCommand>>,
-    /// `truth`.
-    pub truth: Vec<TruthSample>,
     /// What cut the file short, if anything.
     pub damage: Option<String>,
     /// Each stretch the pass could not read.
     pub gaps: Vec<cfmmr_telemetry::read::LogGap>,
     /// Messages per topic as the file's statistics record them (empty without statistics).
-    pub recorded_counts: std::collections::BTreeMap<String, u64>,
-    /// Messages on cfmmr topics that did not decode.
-    pub undecodable: u64,
+    pub recorded_counts: BTreeMap<String, u64>,
 }
 
 /// A run, read back from its recording.
-#[derive(Clone)]
 pub struct RunLog {
     /// The file.
     pub path: String,
@@ -105,8 +98,8 @@ pub struct RunLog {
     pub summary: Option<SimulationReport>,
     /// The supervisor's verdict on the run (topic `supervisor/outcome`), if it was recorded.
     pub outcome: Option<RunOutcome>,
-    /// The control streams, when they were asked for ([`Streams::Control`]).
-    streams: Option<Box<ControlStreams>>,
+    /// What was made of the control streams, when it was asked for.
+    control: Option<Control>,
 }
 
 impl std::fmt::Debug for RunLog {
@@ -116,36 +109,6 @@ impl std::fmt::Debug for RunLog {
             .field("messages", &self.scan.messages)
             .field("damage", &self.scan.damage)
             .finish()
-    }
-}
-
-/// What a pass keeps of the control topics.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Streams {
-    /// Nothing but their counts (`check`, `jitter FILE`).
-    Counts,
-    /// Every sample (`replay --verify`, `--resimulate`, `report`).
-    Control,
-}
-
-/// The control streams gathered during the pass, by axle slot (up to [`MAX_AXLES`]).
-#[derive(Debug, Clone, Default)]
-struct ControlStreams {
-    sensors: Vec<Vec<SensorSample>>,
-    references: Vec<Vec<AxleReferenceMsg>>,
-    kinematic: Vec<KinematicStatus>,
-    torques: Vec<Vec<TorqueCommand>>,
-    truth: Vec<TruthSample>,
-}
-
-impl ControlStreams {
-    fn new() -> Self {
-        Self {
-            sensors: vec![Vec::new(); MAX_AXLES],
-            references: vec![Vec::new(); MAX_AXLES],
-            torques: vec![Vec::new(); MAX_AXLES],
-            ..Self::default()
-        }
     }
 }
 
@@ -170,10 +133,15 @@ pub fn recorded_config(scan: &LogScan) -> Option<Result<Config, ConfigLoadError>
     Some(Config::from_toml_str(toml, "the recorded config", &[]))
 }
 
-/// Keeps `v` in `slot`, when the streams are kept.
-fn keep<T>(slot: Option<&mut Vec<T>>, v: T) {
-    if let Some(s) = slot {
-        s.push(v);
+/// The error of a file that is not a recording the readers can use, for `reason`; on a damaged
+/// file, what is missing may be what the damage took.
+fn foreign(path: &str, scan: &LogScan, reason: &str) -> RunLogError {
+    RunLogError::Foreign {
+        path: path.to_owned(),
+        reason: match &scan.damage {
+            Some(d) => format!("{reason}; {d}"),
+            None => reason.to_owned(),
+        },
     }
 }
 
@@ -188,14 +156,14 @@ struct Pass {
     cfmmr_messages: u64,
     summary: Option<SimulationReport>,
     outcome: Option<RunOutcome>,
-    streams: Option<ControlStreams>,
+    control: Control,
     /// Per channel: its topic in the table (`None`: not a topic of a run), and for a timing
     /// topic its node's index in `timing`.
     channels: HashMap<u16, Option<(Topic, Option<usize>)>>,
 }
 
 impl Pass {
-    fn new(streams: Streams) -> Self {
+    fn new(control: Control) -> Self {
         Self {
             timing: RunTiming::new(0, false),
             events: Vec::new(),
@@ -206,7 +174,7 @@ impl Pass {
             cfmmr_messages: 0,
             summary: None,
             outcome: None,
-            streams: (streams == Streams::Control).then(ControlStreams::new),
+            control,
             channels: HashMap::new(),
         }
     }
@@ -243,9 +211,7 @@ impl Pass {
 
     /// Takes one message of `topic`; false when it does not decode.
     fn take(&mut self, topic: Topic, timing_index: Option<usize>, m: &LogMessage<'_>) -> bool {
-        // The control streams (what verify and resimulate re-run) end at the first gap: a
-        // controller's state cannot be followed across one. Timing covers the rest of the run.
-        let streams = self.streams.as_mut().filter(|_| m.gaps_before == 0);
+        let mut control = |d: Decoded<'_>| self.control.take(topic, &d, m.gaps_before, m.metadata);
         match topic {
             Topic::Timing(_) => decode::<LoopTiming>(m)
                 .map(|t| self.timing.on_timing(timing_index.unwrap_or(0), &t))
@@ -253,23 +219,23 @@ impl Pass {
             Topic::Truth => decode::<TruthSample>(m)
                 .map(|t| {
                     self.timing.on_truth(&t);
-                    keep(streams.map(|s| &mut s.truth), t);
+                    control(Decoded::Truth(&t));
                 })
                 .is_some(),
-            Topic::Torque(i) => decode::<TorqueCommand>(m)
+            Topic::Torque(_) => decode::<TorqueCommand>(m)
                 .map(|t| {
                     self.timing.on_torque(&t);
-                    keep(streams.and_then(|s| s.torques.get_mut(i)), t);
+                    control(Decoded::Torque(&t));
                 })
                 .is_some(),
-            Topic::Sensors(i) => decode::<SensorSample>(m)
-                .map(|v| keep(streams.and_then(|s| s.sensors.get_mut(i)), v))
+            Topic::Sensors(_) => decode::<SensorSample>(m)
+                .map(|v| control(Decoded::Sensor(&v)))
                 .is_some(),
-            Topic::Reference(i) => decode::<AxleReferenceMsg>(m)
-                .map(|v| keep(streams.and_then(|s| s.references.get_mut(i)), v))
+            Topic::Reference(_) => decode::<AxleReferenceMsg>(m)
+                .map(|v| control(Decoded::Reference(&v)))
                 .is_some(),
             Topic::Kinematic => decode::<KinematicStatus>(m)
-                .map(|v| keep(streams.map(|s| &mut s.kinematic), v))
+                .map(|v| control(Decoded::Status(&v)))
                 .is_some(),
             Topic::Events => serde_json::from_slice::<Event>(m.data)
                 .map(|e| self.events.push(e))
@@ -299,16 +265,21 @@ impl RunLog {
         Self::read_with(path, Streams::Counts, |_, _| {})
     }
 
-    /// Reads `path` in one pass, keeping what `streams` says, and calling
-    /// `progress(bytes_read, bytes_total)` as it goes.
+    /// Reads `path` in one pass, doing with the control streams what `streams` says, and
+    /// calling `progress(bytes_read, bytes_total)` as it goes. A file whose config comes after
+    /// its first control message is read twice.
     pub fn read_with(
         path: &Path,
         streams: Streams,
-        progress: impl FnMut(u64, u64),
+        mut progress: impl FnMut(u64, u64),
     ) -> Result<Self, RunLogError> {
         let shown = path.display().to_string();
-        let mut pass = Pass::new(streams);
-        let scan = read_log_with_progress(path, |m| pass.visit(m), progress)?;
+        let mut pass = Pass::new(Control::new(streams));
+        let mut scan = read_log_with_progress(path, |m| pass.visit(m), &mut progress)?;
+        if let Some(control) = pass.control.second_pass(&scan) {
+            pass = Pass::new(control);
+            scan = read_log_with_progress(path, |m| pass.visit(m), &mut progress)?;
+        }
         if pass.cfmmr_messages == 0 && !scan.metadata.contains_key("run") {
             return Err(RunLogError::Foreign {
                 path: shown,
@@ -331,47 +302,50 @@ impl RunLog {
             undecodable: pass.undecodable,
             summary: pass.summary,
             outcome: pass.outcome,
-            streams: pass.streams.map(Box::new),
+            control: Some(pass.control),
         })
     }
 
-    /// The control streams of the run (read with [`Streams::Control`]), cut to the configured
-    /// axles and moved out of the log (not copied: they are most of a long run's memory); an
-    /// error when the file has no loadable config or the streams were not kept.
-    pub fn recorded_run(&mut self) -> Result<RecordedRun, RunLogError> {
-        // On a damaged file, what is missing may be what the damage took.
-        let foreign = |reason: &str| RunLogError::Foreign {
-            path: self.path.clone(),
-            reason: match &self.scan.damage {
-                Some(d) => format!("{reason}; {d}"),
-                None => reason.to_owned(),
-            },
-        };
-        let config = recorded_config(&self.scan)
-            .ok_or_else(|| foreign("it has no `config` metadata (the resolved config of the run)"))?
-            .map_err(|e| foreign(&format!("its recorded config does not load: {e}")))?;
-        let mut s = self
-            .streams
-            .take()
-            .ok_or_else(|| foreign("its control streams were not read"))?;
-        let axles = config.robot.n_axles;
-        s.sensors.truncate(axles);
-        s.references.truncate(axles);
-        s.torques.truncate(axles);
-        Ok(RecordedRun {
+    /// What the re-runs say of the file besides their comparison.
+    pub fn facts(&self) -> FileFacts {
+        FileFacts {
             path: self.path.clone(),
             mode: self.mode().unwrap_or_default().to_owned(),
-            sensors: s.sensors,
-            references: s.references,
-            torques: s.torques,
-            kinematic: s.kinematic,
-            truth: s.truth,
             damage: self.scan.damage.clone(),
             gaps: self.scan.gaps.clone(),
             recorded_counts: self.scan.recorded_counts.clone(),
-            undecodable: self.undecodable,
-            config,
-        })
+        }
+    }
+
+    /// The reader of the control streams the pass ran; an error when the file has no config
+    /// that runs it, or none was asked for.
+    fn reader(&mut self) -> Result<Reader, RunLogError> {
+        let control = self.control.take().unwrap_or(Control::Off);
+        control.finish(&self.path, &self.scan)
+    }
+
+    /// `replay --verify`'s verdict (read with [`Streams::Verify`]).
+    pub fn verify(&mut self) -> Result<verify::VerifyReport, RunLogError> {
+        match self.reader()? {
+            Reader::Verify(v) => Ok(v.finish(&self.facts())),
+            _ => Err(foreign(&self.path, &self.scan, "it was not read to verify")),
+        }
+    }
+
+    /// `replay --resimulate`'s comparison (read with [`Streams::Resimulate`]).
+    pub fn resimulate(&mut self) -> Result<resimulate::ResimulateReport, RunLogError> {
+        match self.reader()? {
+            Reader::Resimulate(r) => Ok(r.finish(&self.facts())),
+            _ => Err(foreign(&self.path, &self.scan, "it was not read to resimulate")),
+        }
+    }
+
+    /// The lines of the report's plots (read with [`Streams::Report`]).
+    pub fn lines(&mut self) -> Result<report::Lines, RunLogError> {
+        match self.reader()? {
+            Reader::Report(l) => Ok(*l),
+            _ => Err(foreign(&self.path, &self.scan, "it was not read for a report")),
+        }
     }
 
     /// The nodes' timing rebuilt from the recorded messages, in report order (plant, kinematic,
@@ -414,13 +388,6 @@ impl RunLog {
             events: self.events.len() as u64,
             snapshot_agrees,
         }
-    }
-}
-
-impl RecordedRun {
-    /// Reads the control streams of `path` in one pass.
-    pub fn read(path: &Path) -> Result<Self, RunLogError> {
-        RunLog::read_with(path, Streams::Control, |_, _| {})?.recorded_run()
     }
 }
 

@@ -4,11 +4,16 @@
 //! Plots (PNG and SVG each): the centre point's path with the wheels' paths and the target (the
 //! paper's Fig. 6), the rear axle's angular velocity with its reference (Fig. 5), the speed and
 //! the curvature with their bounds, and the latency histograms on log-log axes.
+//!
+//! The lines are gathered while the file is read ([`Lines`]), each decimated to what a plot can
+//! show ([`Decimator`]), so a report of a day-long run holds as much as one of a minute.
 
-use super::{RecordedRun, RunLog, node_order, run_metadata};
+use super::{RunLog, node_order, run_metadata};
+use cfmmr_runtime::config::Config;
 use cfmmr_runtime::node::report::NodeTiming;
 use cfmmr_runtime::step::SimulationReport;
-use cfmmr_runtime::wire::MAX_AXLES;
+use cfmmr_runtime::wire::{AxleReferenceMsg, KinematicStatus, MAX_AXLES, TruthSample};
+use cfmmr_telemetry::decimate::Decimator;
 use cfmmr_telemetry::plot::{PlotError, Series, XyPlot, histogram_points};
 use cfmmr_telemetry::timing::Percentiles;
 use serde::Serialize;
@@ -48,8 +53,74 @@ pub struct RunReport {
     pub plots: Vec<String>,
 }
 
+/// The lines of a run's plots, gathered from its control streams as they are read.
+#[derive(Debug, Clone)]
+pub struct Lines {
+    /// The run's config.
+    pub config: Config,
+    /// The centre point O (x, y).
+    centre: Decimator,
+    /// Per axle, its left and right wheel (x, y).
+    wheels: Vec<[Decimator; 2]>,
+    /// The rear axle's index, its yaw rate and its reference (t, rad/s).
+    rear: usize,
+    omega: Decimator,
+    omega_reference: Decimator,
+    /// The commanded speed and curvature (t, value), and the time of the last status.
+    speed: Decimator,
+    kappa: Decimator,
+    end_s: Option<f64>,
+}
+
+impl Lines {
+    /// No line yet, of a run of `config`.
+    pub fn new(config: &Config) -> Self {
+        let n = config.robot.n_axles.min(MAX_AXLES);
+        Self {
+            config: config.clone(),
+            centre: Decimator::default(),
+            wheels: vec![[Decimator::default(), Decimator::default()]; n],
+            rear: n.saturating_sub(1),
+            omega: Decimator::default(),
+            omega_reference: Decimator::default(),
+            speed: Decimator::default(),
+            kappa: Decimator::default(),
+            end_s: None,
+        }
+    }
+
+    /// A recorded `truth` sample: O, the wheels, the rear axle's yaw rate.
+    pub fn truth(&mut self, t: &TruthSample) {
+        self.centre.push((t.centre[0], t.centre[1]));
+        let half_track = self.config.robot.half_track_m;
+        for (axle, sides) in t.axles.iter().zip(&mut self.wheels) {
+            let [x, y, h] = axle.pose;
+            for (d, sign) in sides.iter_mut().zip([1.0, -1.0]) {
+                d.push((x - sign * half_track * h.sin(), y + sign * half_track * h.cos()));
+            }
+        }
+        if let Some(a) = t.axles.get(self.rear) {
+            self.omega.push((t.sim_time_s, a.yaw_rate_radps));
+        }
+    }
+
+    /// A recorded `reference/<i>` message.
+    pub fn reference(&mut self, i: usize, r: &AxleReferenceMsg) {
+        if i == self.rear {
+            self.omega_reference.push((r.sim_time_s, r.omega_radps));
+        }
+    }
+
+    /// A recorded `kinematic` status.
+    pub fn status(&mut self, s: &KinematicStatus) {
+        self.speed.push((s.sim_time_s, s.v_mps));
+        self.kappa.push((s.sim_time_s, s.kappa_per_m));
+        self.end_s = Some(s.sim_time_s);
+    }
+}
+
 /// Builds the report of `path`, writing its plots into `out` (created if needed).
-pub fn report(log: &RunLog, run: &RecordedRun, out: &Path) -> Result<RunReport, PlotError> {
+pub fn report(log: &RunLog, run: &Lines, out: &Path) -> Result<RunReport, PlotError> {
     std::fs::create_dir_all(out).map_err(|e| PlotError {
         path: out.display().to_string(),
         message: e.to_string(),
@@ -85,13 +156,13 @@ pub fn default_out_dir(file: &Path) -> PathBuf {
     file.with_file_name(format!("{stem}-report"))
 }
 
-fn plots_of(log: &RunLog, run: &RecordedRun) -> Vec<(&'static str, XyPlot)> {
+fn plots_of(log: &RunLog, run: &Lines) -> Vec<(&'static str, XyPlot)> {
     let mut plots = vec![
         ("path", path_plot(run)),
         ("rear_axle_omega", omega_plot(run)),
     ];
     plots.extend(bound_plots(run));
-    plots.extend(timing_plots(log, run));
+    plots.extend(timing_plots(log));
     plots
 }
 
@@ -109,33 +180,14 @@ fn xy(title: &str, x: &str, y: &str, series: Vec<Series>, equal: bool) -> XyPlot
 }
 
 /// Fig. 6: the path of O, the wheels' paths, the target and the start.
-fn path_plot(run: &RecordedRun) -> XyPlot {
+fn path_plot(run: &Lines) -> XyPlot {
     let c = &run.config;
-    let n = c.robot.n_axles;
-    let half_track = c.robot.half_track_m;
-    let mut path = vec![Series::line(
-        "centre point O",
-        run.truth
-            .iter()
-            .map(|t| (t.centre[0], t.centre[1]))
-            .collect(),
-    )];
-    for axle in 0..n.min(MAX_AXLES) {
-        for (side, sign) in [("left", 1.0), ("right", -1.0)] {
-            let wheel = run
-                .truth
-                .iter()
-                .map(|t| {
-                    let [x, y, h] = t.axles[axle].pose;
-                    (
-                        x - sign * half_track * h.sin(),
-                        y + sign * half_track * h.cos(),
-                    )
-                })
-                .collect();
+    let mut path = vec![Series::line("centre point O", run.centre.points())];
+    for (axle, sides) in run.wheels.iter().enumerate() {
+        for (side, d) in ["left", "right"].iter().zip(sides) {
             path.push(Series::dashed(
                 &format!("axle {} {side} wheel", axle + 1),
-                wheel,
+                d.points(),
             ));
         }
     }
@@ -153,20 +205,12 @@ fn path_plot(run: &RecordedRun) -> XyPlot {
 }
 
 /// Fig. 5: the rear axle's angular velocity and its reference.
-fn omega_plot(run: &RecordedRun) -> XyPlot {
-    let n = run.config.robot.n_axles;
-    let rear = n.saturating_sub(1).min(MAX_AXLES - 1);
-    let mut omega = vec![Series::line(
-        "rear axle, actual",
-        run.truth
-            .iter()
-            .map(|t| (t.sim_time_s, t.axles[rear].yaw_rate_radps))
-            .collect(),
-    )];
-    if let Some(refs) = run.references.get(rear) {
+fn omega_plot(run: &Lines) -> XyPlot {
+    let mut omega = vec![Series::line("rear axle, actual", run.omega.points())];
+    if run.omega_reference.seen() > 0 {
         omega.push(Series::dashed(
             "rear axle, reference",
-            refs.iter().map(|r| (r.sim_time_s, r.omega_radps)).collect(),
+            run.omega_reference.points(),
         ));
     }
     xy(
@@ -179,20 +223,10 @@ fn omega_plot(run: &RecordedRun) -> XyPlot {
 }
 
 /// The commanded speed and curvature with their bounds.
-fn bound_plots(run: &RecordedRun) -> Vec<(&'static str, XyPlot)> {
-    let end = run.kinematic.last().map_or(1.0, |s| s.sim_time_s);
+fn bound_plots(run: &Lines) -> Vec<(&'static str, XyPlot)> {
+    let end = run.end_s.unwrap_or(1.0);
     let bound = |name: &str, v: f64| Series::dashed(name, vec![(0.0, v), (end, v)]);
     let k = &run.config.kinematic;
-    let speed: Vec<(f64, f64)> = run
-        .kinematic
-        .iter()
-        .map(|s| (s.sim_time_s, s.v_mps))
-        .collect();
-    let kappa: Vec<(f64, f64)> = run
-        .kinematic
-        .iter()
-        .map(|s| (s.sim_time_s, s.kappa_per_m))
-        .collect();
     vec![
         (
             "speed",
@@ -201,7 +235,7 @@ fn bound_plots(run: &RecordedRun) -> Vec<(&'static str, XyPlot)> {
                 "time (s)",
                 "v (m/s)",
                 vec![
-                    Series::line("v", speed),
+                    Series::line("v", run.speed.points()),
                     bound("v_max", k.v_max_mps),
                     bound("0", 0.0),
                 ],
@@ -215,7 +249,7 @@ fn bound_plots(run: &RecordedRun) -> Vec<(&'static str, XyPlot)> {
                 "time (s)",
                 "curvature (1/m)",
                 vec![
-                    Series::line("kappa", kappa),
+                    Series::line("kappa", run.kappa.points()),
                     bound("+kappa_max", k.kappa_max_per_m),
                     bound("-kappa_max", -k.kappa_max_per_m),
                 ],
@@ -240,7 +274,7 @@ fn log_log(title: &str, y: &str, series: Vec<Series>) -> XyPlot {
 
 /// The latency histograms, log-log: wake-up latency (real time only: lockstep loops do not
 /// sleep), execution time, data age and skew.
-fn timing_plots(log: &RunLog, run: &RecordedRun) -> Vec<(&'static str, XyPlot)> {
+fn timing_plots(log: &RunLog) -> Vec<(&'static str, XyPlot)> {
     let snapshot = log.timing.snapshot(0, Some(Vec::new()));
     let mut histograms = snapshot.histograms.clone();
     histograms.sort_by_key(|h| node_order(h.name.split('/').next().unwrap_or("")));
@@ -256,7 +290,7 @@ fn timing_plots(log: &RunLog, run: &RecordedRun) -> Vec<(&'static str, XyPlot)> 
         log_log(title, "cycles", series)
     };
     let mut plots = Vec::new();
-    if run.mode != "lockstep" {
+    if log.mode() != Some("lockstep") {
         plots.push((
             "wake_latency",
             hist("Wake-up latency per node", "wake_latency"),
