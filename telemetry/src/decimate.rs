@@ -100,7 +100,11 @@ impl Decimator {
         let mut ranked: Vec<Ranked> = Vec::with_capacity(2 * self.buckets.len() + 4);
         let open = self.open.map(|(b, _)| b);
         for b in self.buckets.iter().chain(open.iter()) {
-            let (a, z) = if b.lo.0 <= b.hi.0 { (b.lo, b.hi) } else { (b.hi, b.lo) };
+            let (a, z) = if b.lo.0 <= b.hi.0 {
+                (b.lo, b.hi)
+            } else {
+                (b.hi, b.lo)
+            };
             ranked.push(a);
             if z.0 != a.0 {
                 ranked.push(z);

@@ -192,6 +192,7 @@ fn read_source<S: Source + ?Sized>(
         .iter()
         .map(|c| (c.id, log_channel(c.clone(), &summary.schemas)))
         .collect();
+    let matched = vec![false; summary.chunk_indexes.len()];
     let mut pass = Pass {
         src,
         len,
@@ -204,6 +205,8 @@ fn read_source<S: Source + ?Sized>(
         },
         schemas: BTreeMap::new(),
         seen: Seen::default(),
+        open_chunk: None,
+        matched,
         problems: Problems::default(),
         body: Vec::new(),
         unpacked: Vec::new(),
@@ -251,6 +254,11 @@ struct Pass<'s, S: Source + ?Sized> {
     /// Schema id -> (name, encoding, data).
     schemas: BTreeMap<u16, (String, String, Vec<u8>)>,
     seen: Seen,
+    /// The chunk just read, until the records after it (its message indexes) have been: then
+    /// it is compared with its chunk index and forgotten.
+    open_chunk: Option<SeenChunk>,
+    /// Per chunk index (in the summary's order by offset): its chunk was read.
+    matched: Vec<bool>,
     problems: Problems,
     /// The record being read, and a chunk's records unpacked: reused.
     body: Vec<u8>,
@@ -306,6 +314,9 @@ impl<S: Source + ?Sized> Pass<'_, S> {
                  newer MCAP writer)",
                 frame.opcode
             ));
+        }
+        if frame.opcode != op::MESSAGE_INDEX {
+            self.close_chunk();
         }
         self.body.resize(frame.len as usize, 0);
         self.src
@@ -385,12 +396,37 @@ impl<S: Source + ?Sized> Pass<'_, S> {
             }
         }
         self.unpacked = unpacked;
-        self.seen.chunks.push(SeenChunk {
+        self.seen.chunks += 1;
+        self.open_chunk = Some(SeenChunk {
             frame,
             header,
             message_indexes: Vec::new(),
         });
         result
+    }
+
+    /// The chunk read last, with the message indexes after it, against its chunk index.
+    fn close_chunk(&mut self) {
+        let Some(chunk) = self.open_chunk.take() else {
+            return;
+        };
+        let at = chunk.frame.offset;
+        let first = self
+            .summary
+            .chunk_indexes
+            .partition_point(|c| c.offset < at);
+        let end = self.summary.footer_offset.unwrap_or(self.len);
+        for k in first..self.summary.chunk_indexes.len() {
+            let c = self.summary.chunk_indexes[k];
+            if c.offset != at {
+                break;
+            }
+            self.matched[k] = true;
+            match summary::chunk_index_at(self.src, c.record_at, end, self.limits) {
+                Ok(ci) => summary::compare_chunk(c.number, &ci, &chunk, &mut self.problems),
+                Err(e) => self.problems.push(format!("ChunkIndex {}: {e}", c.number)),
+            }
+        }
     }
 
     /// A message index: checked against the chunk before it.
@@ -399,7 +435,7 @@ impl<S: Source + ?Sized> Pass<'_, S> {
         let Record::MessageIndex(index) = summary::parse(&frame, body)? else {
             return Ok(());
         };
-        let chunk = match self.seen.chunks.last_mut() {
+        let chunk = match self.open_chunk.as_mut() {
             Some(c) if self.after_chunk => c,
             _ => {
                 self.problems.push(format!(
@@ -506,6 +542,7 @@ impl<S: Source + ?Sized> Pass<'_, S> {
     /// Records the gap that starts with the record at `at` and returns where the pass resumes:
     /// the next chunk the summary's index knows, else the next intact chunk a scan finds.
     fn damaged(&mut self, at: u64, reason: String) -> Option<u64> {
+        self.close_chunk();
         let reason = if at >= self.len {
             format!(
                 "the file ends at byte {} without a data end record (it is cut short)",
@@ -519,7 +556,7 @@ impl<S: Source + ?Sized> Pass<'_, S> {
             .summary
             .chunk_indexes
             .iter()
-            .map(|c| c.chunk_start_offset)
+            .map(|c| c.offset)
             .chain(self.summary.metadata_indexes.iter().map(|m| m.offset))
             .filter(|o| *o > at && *o < self.len)
             .min();
@@ -556,10 +593,10 @@ impl<S: Source + ?Sized> Pass<'_, S> {
         }
         let mut total = 0;
         for c in &self.summary.chunk_indexes {
-            if !(from..to).contains(&c.chunk_start_offset) {
+            if !(from..to).contains(&c.offset) {
                 continue;
             }
-            let start = c.chunk_start_offset.checked_add(c.chunk_length)?;
+            let start = c.offset.checked_add(c.chunk_length)?;
             let end = start.checked_add(c.message_index_length)?.min(self.len);
             let mut at = start;
             while at < end {
@@ -578,10 +615,13 @@ impl<S: Source + ?Sized> Pass<'_, S> {
 
     /// The scan, with the bookkeeping compared and the damage described.
     fn finish(mut self) -> LogScan {
+        self.close_chunk();
         self.seen.schemas = self.schemas.len() as u64;
         self.seen.channels = self.seen_channels.len() as u64;
         let mut problems = std::mem::take(&mut self.summary.problems);
-        for p in std::mem::take(&mut self.problems).described {
+        let pass = std::mem::take(&mut self.problems);
+        problems.count += pass.count - pass.described.len();
+        for p in pass.described {
             problems.push(p);
         }
         let crc = self.data_crc.clone().finalize();
@@ -616,7 +656,13 @@ impl<S: Source + ?Sized> Pass<'_, S> {
             }
         }
         let damaged: Vec<u64> = self.scan.gaps.iter().map(|g| g.at_byte).collect();
-        summary::compare(&self.summary, &self.seen, &damaged, &mut problems);
+        summary::compare(
+            &self.summary,
+            &self.seen,
+            &self.matched,
+            &damaged,
+            &mut problems,
+        );
         if let Some(st) = &self.summary.statistics {
             for (id, n) in &st.channel_message_counts {
                 let topic = self

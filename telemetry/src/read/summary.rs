@@ -1,7 +1,11 @@
 //! The file's own bookkeeping, in the spirit of `mcap doctor`: the footer's offsets and CRC, the
-//! summary section's records, and after the pass each chunk index, message index, metadata index
-//! and the statistics against what the data section holds. Every inconsistency names the record
-//! and the field.
+//! summary section's records, each chunk index against its chunk as the pass reads it, and after
+//! the pass the message indexes, metadata indexes and the statistics against what the data
+//! section holds. Every inconsistency names the record and the field.
+//!
+//! What is kept of the summary per chunk is a few words ([`IndexedChunk`]); the chunk index
+//! record itself is read again when its chunk has been read, so a reader's memory does not grow
+//! with the file by more than that.
 
 use super::frame::{Frame, Limits, RECORD_HEADER, Source, check_lengths, frame_at, op};
 use mcap::records::{ChunkIndex, MetadataIndex, Record, Statistics};
@@ -13,8 +17,8 @@ const MAX_PROBLEMS: usize = 20;
 /// What the summary section says, and what was wrong with it.
 #[derive(Debug, Default)]
 pub struct Summary {
-    /// Chunk indexes, in file order.
-    pub chunk_indexes: Vec<ChunkIndex>,
+    /// Chunk indexes, by chunk offset.
+    pub chunk_indexes: Vec<IndexedChunk>,
     /// The statistics record.
     pub statistics: Option<Statistics>,
     /// Metadata indexes.
@@ -32,6 +36,21 @@ pub struct Summary {
     pub footer_offset: Option<u64>,
     /// Inconsistencies found.
     pub problems: Problems,
+}
+
+/// What a pass keeps of a chunk index record: where its chunk and the record are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IndexedChunk {
+    /// Its chunk's offset (`chunk_start_offset`).
+    pub offset: u64,
+    /// `chunk_length`.
+    pub chunk_length: u64,
+    /// `message_index_length`.
+    pub message_index_length: u64,
+    /// Where the record is in the summary section.
+    pub record_at: u64,
+    /// Its place among the summary's chunk indexes (the `i` of `ChunkIndex i`).
+    pub number: u32,
 }
 
 /// A bounded list of inconsistencies.
@@ -146,7 +165,9 @@ fn read_records<S: Source + ?Sized>(
 ) {
     let mut at = from;
     let mut body = Vec::new();
-    let mut groups: BTreeMap<u64, (u8, u64)> = BTreeMap::new();
+    // Where each group of records of one opcode starts: what a SummaryOffset may point at.
+    let mut groups: BTreeMap<u64, u8> = BTreeMap::new();
+    let mut last_opcode = None;
     let mut offsets = Vec::new();
     while at < footer {
         let frame = match frame_at(src, at, footer, limits) {
@@ -162,11 +183,18 @@ fn read_records<S: Source + ?Sized>(
                 .push(format!("summary section: cannot read byte {at}"));
             return;
         }
-        groups
-            .entry(frame.offset)
-            .or_insert((frame.opcode, frame.len));
+        if last_opcode != Some(frame.opcode) {
+            groups.insert(frame.offset, frame.opcode);
+            last_opcode = Some(frame.opcode);
+        }
         match parse(&frame, &body) {
-            Ok(Record::ChunkIndex(c)) => s.chunk_indexes.push(c),
+            Ok(Record::ChunkIndex(c)) => s.chunk_indexes.push(IndexedChunk {
+                offset: c.chunk_start_offset,
+                chunk_length: c.chunk_length,
+                message_index_length: c.message_index_length,
+                record_at: frame.offset,
+                number: s.chunk_indexes.len() as u32,
+            }),
             Ok(Record::Statistics(st)) => s.statistics = Some(st),
             Ok(Record::MetadataIndex(m)) => s.metadata_indexes.push(m),
             Ok(Record::Channel(c)) => {
@@ -191,13 +219,14 @@ fn read_records<S: Source + ?Sized>(
         }
         at = frame.end();
     }
+    s.chunk_indexes.sort_by_key(|c| (c.offset, c.number));
     for (at, o) in offsets {
         // An empty group (some writers index one) points at nothing.
         let first = groups.get(&o.group_start);
         if o.group_length == 0 {
             continue;
         }
-        if first.is_none_or(|(opcode, _)| *opcode != o.group_opcode)
+        if first.is_none_or(|opcode| *opcode != o.group_opcode)
             || o.group_start.saturating_add(o.group_length) > groups_end
         {
             s.problems.push(format!(
@@ -234,8 +263,8 @@ pub struct SeenChunk {
 /// What the data section held, for the comparison with the summary.
 #[derive(Debug, Default)]
 pub struct Seen {
-    /// Chunks, by offset.
-    pub chunks: Vec<SeenChunk>,
+    /// Chunks read.
+    pub chunks: u64,
     /// Messages read, per channel.
     pub per_channel: BTreeMap<u16, u64>,
     /// Earliest and latest log time.
@@ -250,9 +279,25 @@ pub struct Seen {
     pub attachments: u64,
 }
 
-/// Compares the summary with the data section; counts only when the data section was whole.
-pub fn compare(s: &Summary, seen: &Seen, damaged: &[u64], problems: &mut Problems) {
-    compare_chunk_indexes(s, seen, damaged, problems);
+/// Compares the summary with the data section, once it has been read; `matched` says which
+/// chunk index (in `s.chunk_indexes`' order) had its chunk read, `damaged` where the gaps are.
+/// Counts are compared only when the data section was whole.
+pub fn compare(
+    s: &Summary,
+    seen: &Seen,
+    matched: &[bool],
+    damaged: &[u64],
+    problems: &mut Problems,
+) {
+    for (c, _) in s.chunk_indexes.iter().zip(matched).filter(|(_, m)| !**m) {
+        // A damaged chunk is a gap, not a problem.
+        if !damaged.contains(&c.offset) {
+            problems.push(format!(
+                "ChunkIndex {}: chunk_start_offset {} is not where a chunk of the data section starts",
+                c.number, c.offset
+            ));
+        }
+    }
     for (i, m) in s.metadata_indexes.iter().enumerate() {
         match seen.metadata.get(&m.offset) {
             Some((name, length)) if *name == m.name && *length == m.length => {}
@@ -269,78 +314,83 @@ pub fn compare(s: &Summary, seen: &Seen, damaged: &[u64], problems: &mut Problem
     }
 }
 
-/// Each chunk index against the chunk at its offset (a damaged one is a gap, not a problem).
-fn compare_chunk_indexes(s: &Summary, seen: &Seen, damaged: &[u64], problems: &mut Problems) {
-    let by_offset: BTreeMap<u64, &SeenChunk> =
-        seen.chunks.iter().map(|c| (c.frame.offset, c)).collect();
-    for (i, ci) in s.chunk_indexes.iter().enumerate() {
-        let at = ci.chunk_start_offset;
-        let Some(c) = by_offset.get(&at) else {
-            if damaged.contains(&at) {
-                // The chunk is there but damaged: a gap says so.
-                continue;
-            }
+/// The chunk index record at `record_at`, read again.
+pub fn chunk_index_at<S: Source + ?Sized>(
+    src: &S,
+    record_at: u64,
+    end: u64,
+    limits: Limits,
+) -> Result<ChunkIndex, String> {
+    let frame = frame_at(src, record_at, end, limits)?;
+    let mut body = vec![0u8; frame.len as usize];
+    src.read_at(record_at + RECORD_HEADER, &mut body)
+        .map_err(|e| format!("cannot read byte {record_at}: {e}"))?;
+    match parse(&frame, &body)? {
+        Record::ChunkIndex(c) => Ok(c),
+        _ => Err(format!(
+            "the record at byte {record_at} is no longer a chunk index"
+        )),
+    }
+}
+
+/// Chunk index `i` against the chunk it indexes, as the pass read it.
+pub fn compare_chunk(i: u32, ci: &ChunkIndex, c: &SeenChunk, problems: &mut Problems) {
+    let at = ci.chunk_start_offset;
+    let h = &c.header;
+    let fields = [
+        ("chunk_length", ci.chunk_length, c.frame.len + RECORD_HEADER),
+        (
+            "message_start_time",
+            ci.message_start_time,
+            h.message_start_time,
+        ),
+        ("message_end_time", ci.message_end_time, h.message_end_time),
+        ("compressed_size", ci.compressed_size, h.compressed_size),
+        (
+            "uncompressed_size",
+            ci.uncompressed_size,
+            h.uncompressed_size,
+        ),
+        (
+            "message_index_length",
+            ci.message_index_length,
+            c.message_indexes.iter().map(|m| m.2).sum(),
+        ),
+    ];
+    for (field, index, chunk) in fields {
+        if index != chunk {
             problems.push(format!(
-                "ChunkIndex {i}: chunk_start_offset {at} is not where a chunk of the data section starts"
+                "ChunkIndex {i} (chunk at byte {at}): {field} {index}, the chunk's is {chunk}"
             ));
-            continue;
-        };
-        let h = &c.header;
-        let fields = [
-            ("chunk_length", ci.chunk_length, c.frame.len + RECORD_HEADER),
-            (
-                "message_start_time",
-                ci.message_start_time,
-                h.message_start_time,
-            ),
-            ("message_end_time", ci.message_end_time, h.message_end_time),
-            ("compressed_size", ci.compressed_size, h.compressed_size),
-            (
-                "uncompressed_size",
-                ci.uncompressed_size,
-                h.uncompressed_size,
-            ),
-            (
-                "message_index_length",
-                ci.message_index_length,
-                c.message_indexes.iter().map(|m| m.2).sum(),
-            ),
-        ];
-        for (field, index, chunk) in fields {
-            if index != chunk {
-                problems.push(format!(
-                    "ChunkIndex {i} (chunk at byte {at}): {field} {index}, the chunk's is {chunk}"
-                ));
-            }
         }
-        if ci.compression != h.compression {
+    }
+    if ci.compression != h.compression {
+        problems.push(format!(
+            "ChunkIndex {i} (chunk at byte {at}): compression {:?}, the chunk's is {:?}",
+            ci.compression, h.compression
+        ));
+    }
+    for (channel, offset) in &ci.message_index_offsets {
+        if !c
+            .message_indexes
+            .iter()
+            .any(|(o, ch, _)| o == offset && ch == channel)
+        {
             problems.push(format!(
-                "ChunkIndex {i} (chunk at byte {at}): compression {:?}, the chunk's is {:?}",
-                ci.compression, h.compression
+                "ChunkIndex {i} (chunk at byte {at}): message_index_offsets[{channel}] = \
+                 {offset} is not a MessageIndex record of channel {channel} after the chunk"
             ));
-        }
-        for (channel, offset) in &ci.message_index_offsets {
-            if !c
-                .message_indexes
-                .iter()
-                .any(|(o, ch, _)| o == offset && ch == channel)
-            {
-                problems.push(format!(
-                    "ChunkIndex {i} (chunk at byte {at}): message_index_offsets[{channel}] = \
-                     {offset} is not a MessageIndex record of channel {channel} after the chunk"
-                ));
-            }
         }
     }
 }
 
 /// The statistics' counts and times against what a whole data section held.
 fn compare_statistics(s: &Summary, st: &Statistics, seen: &Seen, problems: &mut Problems) {
-    if !s.chunk_indexes.is_empty() && s.chunk_indexes.len() != seen.chunks.len() {
+    if !s.chunk_indexes.is_empty() && s.chunk_indexes.len() as u64 != seen.chunks {
         problems.push(format!(
             "summary section: {} ChunkIndex records for {} chunks",
             s.chunk_indexes.len(),
-            seen.chunks.len()
+            seen.chunks
         ));
     }
     let messages: u64 = seen.per_channel.values().sum();
@@ -348,11 +398,7 @@ fn compare_statistics(s: &Summary, st: &Statistics, seen: &Seen, problems: &mut 
         ("message_count", st.message_count, messages),
         ("schema_count", u64::from(st.schema_count), seen.schemas),
         ("channel_count", u64::from(st.channel_count), seen.channels),
-        (
-            "chunk_count",
-            u64::from(st.chunk_count),
-            seen.chunks.len() as u64,
-        ),
+        ("chunk_count", u64::from(st.chunk_count), seen.chunks),
         (
             "metadata_count",
             u64::from(st.metadata_count),

@@ -171,7 +171,11 @@ impl Control {
                 foreign(path, scan, reason)
             })?
             .map_err(|e| {
-                foreign(path, scan, &format!("its recorded config does not load: {e}"))
+                foreign(
+                    path,
+                    scan,
+                    &format!("its recorded config does not load: {e}"),
+                )
             })?;
         match Reader::new(want, &config) {
             Ok(Some(r)) => Ok(r),

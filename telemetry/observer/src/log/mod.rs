@@ -32,12 +32,12 @@ use cfmmr_runtime::node::report::{NodeTiming, TopicStats};
 use cfmmr_runtime::step::SimulationReport;
 use cfmmr_runtime::supervise::RunOutcome;
 use cfmmr_runtime::wire::{
-    AxleReferenceMsg, KinematicStatus, LoopTiming, OS_BASELINE, SensorSample, Topic,
-    TorqueCommand, TruthSample, WireMessage,
+    AxleReferenceMsg, KinematicStatus, LoopTiming, OS_BASELINE, SensorSample, Topic, TorqueCommand,
+    TruthSample, WireMessage,
 };
-use control::{Control, Decoded, Reader};
 use cfmmr_telemetry::read::{LogError, LogMessage, LogScan, read_log_with_progress};
 use cfmmr_telemetry::timing::Percentiles;
+use control::{Control, Decoded, Reader};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -336,7 +336,11 @@ impl RunLog {
     pub fn resimulate(&mut self) -> Result<resimulate::ResimulateReport, RunLogError> {
         match self.reader()? {
             Reader::Resimulate(r) => Ok(r.finish(&self.facts())),
-            _ => Err(foreign(&self.path, &self.scan, "it was not read to resimulate")),
+            _ => Err(foreign(
+                &self.path,
+                &self.scan,
+                "it was not read to resimulate",
+            )),
         }
     }
 
@@ -344,7 +348,11 @@ impl RunLog {
     pub fn lines(&mut self) -> Result<report::Lines, RunLogError> {
         match self.reader()? {
             Reader::Report(l) => Ok(*l),
-            _ => Err(foreign(&self.path, &self.scan, "it was not read for a report")),
+            _ => Err(foreign(
+                &self.path,
+                &self.scan,
+                "it was not read for a report",
+            )),
         }
     }
 

@@ -96,7 +96,10 @@ impl Lines {
         for (axle, sides) in t.axles.iter().zip(&mut self.wheels) {
             let [x, y, h] = axle.pose;
             for (d, sign) in sides.iter_mut().zip([1.0, -1.0]) {
-                d.push((x - sign * half_track * h.sin(), y + sign * half_track * h.cos()));
+                d.push((
+                    x - sign * half_track * h.sin(),
+                    y + sign * half_track * h.cos(),
+                ));
             }
         }
         if let Some(a) = t.axles.get(self.rear) {

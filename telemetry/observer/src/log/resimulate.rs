@@ -153,7 +153,9 @@ impl Resimulator {
             self.ideal_final = [centre.x_m, centre.y_m, centre.heading_rad];
             if let Lookup::Found(At(_, r)) = truth {
                 self.compared += 1;
-                self.max_path = self.max_path.max((r[0] - centre.x_m).hypot(r[1] - centre.y_m));
+                self.max_path = self
+                    .max_path
+                    .max((r[0] - centre.x_m).hypot(r[1] - centre.y_m));
             }
             self.next = k + 1;
             self.truth.forget_before(self.next);

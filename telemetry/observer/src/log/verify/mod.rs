@@ -91,7 +91,6 @@ pub struct VerifyReport {
     pub gaps: Vec<cfmmr_telemetry::read::LogGap>,
 }
 
-
 /// The recorded controllers re-run while the file is read.
 pub struct Verifier {
     cmp: Comparer,
@@ -154,7 +153,10 @@ impl Verifier {
         }
         // A sensor sample is kept while the kinematic node or its axle may still need it.
         for (a, s) in self.axles.iter().zip(&mut self.sensors) {
-            let needed = [self.kinematic.needs(), a.needs()].into_iter().flatten().min();
+            let needed = [self.kinematic.needs(), a.needs()]
+                .into_iter()
+                .flatten()
+                .min();
             s.forget_before(needed.unwrap_or(u64::MAX));
         }
     }
@@ -258,7 +260,11 @@ impl KinematicChain {
         if self.stopped {
             return None;
         }
-        Some(self.pending.front().map_or(self.last.unwrap_or(0), |s| s.step))
+        Some(
+            self.pending
+                .front()
+                .map_or(self.last.unwrap_or(0), |s| s.step),
+        )
     }
 
     fn advance(&mut self, sensors: &[Window<SensorSample>], end: bool, cmp: &mut Comparer) {
@@ -374,7 +380,11 @@ impl AxleChain {
         if self.stopped {
             return None;
         }
-        Some(self.pending.front().map_or(self.last.unwrap_or(0), |t| t.step))
+        Some(
+            self.pending
+                .front()
+                .map_or(self.last.unwrap_or(0), |t| t.step),
+        )
     }
 
     fn advance(&mut self, sensors: &Window<SensorSample>, end: bool, cmp: &mut Comparer) {
@@ -472,7 +482,8 @@ mod tests {
         let mut out = Streams::default();
         lockstep(c, steps, |s| {
             out.sensors.extend(s.sensors.iter().copied().enumerate());
-            out.references.extend(s.references.iter().copied().enumerate());
+            out.references
+                .extend(s.references.iter().copied().enumerate());
             out.statuses.push(s.status);
             out.torques.extend(s.torques.iter().copied().enumerate());
         });
@@ -499,13 +510,25 @@ mod tests {
         let mut v = Verifier::new(&c).unwrap();
         let mut most = 0;
         lockstep(&c, 50_000, |s| {
-            s.sensors.iter().enumerate().for_each(|(i, x)| v.sensor(i, x));
+            s.sensors
+                .iter()
+                .enumerate()
+                .for_each(|(i, x)| v.sensor(i, x));
             v.status(&s.status);
-            s.references.iter().enumerate().for_each(|(i, r)| v.reference(i, r));
-            s.torques.iter().enumerate().for_each(|(i, t)| v.torque(i, t));
+            s.references
+                .iter()
+                .enumerate()
+                .for_each(|(i, r)| v.reference(i, r));
+            s.torques
+                .iter()
+                .enumerate()
+                .for_each(|(i, t)| v.torque(i, t));
             let held = v.sensors.iter().map(Window::len).sum::<usize>()
                 + v.kinematic.pending.len()
-                + v.axles.iter().map(|a| a.refs.len() + a.pending.len()).sum::<usize>();
+                + v.axles
+                    .iter()
+                    .map(|a| a.refs.len() + a.pending.len())
+                    .sum::<usize>();
             most = most.max(held);
         });
         let r = v.finish(&facts());
@@ -532,7 +555,10 @@ mod tests {
         s.sensors.sort_by_key(|(i, _)| std::cmp::Reverse(*i));
         s.sensors.iter().for_each(|(i, x)| v.sensor(*i, x));
         let r = v.finish(&facts());
-        let first = r.first_difference.as_ref().map(|f| (f.step, f.topic.as_str()));
+        let first = r
+            .first_difference
+            .as_ref()
+            .map(|f| (f.step, f.topic.as_str()));
         assert_eq!(first, Some((300, "torque/0")), "{r:?}");
         assert!(!r.verified && !r.identical);
     }
