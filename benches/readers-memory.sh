@@ -16,7 +16,7 @@ for s in "$short" "$long"; do
     "$exe" launch configs/scout.toml --mode lockstep --duration-s "$s" --run-id "rss-$s-$$" \
         --record "$tmp/$s.mcap" >/dev/null
 done
-readers=("check" "jitter" "replay --verify" "replay --resimulate" "report --out $tmp/rep")
+readers=("check" "jitter" "replay --rate 0" "replay --verify" "replay --resimulate" "report --out $tmp/rep")
 echo "readers on lockstep recordings of ${short} s ($(du -m "$tmp/$short.mcap" | cut -f1) MB) and ${long} s ($(du -m "$tmp/$long.mcap" | cut -f1) MB), ${rounds} rounds each, min-max:"
 printf '%-22s %-16s %-16s %-14s %-14s %s\n' reader "RSS ${short}s MB" "RSS ${long}s MB" "time ${short}s" "time ${long}s" "ratio RSS / time"
 for r in "${readers[@]}"; do

@@ -334,3 +334,36 @@ fn a_clean_real_time_recording_is_complete_whole_and_not_partial() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `replay` streams the file (a first pass finds the topics and the span, each pass reads it
+/// again through a reorder buffer): every wire message is sent, in log-time order, and a window
+/// cut with `--start-offset-s` and `--duration-s` holds its share of them.
+#[test]
+fn replay_streams_the_file_in_log_time_order_and_cuts_its_window() {
+    let _machine = shared_machine();
+    let (dir, _) = recording("replay-stream", "3");
+    let file = dir.join("run.mcap").display().to_string();
+    let run_id = format!("replay-stream-{}", std::process::id());
+    let replay = |extra: &[&str]| {
+        let mut args = vec![
+            "replay", &file, "--rate", "0", "--json", "--run-id", &run_id,
+        ];
+        args.extend_from_slice(extra);
+        let (code, v) = cfmmr_json(&args);
+        assert_eq!(code, Some(0), "{v}");
+        assert_eq!(v["out_of_order"], 0, "{v}");
+        v
+    };
+    let whole = replay(&[]);
+    // 3000 plant steps: sensors, truth and torques of both axles every step, at least.
+    let all = whole["messages"].as_u64().unwrap_or(0);
+    assert!(all >= 3000 * 5, "{whole}");
+    assert_eq!(whole["topics"]["truth"], 3000, "{whole}");
+    let span = whole["log_span_s"].as_f64().unwrap_or(0.0);
+    assert!((2.99..=3.0).contains(&span), "{whole}");
+    let cut = replay(&["--start-offset-s", "1", "--duration-s", "1"]);
+    let part = cut["messages"].as_u64().unwrap_or(0) as f64 / all as f64;
+    assert!((0.30..=0.37).contains(&part), "{part}: {cut}");
+    assert_eq!(cut["log_span_s"], 1.0, "{cut}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -145,12 +145,23 @@ pub fn read_log_with_progress(
     visit: impl FnMut(&LogMessage<'_>),
     progress: impl FnMut(u64, u64),
 ) -> Result<LogScan, LogError> {
+    read_log_while(path, visit, progress, || true)
+}
+
+/// [`read_log_with_progress`], stopping before the next record once `keep_going` says no (a
+/// reader that has what it wants, or was interrupted); the scan covers what was read.
+pub fn read_log_while(
+    path: &Path,
+    visit: impl FnMut(&LogMessage<'_>),
+    progress: impl FnMut(u64, u64),
+    keep_going: impl FnMut() -> bool,
+) -> Result<LogScan, LogError> {
     let shown = path.display().to_string();
     let file = std::fs::File::open(path).map_err(|source| LogError::Open {
         path: shown.clone(),
         source,
     })?;
-    read_source(&file, &shown, visit, progress)
+    read_source(&file, &shown, visit, progress, keep_going)
 }
 
 /// [`read_log`] over bytes already in memory; `name` names them in errors.
@@ -159,7 +170,7 @@ pub fn read_log_bytes(
     name: &str,
     visit: impl FnMut(&LogMessage<'_>),
 ) -> Result<LogScan, LogError> {
-    read_source(bytes, name, visit, |_, _| {})
+    read_source(bytes, name, visit, |_, _| {}, || true)
 }
 
 /// How often progress is reported (bytes).
@@ -170,6 +181,7 @@ fn read_source<S: Source + ?Sized>(
     name: &str,
     mut visit: impl FnMut(&LogMessage<'_>),
     mut progress: impl FnMut(u64, u64),
+    mut keep_going: impl FnMut() -> bool,
 ) -> Result<LogScan, LogError> {
     let not_mcap = |reason: &str| LogError::NotMcap {
         path: name.to_owned(),
@@ -221,7 +233,7 @@ fn read_source<S: Source + ?Sized>(
     };
     let mut pos = MAGIC.len() as u64;
     let mut reported = 0;
-    loop {
+    while keep_going() {
         if pos / PROGRESS_STEP != reported {
             reported = pos / PROGRESS_STEP;
             progress(pos.min(len), len);

@@ -7,6 +7,11 @@
 //! The send times are absolute (`clock_nanosleep` to the recorded offset from the first message),
 //! so lateness does not accumulate; the report gives the percentiles of each message's lateness
 //! against its intended time.
+//!
+//! The file is streamed, never loaded: a first pass finds the topics and the span of log time;
+//! each pass of the replay then reads the file on a thread of its own, and the sender puts the
+//! messages back in log-time order through a bounded reorder buffer ([`REORDER`] messages: the
+//! file holds them in the order telemetry drained them, a few milliseconds apart at most).
 
 use super::{RunLogError, recorded_config};
 use crate::live::{LiveError, LiveSink};
@@ -17,10 +22,11 @@ use cfmmr_runtime::node::report::LiveReport;
 use cfmmr_runtime::rt;
 use cfmmr_runtime::wire::topics::{WireVisitor, topic_selected};
 use cfmmr_runtime::wire::{Topic, TruthSample, WireMessage};
-use cfmmr_telemetry::read::{LogScan, read_log_with_progress};
+use cfmmr_telemetry::read::{LogScan, read_log_while, read_log_with_progress};
 use cfmmr_telemetry::timing::{LatencyHistogram, Percentiles};
 use serde::Serialize;
-use std::collections::BTreeMap;
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BinaryHeap};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use thiserror::Error;
@@ -95,6 +101,9 @@ pub struct ReplayReport {
     pub wall_s: f64,
     /// Lateness of each send against its intended time (real pace only).
     pub lateness: Percentiles,
+    /// Messages sent after one of a later log time: the file held them further out of order
+    /// than the reorder buffer reaches (0 for any recording cfmmr writes).
+    pub out_of_order: u64,
     /// Stopped by a signal before the end.
     pub interrupted: bool,
     /// What the live view served (`--live`).
@@ -133,21 +142,27 @@ impl WireVisitor for OpenPub<'_> {
     }
 }
 
-/// One recorded sample to send.
-struct Recorded {
-    log_time_ns: u64,
-    out: usize,
-    data: Vec<u8>,
-}
+/// Messages the sender holds to put them back in log-time order (about a second of the scout).
+const REORDER: usize = 1 << 14;
 
-/// A recording loaded for replay: one publisher per replayed topic, and the samples to send in
-/// log-time order.
+/// Messages read ahead of the sender.
+const READ_AHEAD: usize = 1 << 12;
+
+/// One recorded sample to send: its log time, its place in the file (ties keep file order), its
+/// output, its payload.
+type Recorded = (u64, u64, usize, Vec<u8>);
+
+/// A recording readied for replay: one publisher per replayed topic, and the log time to replay.
 struct Loaded {
     outs: Vec<Box<dyn Republish>>,
     /// Per output: its topic, its schema's name and text (for the live view).
     names: Vec<String>,
     schemas: Vec<(String, Vec<u8>)>,
-    samples: Vec<Recorded>,
+    /// Per channel of the file: its output, if it is replayed.
+    by_channel: BTreeMap<u16, Option<usize>>,
+    /// The log time replayed: from the first message (plus `--start-offset-s`) to the last
+    /// (or `--duration-s` later); `None` when nothing is to be replayed.
+    window: Option<(u64, u64)>,
     scan: LogScan,
 }
 
@@ -175,13 +190,14 @@ fn check(opts: &ReplayOptions) -> Result<(), ReplayError> {
     Ok(())
 }
 
-/// Reads `path`: a publisher for every wire topic the options select, each of its samples.
+/// Reads `path` once, keeping no message: a publisher for every wire topic the options select,
+/// and the span of their log times.
 fn load(path: &Path, opts: &ReplayOptions, ports: &Ports) -> Result<Loaded, ReplayError> {
     let mut outs: Vec<Box<dyn Republish>> = Vec::new();
     let mut names: Vec<String> = Vec::new();
     let mut schemas: Vec<(String, Vec<u8>)> = Vec::new();
     let mut by_channel: BTreeMap<u16, Option<usize>> = BTreeMap::new();
-    let mut samples: Vec<Recorded> = Vec::new();
+    let mut span: Option<(u64, u64)> = None;
     let mut port_error = None;
     let scan = read_log_with_progress(
         path,
@@ -212,12 +228,9 @@ fn load(path: &Path, opts: &ReplayOptions, ports: &Ports) -> Result<Loaded, Repl
                     }
                 }
             });
-            if let Some(out) = *slot {
-                samples.push(Recorded {
-                    log_time_ns: m.log_time_ns,
-                    out,
-                    data: m.data.to_vec(),
-                });
+            if slot.is_some() {
+                let t = m.log_time_ns;
+                span = Some(span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
             }
         },
         |_, _| {},
@@ -226,19 +239,19 @@ fn load(path: &Path, opts: &ReplayOptions, ports: &Ports) -> Result<Loaded, Repl
     if let Some(e) = port_error {
         return Err(e.into());
     }
-    // Send in log-time order (the file holds them in the order telemetry drained them).
-    samples.sort_by_key(|s| s.log_time_ns);
-    let first = samples.first().map_or(0, |s| s.log_time_ns);
-    let from = first + (opts.start_offset_s * 1e9) as u64;
-    let to = opts
-        .duration_s
-        .map_or(u64::MAX, |d| from.saturating_add((d * 1e9) as u64));
-    samples.retain(|s| (from..=to).contains(&s.log_time_ns));
+    let window = span.and_then(|(first, last)| {
+        let from = first.saturating_add((opts.start_offset_s * 1e9) as u64);
+        let to = opts
+            .duration_s
+            .map_or(last, |d| from.saturating_add((d * 1e9) as u64).min(last));
+        (from <= to).then_some((from, to))
+    });
     Ok(Loaded {
         outs,
         names,
         schemas,
-        samples,
+        by_channel,
+        window,
         scan,
     })
 }
@@ -289,21 +302,23 @@ struct Sent {
     counts: Vec<u64>,
     lateness: LatencyHistogram,
     passes: u64,
+    out_of_order: u64,
     interrupted: bool,
 }
 
-/// Sends every sample at its recorded offset from the first (scaled by the rate), pass after
-/// pass with `--loop`; `progress(done_s, span_s)` about four times a second.
+/// Sends every sample at its recorded offset from the start of the window (scaled by the rate),
+/// pass after pass with `--loop`, each pass reading `path` again; `progress(done_s, span_s)`
+/// about four times a second.
 fn send_all(
+    path: &Path,
     l: &mut Loaded,
     opts: &ReplayOptions,
     live: &mut Option<LiveSink>,
     stop: &AtomicBool,
     mut progress: impl FnMut(f64, f64),
 ) -> Sent {
-    let window_start = l.samples.first().map_or(0, |s| s.log_time_ns);
-    let span_ns = l.samples.last().map_or(0, |s| s.log_time_ns) - window_start;
-    let is_truth: Vec<bool> = l.names.iter().map(|n| *n == Topic::Truth.name()).collect();
+    let (from, to) = l.window.unwrap_or_default();
+    let span_ns = to - from;
     for o in &mut l.outs {
         o.refresh();
     }
@@ -311,53 +326,127 @@ fn send_all(
         counts: vec![0u64; l.outs.len()],
         lateness: LatencyHistogram::new(),
         passes: 0,
+        out_of_order: 0,
         interrupted: false,
     };
-    'passes: loop {
+    // The reader thread's, while the sender holds the publishers.
+    let by_channel = std::mem::take(&mut l.by_channel);
+    loop {
         sent.passes += 1;
-        let pass_start = rt::now_ns();
-        let mut next_progress = pass_start;
-        for s in &l.samples {
-            if stop.load(Ordering::Relaxed) {
-                sent.interrupted = true;
-                break 'passes;
-            }
-            let offset = s.log_time_ns - window_start;
-            if opts.rate > 0.0 {
-                let due = pass_start + (offset as f64 / opts.rate) as u64;
-                rt::sleep_until_ns(due);
-                sent.lateness.record_ns(rt::now_ns().saturating_sub(due));
-            }
-            if l.outs[s.out].send(&s.data) {
-                sent.counts[s.out] += 1;
-            }
-            if let Some(v) = live.as_mut() {
-                v.log(s.out, s.log_time_ns, &s.data);
-                if is_truth[s.out]
-                    && let Some(t) = TruthSample::from_cdr(&s.data)
-                {
-                    v.on_truth(&t, s.log_time_ns);
-                }
-            }
-            let now = rt::now_ns();
-            if now >= next_progress {
-                progress(offset as f64 / 1e9, span_ns as f64 / 1e9);
-                next_progress = now + 250_000_000;
-                // A late subscriber (a node started after the replay) gets connected.
-                for o in &mut l.outs {
-                    o.refresh();
-                }
-                if let Some(v) = live.as_mut() {
-                    v.note_clients();
-                }
-            }
-        }
+        let by_channel = &by_channel;
+        let quit = AtomicBool::new(false);
+        let (tx, rx) = crossbeam_channel::bounded::<Recorded>(READ_AHEAD);
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                let mut place = 0u64;
+                let visit = |m: &cfmmr_telemetry::read::LogMessage<'_>| {
+                    let Some(Some(out)) = by_channel.get(&m.channel.id) else {
+                        return;
+                    };
+                    if !(from..=to).contains(&m.log_time_ns) {
+                        return;
+                    }
+                    place += 1;
+                    let r = (m.log_time_ns, place, *out, m.data.to_vec());
+                    if tx.send(r).is_err() {
+                        quit.store(true, Ordering::Relaxed);
+                    }
+                };
+                let going = || !quit.load(Ordering::Relaxed) && !stop.load(Ordering::Relaxed);
+                // A read error ends the pass where it happened; the first pass reported it.
+                let _ = read_log_while(path, visit, |_, _| {}, going);
+                drop(tx);
+            });
+            let pace = Pace {
+                from,
+                span_ns,
+                start: rt::now_ns(),
+                rate: opts.rate,
+                stop,
+            };
+            send_pass(&rx, l, &pace, live, &mut sent, &mut progress);
+            quit.store(true, Ordering::Relaxed);
+            drop(rx);
+        });
         progress(span_ns as f64 / 1e9, span_ns as f64 / 1e9);
-        if !opts.looped {
+        if sent.interrupted || !opts.looped {
             break;
         }
     }
     sent
+}
+
+/// The clock of one pass: the window's start in log time, its span, when the pass began, the
+/// speed factor, and the flag that interrupts it.
+struct Pace<'a> {
+    from: u64,
+    span_ns: u64,
+    start: u64,
+    rate: f64,
+    stop: &'a AtomicBool,
+}
+
+/// One pass: the messages from `rx`, put back in log-time order, each sent at its time.
+fn send_pass(
+    rx: &crossbeam_channel::Receiver<Recorded>,
+    l: &mut Loaded,
+    pace: &Pace<'_>,
+    live: &mut Option<LiveSink>,
+    sent: &mut Sent,
+    progress: &mut impl FnMut(f64, f64),
+) {
+    let is_truth: Vec<bool> = l.names.iter().map(|n| *n == Topic::Truth.name()).collect();
+    let mut next_progress = pace.start;
+    let mut held: BinaryHeap<Reverse<Recorded>> = BinaryHeap::with_capacity(REORDER + 1);
+    let mut newest_sent = 0;
+    loop {
+        while held.len() < REORDER {
+            match rx.recv() {
+                Ok(r) => held.push(Reverse(r)),
+                Err(_) => break,
+            }
+        }
+        let Some(Reverse((log_time_ns, _, out, data))) = held.pop() else {
+            return;
+        };
+        if pace.stop.load(Ordering::Relaxed) {
+            sent.interrupted = true;
+            return;
+        }
+        if log_time_ns < newest_sent {
+            sent.out_of_order += 1;
+        }
+        newest_sent = newest_sent.max(log_time_ns);
+        let offset = log_time_ns.saturating_sub(pace.from);
+        if pace.rate > 0.0 {
+            let due = pace.start + (offset as f64 / pace.rate) as u64;
+            rt::sleep_until_ns(due);
+            sent.lateness.record_ns(rt::now_ns().saturating_sub(due));
+        }
+        if l.outs[out].send(&data) {
+            sent.counts[out] += 1;
+        }
+        if let Some(v) = live.as_mut() {
+            v.log(out, log_time_ns, &data);
+            if is_truth[out]
+                && let Some(t) = TruthSample::from_cdr(&data)
+            {
+                v.on_truth(&t, log_time_ns);
+            }
+        }
+        let now = rt::now_ns();
+        if now >= next_progress {
+            progress(offset as f64 / 1e9, pace.span_ns as f64 / 1e9);
+            next_progress = now + 250_000_000;
+            // A late subscriber (a node started after the replay) gets connected.
+            for o in &mut l.outs {
+                o.refresh();
+            }
+            if let Some(v) = live.as_mut() {
+                v.note_clients();
+            }
+        }
+    }
 }
 
 /// Replays `path` until its end (or, with `looped`, until `stop`); `progress(done_s, span_s)`
@@ -378,10 +467,10 @@ pub fn replay(
     let ports = Ports::new(&opts.run_id, &format!("cfmmr-{}-replay", opts.run_id))?;
     let shown = path.display().to_string();
     let mut loaded = load(path, opts, &ports)?;
-    let (Some(first), Some(last)) = (loaded.samples.first(), loaded.samples.last()) else {
+    let Some((from, to)) = loaded.window else {
         return Err(nothing_to_replay(&shown, opts, &loaded));
     };
-    let span_ns = last.log_time_ns - first.log_time_ns;
+    let span_ns = to - from;
     let mut live = match &opts.live {
         Some(addr) => {
             let sink = serve_live(addr, &loaded)?;
@@ -391,7 +480,7 @@ pub fn replay(
         None => None,
     };
     let began = rt::now_ns();
-    let sent = send_all(&mut loaded, opts, &mut live, stop, progress);
+    let sent = send_all(path, &mut loaded, opts, &mut live, stop, progress);
     let mut topics = BTreeMap::new();
     for (name, c) in loaded.names.iter().zip(&sent.counts) {
         *topics.entry(name.clone()).or_insert(0) += c;
@@ -406,6 +495,7 @@ pub fn replay(
         log_span_s: span_ns as f64 / 1e9,
         wall_s: (rt::now_ns() - began) as f64 / 1e9,
         lateness: sent.lateness.percentiles(),
+        out_of_order: sent.out_of_order,
         interrupted: sent.interrupted,
         live: live.map(LiveSink::finish),
     })
