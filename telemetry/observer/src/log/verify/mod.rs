@@ -23,7 +23,7 @@
 mod compare;
 
 use super::FileFacts;
-use super::window::{Lookup, WINDOW, Window};
+use super::window::{Lookup, Stepped, WINDOW, Window};
 use cfmmr_runtime::config::{Config, ConfigLoadError};
 use cfmmr_runtime::step::{AxleStep, KinematicStep};
 use cfmmr_runtime::wire::{AxleReferenceMsg, KinematicStatus, SensorSample, TorqueCommand};
@@ -153,7 +153,7 @@ impl Verifier {
         }
         // A sensor sample is kept while the kinematic node or its axle may still need it.
         for (a, s) in self.axles.iter().zip(&mut self.sensors) {
-            let needed = [self.kinematic.needs(), a.needs()]
+            let needed = [self.kinematic.queue.needs(), a.queue.needs()]
                 .into_iter()
                 .flatten()
                 .min();
@@ -203,11 +203,7 @@ impl Verifier {
 struct KinematicChain {
     step: KinematicStep,
     /// Recorded statuses awaiting their sensors.
-    pending: VecDeque<KinematicStatus>,
-    /// The step of the last status replayed.
-    last: Option<u64>,
-    /// An input was missing: the node's state cannot be followed further.
-    stopped: bool,
+    queue: Queue<KinematicStatus>,
     inputs: Vec<SensorSample>,
     outputs: Vec<AxleReferenceMsg>,
     /// Per axle: replayed references awaiting their recorded one, with their step.
@@ -222,9 +218,7 @@ impl KinematicChain {
         let n = config.robot.n_axles;
         Ok(Self {
             step: KinematicStep::new(config)?,
-            pending: VecDeque::new(),
-            last: None,
-            stopped: false,
+            queue: Queue::default(),
             inputs: vec![SensorSample::default(); n],
             outputs: vec![AxleReferenceMsg::default(); n],
             replayed: vec![VecDeque::new(); n],
@@ -234,42 +228,26 @@ impl KinematicChain {
     }
 
     fn output(&mut self, s: KinematicStatus, cmp: &mut Comparer) {
-        if self.stopped {
-            cmp.unverifiable += 1;
-        } else {
-            self.pending.push_back(s);
-        }
+        self.queue.push(s, cmp);
     }
 
     fn recorded(&mut self, i: usize, r: AxleReferenceMsg, cmp: &mut Comparer) {
-        if self.stopped && self.replayed[i].is_empty() {
+        if self.queue.stopped && self.replayed[i].is_empty() {
             return;
         }
         self.recorded[i].push_back(r);
         if self.recorded[i].len() > WINDOW {
             // No status came with this axle's last WINDOW references: a file without the
             // kinematic stream, whose references cannot be paired any more.
-            self.stop(cmp);
+            self.queue.stop(cmp);
             self.recorded[i].clear();
         }
         self.pair(i, cmp);
     }
 
-    /// The first step whose sensors may still be needed.
-    fn needs(&self) -> Option<u64> {
-        if self.stopped {
-            return None;
-        }
-        Some(
-            self.pending
-                .front()
-                .map_or(self.last.unwrap_or(0), |s| s.step),
-        )
-    }
-
     fn advance(&mut self, sensors: &[Window<SensorSample>], end: bool, cmp: &mut Comparer) {
-        while let Some(recorded) = self.pending.front().copied() {
-            let force = end || self.pending.len() > WINDOW;
+        while let Some(recorded) = self.queue.next() {
+            let force = end || self.queue.full();
             let (mut missing, mut waiting) = (false, false);
             for (slot, w) in self.inputs.iter_mut().zip(sensors) {
                 match w.lookup(recorded.step, force) {
@@ -279,8 +257,7 @@ impl KinematicChain {
                 }
             }
             if missing || (waiting && force) {
-                self.stop(cmp);
-                return;
+                return self.queue.stop(cmp);
             }
             if waiting {
                 return;
@@ -290,8 +267,7 @@ impl KinematicChain {
             for (q, out) in self.replayed.iter_mut().zip(&self.outputs) {
                 q.push_back((recorded.step, *out));
             }
-            self.pending.pop_front();
-            self.last = Some(recorded.step);
+            self.queue.done(recorded.step);
             (0..self.replayed.len()).for_each(|i| self.pair(i, cmp));
         }
     }
@@ -306,14 +282,6 @@ impl KinematicChain {
         }
     }
 
-    /// Without its inputs the node's state cannot be followed past this point: what is left
-    /// is unverifiable.
-    fn stop(&mut self, cmp: &mut Comparer) {
-        cmp.unverifiable += self.pending.len() as u64;
-        self.pending.clear();
-        self.stopped = true;
-    }
-
     /// A replayed reference whose recorded one is not in the file is unverifiable.
     fn finish(&mut self, cmp: &mut Comparer) {
         cmp.unverifiable += self.replayed.iter().map(|q| q.len() as u64).sum::<u64>();
@@ -326,10 +294,7 @@ struct AxleChain {
     step: AxleStep,
     topic: String,
     /// Recorded torques awaiting their inputs.
-    pending: VecDeque<TorqueCommand>,
-    /// The step of the last torque replayed.
-    last: Option<u64>,
-    stopped: bool,
+    queue: Queue<TorqueCommand>,
     /// Recorded references in the order read, from the applied one on; `base` is the index
     /// (in the stream) of the first.
     refs: VecDeque<AxleReferenceMsg>,
@@ -345,9 +310,7 @@ impl AxleChain {
         Ok(Self {
             step: AxleStep::new(config, i)?,
             topic: format!("torque/{i}"),
-            pending: VecDeque::new(),
-            last: None,
-            stopped: false,
+            queue: Queue::default(),
             refs: VecDeque::new(),
             base: 0,
             next_ref: 0,
@@ -356,15 +319,11 @@ impl AxleChain {
     }
 
     fn output(&mut self, t: TorqueCommand, cmp: &mut Comparer) {
-        if self.stopped {
-            cmp.unverifiable += 1;
-        } else {
-            self.pending.push_back(t);
-        }
+        self.queue.push(t, cmp);
     }
 
     fn reference(&mut self, r: AxleReferenceMsg) {
-        if self.stopped {
+        if self.queue.stopped {
             return;
         }
         self.refs.push_back(r);
@@ -376,20 +335,9 @@ impl AxleChain {
         }
     }
 
-    fn needs(&self) -> Option<u64> {
-        if self.stopped {
-            return None;
-        }
-        Some(
-            self.pending
-                .front()
-                .map_or(self.last.unwrap_or(0), |t| t.step),
-        )
-    }
-
     fn advance(&mut self, sensors: &Window<SensorSample>, end: bool, cmp: &mut Comparer) {
-        while let Some(recorded) = self.pending.front().copied() {
-            let force = end || self.pending.len() > WINDOW;
+        while let Some(recorded) = self.queue.next() {
+            let force = end || self.queue.full();
             let sensor = match sensors.lookup(recorded.step, force) {
                 Lookup::Found(s) => s,
                 Lookup::Pending if !force => return,
@@ -421,8 +369,7 @@ impl AxleChain {
             }
             let replayed = self.step.step(&sensor, recorded.acted_ns);
             cmp.compare(&self.topic, recorded.step, &recorded, &replayed);
-            self.pending.pop_front();
-            self.last = Some(recorded.step);
+            self.queue.done(recorded.step);
             // References before the applied one are never named again.
             while self.base < r {
                 self.refs.pop_front();
@@ -432,9 +379,65 @@ impl AxleChain {
     }
 
     fn stop(&mut self, cmp: &mut Comparer) {
+        self.queue.stop(cmp);
+        self.refs.clear();
+    }
+}
+
+/// A controller's recorded outputs awaiting their inputs, in the order read.
+struct Queue<T> {
+    pending: VecDeque<T>,
+    /// The step of the last one replayed.
+    last: Option<u64>,
+    /// An input was missing: the controller's state cannot be followed further.
+    stopped: bool,
+}
+
+impl<T> Default for Queue<T> {
+    fn default() -> Self {
+        Self {
+            pending: VecDeque::new(),
+            last: None,
+            stopped: false,
+        }
+    }
+}
+
+impl<T: Stepped> Queue<T> {
+    /// One more recorded output (unverifiable once the controller cannot be followed).
+    fn push(&mut self, v: T, cmp: &mut Comparer) {
+        match self.stopped {
+            true => cmp.unverifiable += 1,
+            false => self.pending.push_back(v),
+        }
+    }
+
+    /// The oldest output awaiting its inputs.
+    fn next(&self) -> Option<T> {
+        self.pending.front().copied()
+    }
+
+    /// More outputs wait than a window holds: the oldest is judged with what has been read.
+    fn full(&self) -> bool {
+        self.pending.len() > WINDOW
+    }
+
+    /// The oldest output, of `step`, has been replayed.
+    fn done(&mut self, step: u64) {
+        self.pending.pop_front();
+        self.last = Some(step);
+    }
+
+    /// The first step whose inputs may still be needed (`None` once stopped).
+    fn needs(&self) -> Option<u64> {
+        (!self.stopped).then(|| self.next().map_or(self.last.unwrap_or(0), |v| v.at()))
+    }
+
+    /// Without its inputs the controller's state cannot be followed past this point: what is
+    /// left is unverifiable.
+    fn stop(&mut self, cmp: &mut Comparer) {
         cmp.unverifiable += self.pending.len() as u64;
         self.pending.clear();
-        self.refs.clear();
         self.stopped = true;
     }
 }
@@ -524,10 +527,10 @@ mod tests {
                 .enumerate()
                 .for_each(|(i, t)| v.torque(i, t));
             let held = v.sensors.iter().map(Window::len).sum::<usize>()
-                + v.kinematic.pending.len()
+                + v.kinematic.queue.pending.len()
                 + v.axles
                     .iter()
-                    .map(|a| a.refs.len() + a.pending.len())
+                    .map(|a| a.refs.len() + a.queue.pending.len())
                     .sum::<usize>();
             most = most.max(held);
         });
