@@ -80,7 +80,8 @@ fn run(
     let client = with_client.then(|| {
         std::thread::spawn(move || {
             let mut socket = fox::connect(port, std::time::Duration::from_secs(20)).ok()?;
-            Some(fox::take_everything(&mut socket))
+            let taken = fox::take_everything(&mut socket);
+            Some((taken.messages, taken.bytes))
         })
     });
     let out = child.wait_with_output().map_err(|e| e.to_string())?;

@@ -54,10 +54,24 @@ pub fn message_data(bytes: &[u8]) -> Option<(u32, &[u8])> {
     Some((sub, &bytes[13..]))
 }
 
-/// Subscribes to every channel as it is advertised and reads until the server goes away:
-/// returns the message-data frames received and their bytes.
-pub fn take_everything(socket: &mut Socket) -> (u64, u64) {
-    let (mut messages, mut bytes, mut next_id) = (0u64, 0u64, 1u32);
+/// What a client subscribed to every channel received.
+#[derive(Debug, Default)]
+pub struct Taken {
+    /// Message-data frames.
+    pub messages: u64,
+    /// Their bytes.
+    pub bytes: u64,
+    /// Every advertised channel's topic, with the messages received on it.
+    pub per_topic: std::collections::BTreeMap<String, u64>,
+    /// The log time of the first message (ns).
+    pub first_log_time_ns: Option<u64>,
+}
+
+/// Subscribes to every channel as it is advertised and reads until the server goes away.
+pub fn take_everything(socket: &mut Socket) -> Taken {
+    let mut taken = Taken::default();
+    let mut topics: std::collections::BTreeMap<u32, String> = Default::default();
+    let mut next_id = 1u32;
     loop {
         match socket.read() {
             Ok(Message::Text(text)) => {
@@ -65,24 +79,29 @@ pub fn take_everything(socket: &mut Socket) -> (u64, u64) {
                 if v["op"] != "advertise" {
                     continue;
                 }
-                let subscriptions: Vec<_> = v["channels"]
-                    .as_array()
-                    .into_iter()
-                    .flatten()
-                    .map(|c| {
-                        next_id += 1;
-                        serde_json::json!({"id": next_id, "channelId": c["id"]})
-                    })
-                    .collect();
+                let mut subscriptions = Vec::new();
+                for c in v["channels"].as_array().into_iter().flatten() {
+                    next_id += 1;
+                    let topic = c["topic"].as_str().unwrap_or_default().to_owned();
+                    taken.per_topic.entry(topic.clone()).or_default();
+                    topics.insert(next_id, topic);
+                    subscriptions.push(serde_json::json!({"id": next_id, "channelId": c["id"]}));
+                }
                 let req = serde_json::json!({"op": "subscribe", "subscriptions": subscriptions});
                 if socket.send(Message::text(req.to_string())).is_err() {
                     break;
                 }
             }
             Ok(Message::Binary(frame)) => {
-                if message_data(&frame).is_some() {
-                    messages += 1;
-                    bytes += frame.len() as u64;
+                if let Some((sub, _)) = message_data(&frame) {
+                    taken.messages += 1;
+                    taken.bytes += frame.len() as u64;
+                    if let Some(n) = topics.get(&sub).and_then(|t| taken.per_topic.get_mut(t)) {
+                        *n += 1;
+                    }
+                    let mut t = [0u8; 8];
+                    t.copy_from_slice(&frame[5..13]);
+                    taken.first_log_time_ns.get_or_insert(u64::from_le_bytes(t));
                 }
             }
             Ok(_) => {}
@@ -90,5 +109,5 @@ pub fn take_everything(socket: &mut Socket) -> (u64, u64) {
             Err(_) => break,
         }
     }
-    (messages, bytes)
+    taken
 }

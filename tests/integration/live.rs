@@ -231,3 +231,59 @@ fn replay_live_serves_a_recording_to_a_foxglove_client() {
     assert!(v["live"]["messages"].as_u64() > Some(1000), "{}", v["live"]);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Every channel `launch --live` advertises delivers: the wire topics, the OS baseline's timing
+/// (which telemetry publishes), the supervisor's exits (the live node drains once more after its
+/// stop), the events and histogram snapshots it derives, the summary and the outcome; and its log
+/// times are on the wall clock.
+#[test]
+fn launch_live_delivers_every_advertised_channel_on_the_wall_clock() {
+    let _machine = crate::shared_machine();
+    let port = crate::free_port();
+    let wall_start = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let child = spawn(&args(&[
+        "launch",
+        &scout_arg(),
+        "--json",
+        "--duration-s",
+        "4",
+        "--run-id",
+        &unique("liveall"),
+        "--live",
+        &format!("127.0.0.1:{port}"),
+    ]));
+    let mut socket = connect(port);
+    let taken = crate::fox::take_everything(&mut socket);
+    let out = wait_with_timeout(child, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let silent: Vec<&String> = taken
+        .per_topic
+        .iter()
+        .filter(|(_, n)| **n == 0)
+        .map(|(t, _)| t)
+        .collect();
+    assert!(
+        silent.is_empty(),
+        "silent: {silent:?} of {:?}",
+        taken.per_topic
+    );
+    for (topic, least) in [
+        ("timing/os_baseline", 1000),
+        ("supervisor/exits", 4),
+        ("events", 1),
+        ("telemetry/histograms", 2),
+        ("summary", 1),
+        ("supervisor/outcome", 1),
+        ("scene", 30),
+    ] {
+        let n = taken.per_topic.get(topic).copied().unwrap_or(0);
+        assert!(n >= least, "{topic}: {n} < {least}: {:?}", taken.per_topic);
+    }
+    let first = taken.first_log_time_ns.unwrap_or(0);
+    assert!(
+        first.abs_diff(wall_start) < 60_000_000_000,
+        "first log time {first}, wall clock at the start {wall_start}"
+    );
+}

@@ -77,27 +77,18 @@ impl std::fmt::Debug for LiveSink {
 }
 
 impl LiveSink {
-    /// Serves on `addr` (`HOST:PORT`), for a robot of `config`.
-    pub fn start(addr: &str, config: &Config) -> Result<Self, LiveError> {
-        let (host, port) = parse_addr(addr)?;
+    /// The live view of a robot of `config`, to be served on `addr` (`HOST:PORT`) once its
+    /// channels are declared ([`Self::listen`]): a client that connects then is told of them all
+    /// at once (one declared while a client subscribes can be refused as unknown by the SDK's
+    /// server: its advertisement comes first).
+    pub fn new(addr: &str, config: &Config) -> Result<Self, LiveError> {
+        parse_addr(addr)?;
         let ctx = Context::new();
-        let server = foxglove::WebSocketServer::new()
-            .name("cfmmr")
-            // A second and a half of every topic at 1 kHz per client before the server drops.
-            .message_backlog_size(BACKLOG)
-            .context(&ctx)
-            .bind(host.clone(), port)
-            .start_blocking()
-            .map_err(|e| LiveError::Start {
-                addr: addr.to_owned(),
-                message: e.to_string(),
-            })?;
-        let url = format!("ws://{host}:{}", server.port());
         let scene = ChannelBuilder::new("scene")
             .context(&ctx)
             .build::<SceneUpdate>();
         Ok(Self {
-            server: Some(server),
+            server: None,
             ctx,
             channels: Vec::new(),
             scene,
@@ -106,11 +97,32 @@ impl LiveSink {
             last_scene_ns: None,
             buf: Vec::with_capacity(4096),
             report: LiveReport {
-                url,
+                url: addr.to_owned(),
                 channels: 1,
                 ..LiveReport::default()
             },
         })
+    }
+
+    /// Starts serving on the address given to [`Self::new`]; [`Self::url`] is then the
+    /// server's `ws://` URL.
+    pub fn listen(&mut self) -> Result<(), LiveError> {
+        let addr = self.report.url.clone();
+        let (host, port) = parse_addr(&addr)?;
+        let server = foxglove::WebSocketServer::new()
+            .name("cfmmr")
+            // A second and a half of every topic at 1 kHz per client before the server drops.
+            .message_backlog_size(BACKLOG)
+            .context(&self.ctx)
+            .bind(host.clone(), port)
+            .start_blocking()
+            .map_err(|e| LiveError::Start {
+                addr: addr.clone(),
+                message: e.to_string(),
+            })?;
+        self.report.url = format!("ws://{host}:{}", server.port());
+        self.server = Some(server);
+        Ok(())
     }
 
     /// `ws://HOST:PORT`.
@@ -131,10 +143,28 @@ impl LiveSink {
         schema_name: &str,
         schema: &[u8],
     ) -> Result<usize, LiveError> {
+        let schema = Schema::new(schema_name, "ros2msg", schema.to_vec());
+        self.channel(topic, "cdr", schema)
+    }
+
+    /// Advertises a `json` channel on `topic` with a `jsonschema` schema (the events, the
+    /// histogram snapshots, the summary and the outcome, as the recording has them); returns its
+    /// index for [`Self::log`].
+    pub fn declare_json(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: &str,
+    ) -> Result<usize, LiveError> {
+        let schema = Schema::new(schema_name, "jsonschema", schema.as_bytes().to_vec());
+        self.channel(topic, "json", schema)
+    }
+
+    fn channel(&mut self, topic: &str, encoding: &str, schema: Schema) -> Result<usize, LiveError> {
         let channel = ChannelBuilder::new(topic)
             .context(&self.ctx)
-            .message_encoding("cdr")
-            .schema(Schema::new(schema_name, "ros2msg", schema.to_vec()))
+            .message_encoding(encoding)
+            .schema(schema)
             .build_raw()
             .map_err(|e| LiveError::Start {
                 addr: self.report.url.clone(),

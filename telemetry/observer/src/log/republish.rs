@@ -290,10 +290,11 @@ fn serve_live(addr: &str, l: &Loaded) -> Result<LiveSink, ReplayError> {
         Some(Ok(c)) => c,
         _ => Config::default(),
     };
-    let mut sink = LiveSink::start(addr, &config)?;
+    let mut sink = LiveSink::new(addr, &config)?;
     for (topic, (name, schema)) in l.names.iter().zip(&l.schemas) {
         sink.declare(topic, name, schema)?;
     }
+    sink.listen()?;
     Ok(sink)
 }
 

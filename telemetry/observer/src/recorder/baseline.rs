@@ -1,11 +1,11 @@
 //! The OS baseline probe: a cyclictest-style loop at the plant's rate, priority and CPU, in a
 //! thread of the telemetry process, beside the nodes (real time only). Its cycles reach the
-//! telemetry loop through a bounded queue as `LoopTiming` samples of `timing/os_baseline`.
+//! telemetry loop through a bounded queue as `LoopTiming` samples of `timing/os_baseline`, which
+//! telemetry records and publishes (the live view follows them like any node's timing).
 
 use super::writer::{Rec, Sink};
 use crate::observe::RunTiming;
 use cfmmr_runtime::node::RunArgs;
-use cfmmr_runtime::node::report::TopicStats;
 use cfmmr_runtime::rt::{self, RtGranted, RtRequest};
 use cfmmr_runtime::wire::LoopTiming;
 use std::sync::Arc;
@@ -59,22 +59,22 @@ pub(super) fn start_baseline(
     (rx, thread)
 }
 
-/// The OS baseline probe's waiting cycles: into its histograms, and into the recording.
+/// The OS baseline probe's waiting cycles: into its histograms, onto `timing/os_baseline` (for
+/// the live view) and into the recording.
 pub(super) fn drain_baseline(
-    rx: &crossbeam_channel::Receiver<LoopTiming>,
+    b: &mut super::Baseline,
     timing: &mut RunTiming,
-    index: usize,
-    stats: &mut TopicStats,
     sink: Option<&Sink>,
     channel: Option<u16>,
 ) {
-    for v in rx.try_iter() {
-        stats.received += 1;
-        timing.on_timing(index, &v);
+    for v in b.rx.try_iter() {
+        b.stats.received += 1;
+        timing.on_timing(b.index, &v);
+        b.publisher.send(&v);
         if let (Some(sink), Some(channel)) = (sink, channel)
             && !sink.push(Rec::wire_at(channel, v.stamp_ns, None, &v))
         {
-            stats.record_dropped += 1;
+            b.stats.record_dropped += 1;
         }
     }
 }

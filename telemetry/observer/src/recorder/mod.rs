@@ -13,7 +13,7 @@ mod channels;
 mod follow;
 mod writer;
 
-use crate::observe::{Event, EventDetector, RunTiming};
+use crate::observe::{Event, Observers};
 use cfmmr_runtime::config::RecordOnError;
 use cfmmr_runtime::ipc::{PortCreateError, Pub, Sub};
 use cfmmr_runtime::node::report::{
@@ -22,7 +22,7 @@ use cfmmr_runtime::node::report::{
 use cfmmr_runtime::node::roster::Origins;
 use cfmmr_runtime::node::{DriveMode, NodeRunError, RunArgs};
 use cfmmr_runtime::rt::{self, RtGranted, RtRequest};
-use cfmmr_runtime::wire::{AnySample, LoopTiming, NodeKind, TextBlob, TimingSource, Topic};
+use cfmmr_runtime::wire::{LoopTiming, NodeKind, TextBlob, TimingSource, Topic};
 use channels::OwnChannels;
 use follow::Follow;
 use std::path::Path;
@@ -56,16 +56,6 @@ pub enum TelemetryRunError {
     Node(#[from] NodeRunError),
 }
 
-/// What telemetry derives from the streams, and the events it writes.
-struct Observers {
-    timing: RunTiming,
-    detector: EventDetector,
-    /// The timed loops in `timing`'s order.
-    sources: Vec<TimingSource>,
-    events: u64,
-    events_dropped: u64,
-}
-
 impl TelemetryRunError {
     /// The recording that could not begin, when that is why.
     pub fn recording(&self) -> Option<&RecordingReport> {
@@ -76,46 +66,11 @@ impl TelemetryRunError {
     }
 }
 
-impl Observers {
-    /// One sample of `topic`; an event it shows goes to the recording on `events`.
-    fn on(&mut self, topic: Topic, s: AnySample<'_>, sink: Option<&Sink>, events: Option<u16>) {
-        let (count, dropped) = (&mut self.events, &mut self.events_dropped);
-        let mut emit = |e: Event| {
-            *count += 1;
-            if let (Some(sink), Some(channel)) = (sink, events) {
-                let text = serde_json::to_string(&e).unwrap_or_default();
-                if !sink.push(Rec::Json {
-                    channel,
-                    log_time_ns: e.time_ns,
-                    text,
-                }) {
-                    *dropped += 1;
-                }
-            }
-        };
-        match (topic, s) {
-            (_, AnySample::Truth(t)) => {
-                self.timing.on_truth(t);
-                self.detector.on_truth(t, &mut emit);
-            }
-            (_, AnySample::Kinematic(k)) => self.detector.on_kinematic(k, &mut emit),
-            (_, AnySample::Torque(t)) => self.timing.on_torque(t),
-            (Topic::Timing(src), AnySample::Timing(v)) => {
-                if let Some(i) = self.sources.iter().position(|s| *s == src) {
-                    self.timing.on_timing(i, v);
-                    let name = &self.timing.names()[i];
-                    self.detector.on_timing(i, name, v, &mut emit);
-                }
-            }
-            (_, AnySample::Exit(e)) => self.detector.on_exit(e, &mut emit),
-            _ => {}
-        }
-    }
-}
-
 /// The OS baseline probe's thread and what it measured.
 struct Baseline {
     rx: crossbeam_channel::Receiver<LoopTiming>,
+    /// `timing/os_baseline`, for the live view.
+    publisher: Pub<LoopTiming>,
     thread: Option<JoinHandle<RtGranted>>,
     stop: Arc<AtomicBool>,
     index: usize,
@@ -126,6 +81,9 @@ struct Baseline {
 struct Telemetry {
     followed: Vec<Box<dyn Follow>>,
     observers: Observers,
+    /// Events found, and those the recording's queue had no room for.
+    events: u64,
+    events_dropped: u64,
     summary_sub: Sub<TextBlob>,
     /// The supervisor's verdict on the run (`supervisor/outcome`).
     outcome_sub: Sub<TextBlob>,
@@ -149,21 +107,29 @@ impl Telemetry {
             observers,
             sink,
             own,
+            events,
+            events_dropped,
             ..
         } = self;
         let sink = sink.as_ref();
+        let mut emit = |e: Event| {
+            *events += 1;
+            if let (Some(sink), Some(channel)) = (sink, own.events) {
+                let text = serde_json::to_string(&e).unwrap_or_default();
+                if !sink.push(Rec::Json {
+                    channel,
+                    log_time_ns: e.time_ns,
+                    text,
+                }) {
+                    *events_dropped += 1;
+                }
+            }
+        };
         for f in followed.iter_mut() {
-            f.drain(&mut |t, s| observers.on(t, s, sink, own.events), sink);
+            f.drain(&mut |t, s| observers.on(t, s, &mut emit), sink);
         }
         if let Some(b) = self.baseline.as_mut() {
-            baseline::drain_baseline(
-                &b.rx,
-                &mut observers.timing,
-                b.index,
-                &mut b.stats,
-                sink,
-                own.baseline,
-            );
+            baseline::drain_baseline(b, &mut observers.timing, sink, own.baseline);
         }
         let (ack, summaries) = (&mut self.summary_ack, &mut self.summaries);
         self.summary_sub.drain(|b| {
@@ -220,10 +186,8 @@ impl Telemetry {
         b.stop.store(true, Ordering::Relaxed);
         let granted = b.thread.take().and_then(|h| h.join().ok());
         baseline::drain_baseline(
-            &b.rx,
+            b,
             &mut self.observers.timing,
-            b.index,
-            &mut b.stats,
             self.sink.as_ref(),
             self.own.baseline,
         );
@@ -274,11 +238,7 @@ fn open(
     let c = &run.config;
     let n = c.robot.n_axles;
     let with_baseline = run.mode == DriveMode::Realtime && c.realtime.os_baseline;
-    let timing = RunTiming::new(n, with_baseline);
-    let mut sources: Vec<TimingSource> = NodeKind::controls(n).map(TimingSource::Node).collect();
-    if with_baseline {
-        sources.push(TimingSource::OsBaseline);
-    }
+    let observers = Observers::new(n, with_baseline);
     let origins = Origins::of(run)?;
     let mut followed = Vec::new();
     let mut forged = Vec::new();
@@ -297,14 +257,21 @@ fn open(
     let summary_sub = text_input(Topic::Summary)?;
     let summary_ack = ports.publisher::<LoopTiming>(&Topic::SummaryAck.name())?;
     let outcome_sub = text_input(Topic::Outcome)?;
-    let baseline = with_baseline.then(|| {
+    let baseline_pub = match with_baseline {
+        true => {
+            Some(ports.publisher::<LoopTiming>(&Topic::Timing(TimingSource::OsBaseline).name())?)
+        }
+        false => None,
+    };
+    let baseline = baseline_pub.map(|publisher| {
         let stop = Arc::new(AtomicBool::new(false));
         let (rx, thread) = baseline::start_baseline(run, &stop);
         Baseline {
             rx,
+            publisher,
             thread: Some(thread),
             stop,
-            index: sources.len() - 1,
+            index: observers.sources.len() - 1,
             stats: TopicStats {
                 topic: Topic::Timing(TimingSource::OsBaseline).name(),
                 ..TopicStats::default()
@@ -354,16 +321,11 @@ fn open(
             }
         }
     }
-    let observers = Observers {
-        timing,
-        detector: EventDetector::default(),
-        sources,
-        events: 0,
-        events_dropped: 0,
-    };
     let t = Telemetry {
         followed,
         observers,
+        events: 0,
+        events_dropped: 0,
         summary_sub,
         outcome_sub,
         summary_ack,
@@ -437,8 +399,8 @@ pub fn run(run: &RunArgs, record: Option<&Path>) -> Result<TelemetryNodeReport, 
         data_age: o.timing.data_age(),
         actuation_skew: o.timing.actuation_skew(),
         topics,
-        events: o.events,
-        events_dropped: o.events_dropped,
+        events: t.events,
+        events_dropped: t.events_dropped,
         os_baseline_rt,
         recording,
     };
