@@ -287,3 +287,60 @@ fn launch_live_delivers_every_advertised_channel_on_the_wall_clock() {
         "first log time {first}, wall clock at the start {wall_start}"
     );
 }
+
+/// The panels a layout places: the leaves of its tree.
+fn layout_panels(node: &Value, out: &mut Vec<String>) {
+    match node {
+        Value::String(id) => out.push(id.clone()),
+        Value::Object(split) => {
+            for side in ["first", "second"] {
+                layout_panels(&split[side], out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// `docs/foxglove-layout.json`: every panel its tree places is configured, the 3D panel shows
+/// `scene`, and every plotted message path names a topic of a scout run and a field of that
+/// topic's schema (a path that names nothing plots nothing, silently).
+#[test]
+fn the_foxglove_layout_plots_topics_and_fields_a_run_has() {
+    use cfmmr_runtime::wire::Topic;
+    let path = crate::root().join("docs/foxglove-layout.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{e}"));
+    let layout: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}"));
+    let configs = &layout["configById"];
+    let mut panels = Vec::new();
+    layout_panels(&layout["layout"], &mut panels);
+    assert!(panels.len() >= 5, "{panels:?}");
+    let mut plotted = 0;
+    for id in &panels {
+        let config = &configs[id.as_str()];
+        assert!(config.is_object(), "{id} placed but not configured");
+        if id.starts_with("3D!") {
+            assert_eq!(config["topics"]["scene"]["visible"], true, "{config}");
+        }
+        for p in config["paths"].as_array().into_iter().flatten() {
+            let value = p["value"].as_str().unwrap_or_default();
+            // `"topic".field[index]`
+            let (topic, field) = value
+                .strip_prefix('"')
+                .and_then(|v| v.split_once("\"."))
+                .unwrap_or_else(|| panic!("{value}: not \"topic\".field"));
+            let field = field.split('[').next().unwrap_or_default();
+            let t = Topic::parse(topic).unwrap_or_else(|| panic!("{value}: no topic {topic}"));
+            assert!(
+                t.axle().is_none_or(|i| i < 2),
+                "{value}: the scout has 2 axles"
+            );
+            let schema = t.message().schema();
+            let declared = schema
+                .lines()
+                .any(|l| l.split_whitespace().nth(1) == Some(field));
+            assert!(declared, "{value}: {topic} has no field {field}:\n{schema}");
+            plotted += 1;
+        }
+    }
+    assert!(plotted >= 12, "{plotted} paths");
+}
