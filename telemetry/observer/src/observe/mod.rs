@@ -49,12 +49,54 @@ impl Observers {
             (Topic::Timing(src), AnySample::Timing(v)) => {
                 if let Some(i) = self.sources.iter().position(|s| *s == src) {
                     self.timing.on_timing(i, v);
-                    let name = &self.timing.names()[i];
-                    self.detector.on_timing(i, name, v, emit);
+                    // The OS baseline probe is no node: its late cycles are the platform's, in
+                    // its histogram only (as telemetry records them), never events.
+                    if src != TimingSource::OsBaseline {
+                        let name = &self.timing.names()[i];
+                        self.detector.on_timing(i, name, v, emit);
+                    }
                 }
             }
             (_, AnySample::Exit(e)) => self.detector.on_exit(e, emit),
             _ => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cfmmr_runtime::wire::LoopTiming;
+
+    #[test]
+    fn a_late_node_is_an_event_and_the_os_baseline_is_not() {
+        let mut o = Observers::new(2, true);
+        let mut events = Vec::new();
+        let late = LoopTiming {
+            overruns: 1,
+            ..LoopTiming::default()
+        };
+        for src in [
+            TimingSource::OsBaseline,
+            TimingSource::Node(NodeKind::Plant),
+        ] {
+            o.on(Topic::Timing(src), AnySample::Timing(&late), &mut |e| {
+                events.push(e)
+            });
+        }
+        let nodes: Vec<&str> = events.iter().map(|e| e.node.as_str()).collect();
+        assert_eq!(nodes, ["plant"]);
+        // Both are in the histograms.
+        let counted = |name: &str| {
+            let nodes = o.timing.nodes();
+            nodes
+                .iter()
+                .find(|n| n.node == name)
+                .map(|n| n.execution.count)
+        };
+        assert_eq!(
+            (counted("plant"), counted("os_baseline")),
+            (Some(1), Some(1))
+        );
     }
 }
