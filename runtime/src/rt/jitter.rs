@@ -2,9 +2,13 @@
 //! (mlockall, an absolute CLOCK_MONOTONIC timer, one sample per period into a histogram), so a
 //! user can qualify a machine before trusting it with a real-time run.
 //!
-//! Latency is (actual wake time - intended wake time). The intended times advance by exactly
-//! one period per cycle, whatever happened, as cyclictest's do; a cycle that wakes more than a
-//! period late is counted in `over_period`.
+//! Latency is (actual wake time - intended wake time). The intended times advance by one period
+//! per cycle; after a wake-up so late that later deadlines have passed too, the next intended
+//! time is the first one still ahead, as in cyclictest (its `while (tsgreater(&now, &next))`):
+//! one stall is one late sample, and the periods it swallowed are counted in `skipped`, not
+//! measured again as a train of late wake-ups (9, 8, 7, ... ms after one 9 ms stall, which made
+//! this probe's tail several times cyclictest's on the same host). A cycle that wakes more than
+//! a period late is counted in `over_period`.
 
 use crate::rt::{self, RtGranted, RtRequest};
 use hdrhistogram::Histogram;
@@ -77,6 +81,8 @@ pub struct JitterReport {
     pub max_us: f64,
     /// Cycles that woke more than one period late.
     pub over_period: u64,
+    /// Periods whose deadline had passed by the time a late cycle woke: skipped, not measured.
+    pub skipped: u64,
 }
 
 impl JitterOptions {
@@ -113,26 +119,32 @@ impl JitterOptions {
     }
 }
 
-/// The probe loop: sleeps to absolute deadlines `first_ns + k * period_ns` and calls
+/// The probe loop: sleeps to absolute deadlines on the grid `first_ns + k * period_ns` and calls
 /// `on_cycle(cycle, intended_ns, woke_ns)` (cycles from 1) after each wake-up, for `cycles`
-/// cycles or until `stop`. Intended times advance by one period whatever happened, as
-/// cyclictest's do.
+/// cycles or until `stop`. The next deadline is the first of the grid after the wake-up (as in
+/// cyclictest): the deadlines a late wake-up passed are skipped; returns how many.
 pub fn probe(
     period_ns: u64,
     first_ns: u64,
     cycles: Option<u64>,
     stop: &AtomicBool,
     mut on_cycle: impl FnMut(u64, u64, u64),
-) {
+) -> u64 {
     let mut next = first_ns;
-    let mut cycle = 0;
+    let (mut cycle, mut skipped) = (0, 0);
     while cycles.is_none_or(|n| cycle < n) && !stop.load(Ordering::Relaxed) {
         rt::sleep_until_ns(next);
         let woke = rt::now_ns();
         cycle += 1;
         on_cycle(cycle, next, woke);
         next += period_ns;
+        if woke > next {
+            let passed = (woke - next).div_ceil(period_ns.max(1));
+            skipped += passed;
+            next += passed * period_ns;
+        }
     }
+    skipped
 }
 
 /// Measures; blocks for `duration_s`.
@@ -168,7 +180,7 @@ pub fn measure(opts: &JitterOptions) -> Result<JitterReport, JitterError> {
     let cycles = (opts.duration_s * opts.rate_hz).round() as u64;
     let mut over_period = 0;
     let first = rt::now_ns() + period_ns;
-    probe(
+    let skipped = probe(
         period_ns,
         first,
         Some(cycles),
@@ -199,6 +211,7 @@ pub fn measure(opts: &JitterOptions) -> Result<JitterReport, JitterError> {
         p99_9_us: us(h.value_at_quantile(0.999)),
         max_us: us(h.max()),
         over_period,
+        skipped,
     })
 }
 
@@ -225,6 +238,33 @@ mod tests {
             r.min_us <= r.p50_us && r.p50_us <= r.p99_us && r.p99_us <= r.max_us,
             "{r:?}"
         );
+    }
+
+    #[test]
+    fn a_late_wake_up_skips_the_deadlines_it_passed() {
+        // The second cycle stalls 3.5 periods past its deadline, so the third wakes at least 2.5
+        // periods late: the deadlines it passed (2, or more on a loaded machine) are skipped, and
+        // every cycle intends a deadline of the grid, each the first after the last wake-up.
+        let period = 10_000_000;
+        let first = rt::now_ns() + period;
+        let mut intended = Vec::new();
+        let skipped = probe(
+            period,
+            first,
+            Some(4),
+            &AtomicBool::new(false),
+            |c, i, _| {
+                intended.push((i - first) / period);
+                assert_eq!((i - first) % period, 0, "off the grid");
+                if c == 2 {
+                    rt::sleep_until_ns(i + 3 * period + period / 2);
+                }
+            },
+        );
+        assert!(skipped >= 2, "{skipped}: {intended:?}");
+        assert!(intended.windows(2).all(|w| w[0] < w[1]), "{intended:?}");
+        // Four cycles measured, and the skipped periods fill the grid between them.
+        assert_eq!(intended.last().copied(), Some(3 + skipped), "{intended:?}");
     }
 
     #[test]
