@@ -87,7 +87,7 @@ fn print_jitter(r: &JitterReport, json: bool) -> anyhow::Result<ExitCode> {
         r.min_us, r.mean_us, r.p50_us, r.p90_us, r.p99_us, r.p99_9_us, r.max_us
     );
     println!(
-        "  cycles that woke more than a period late: {} ({} periods skipped after them)",
+        "  cycles that woke more than a period late: {}; periods skipped after them: {}",
         r.over_period, r.skipped
     );
     Ok(ExitCode::SUCCESS)
