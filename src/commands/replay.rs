@@ -80,18 +80,18 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         false => Streams::Resimulate,
     };
     let read = RunLog::read_with(&a.file, streams, progress("reading", &a.file));
-    let done = read.and_then(|mut log| match a.verify {
-        true => log.verify().map(Ok),
-        false => log.resimulate().map(Err),
+    let printed = read.and_then(|mut log| match a.verify {
+        true => log
+            .verify()
+            .map(|r| print_verify(&r, a.json, a.allow_partial)),
+        false => log
+            .resimulate()
+            .map(|r| print_resimulate(&r, a.json, a.allow_partial)),
     });
-    match done {
-        Ok(Ok(r)) => print_verify(&r, a.json, a.allow_partial),
-        Ok(Err(r)) => print_resimulate(&r, a.json, a.allow_partial),
-        Err(e) => {
-            eprintln!("cfmmr replay: {e}");
-            Ok(bad_input())
-        }
-    }
+    printed.unwrap_or_else(|e| {
+        eprintln!("cfmmr replay: {e}");
+        Ok(bad_input())
+    })
 }
 
 fn print_verify(r: &VerifyReport, json: bool, allow_partial: bool) -> anyhow::Result<ExitCode> {

@@ -82,7 +82,6 @@ impl Watched {
     /// The failure of the run: `r` (of `all`) ended before its part was done. A node that gave
     /// up because a peer fell silent names that peer, and the peer is blamed.
     fn failed(&mut self, all: &[Running], r: usize, steps: u64) -> NodeKind {
-        self.failure_detected_ns.get_or_insert_with(rt::now_ns);
         self.outcome = Some(Outcome::NodeFailed);
         let node = &all[r];
         if let Some(e) = recording_error(node) {

@@ -111,6 +111,15 @@ impl Control {
         }
     }
 
+    /// The reader `want` asks for at work on a run of `config` (or why it cannot be).
+    fn start(want: Streams, config: &Config) -> Self {
+        match Reader::new(want, config) {
+            Ok(Some(r)) => Self::Reading(r),
+            Ok(None) => Self::Off,
+            Err(e) => Self::Failed(e),
+        }
+    }
+
     /// One decoded control message of `topic`, with the metadata read before it.
     pub(super) fn take(
         &mut self,
@@ -119,21 +128,15 @@ impl Control {
         gaps_before: usize,
         metadata: &std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
     ) {
-        let start = |want: Streams, config: &Config| match Reader::new(want, config) {
-            Ok(Some(r)) => Self::Reading(r),
-            Ok(None) => Self::Off,
-            Err(e) => Self::Failed(e),
-        };
         match self {
             Self::Waiting(want) => {
-                let toml = metadata.get("config").and_then(|c| c.get("toml"));
-                *self = match toml.map(|t| Config::from_toml_str(t, "the recorded config", &[])) {
-                    Some(Ok(c)) => start(*want, &c),
+                *self = match super::config_in(metadata) {
+                    Some(Ok(c)) => Self::start(*want, &c),
                     // Judged at the end, as the file's own config.
                     Some(Err(_)) | None => Self::Late(*want),
                 };
             }
-            Self::Preset(want, c) => *self = start(*want, c),
+            Self::Preset(want, c) => *self = Self::start(*want, c),
             _ => {}
         }
         if let Self::Reading(r) = self {
@@ -162,7 +165,8 @@ impl Control {
                 return Err(foreign(path, scan, &reason));
             }
             Self::Off => return Err(foreign(path, scan, "its control streams were not read")),
-            Self::Waiting(w) | Self::Late(w) | Self::Preset(w, _) => w,
+            Self::Preset(w, c) => return Self::start(w, &c).finish(path, scan),
+            Self::Waiting(w) | Self::Late(w) => w,
         };
         // No control message was read: the readers judge an empty run of the file's config.
         let config = super::recorded_config(scan)
@@ -177,14 +181,6 @@ impl Control {
                     &format!("its recorded config does not load: {e}"),
                 )
             })?;
-        match Reader::new(want, &config) {
-            Ok(Some(r)) => Ok(r),
-            Ok(None) => Err(foreign(path, scan, "its control streams were not read")),
-            Err(e) => Err(foreign(
-                path,
-                scan,
-                &format!("its recorded config cannot run the controllers: {e}"),
-            )),
-        }
+        Self::start(want, &config).finish(path, scan)
     }
 }

@@ -129,7 +129,14 @@ pub fn run_metadata<'a>(scan: &'a LogScan, key: &str) -> Option<&'a str> {
 
 /// The resolved config a recording holds (`config` metadata): `None` when it has none.
 pub fn recorded_config(scan: &LogScan) -> Option<Result<Config, ConfigLoadError>> {
-    let toml = scan.metadata.get("config")?.get("toml")?;
+    config_in(&scan.metadata)
+}
+
+/// The resolved config among a recording's metadata records (by name), as far as they were read.
+fn config_in(
+    metadata: &BTreeMap<String, BTreeMap<String, String>>,
+) -> Option<Result<Config, ConfigLoadError>> {
+    let toml = metadata.get("config")?.get("toml")?;
     Some(Config::from_toml_str(toml, "the recorded config", &[]))
 }
 

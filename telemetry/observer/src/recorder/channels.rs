@@ -3,7 +3,8 @@
 //! epoch, host).
 
 use super::follow::Follow;
-use super::writer::{LogClock, SceneChannel};
+use super::writer::SceneChannel;
+use crate::observe::LogClock;
 use cfmmr_runtime::config::RecordCompression;
 use cfmmr_runtime::node::RunArgs;
 use cfmmr_runtime::wire::{Message, TimingSource, Topic};

@@ -9,7 +9,7 @@ use cfmmr_telemetry::record::Recorder;
 use foxglove::Encode;
 use std::time::Duration;
 
-pub(super) use crate::observe::LogClock;
+use crate::observe::LogClock;
 
 /// The robot in 3D beside the truth it is drawn from: a `foxglove.SceneUpdate` (the live view's
 /// scene) at most every `period_ns` of the run's simulated time (a lockstep run's log time is
