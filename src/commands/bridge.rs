@@ -26,6 +26,13 @@ pub struct Args {
     /// Look for new topics of the run every MS milliseconds (10-60000).
     #[arg(long = "discover-ms", value_name = "MS", default_value_t = 200)]
     discover_ms: u64,
+    /// Exchange clock timestamps with the run's other bridges every MS milliseconds (10-10000).
+    #[arg(long = "clock-ms", value_name = "MS", default_value_t = 100)]
+    clock_ms: u64,
+    /// Pass the stamps of samples that come in as they are, as if the hosts' CLOCK_MONOTONIC
+    /// agreed (default: each moved onto this host's clock with the measured offset).
+    #[arg(long = "no-clock-map")]
+    no_clock_map: bool,
     /// Stop after S seconds (default: at SIGINT or SIGTERM).
     #[arg(long = "duration-s", value_name = "S", allow_negative_numbers = true)]
     duration_s: Option<f64>,
@@ -43,6 +50,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         poll_us: a.poll_us,
         discover_ms: a.discover_ms,
         duration_s: a.duration_s,
+        clock_ms: a.clock_ms,
+        clock_map: !a.no_clock_map,
     };
     Ok(relay(&opts, a.json))
 }
@@ -93,6 +102,20 @@ fn relay(opts: &BridgeOptions, json: bool) -> ExitCode {
             r.wall_s,
             r.peers.len()
         );
+        for (peer, c) in &r.clocks {
+            println!(
+                "  clock of {peer}{}: offset {:.3} ms +- {:.1} us, drift {:.0} ppb, {} exchanges",
+                if c.run_host { " (the run's host)" } else { "" },
+                c.offset_ns as f64 / 1e6,
+                c.uncertainty_ns as f64 / 1e3,
+                c.drift_ppb,
+                c.exchanges
+            );
+        }
+        let no_clock: u64 = r.from_zenoh.values().map(|t| t.no_clock).sum();
+        if no_clock > 0 {
+            println!("  {no_clock} samples from zenoh dropped before their host's clock was known");
+        }
         if r.inbox_dropped > 0 {
             println!(
                 "  {} samples from zenoh dropped (inbox full)",

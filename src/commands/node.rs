@@ -5,6 +5,7 @@ use super::print::print_json;
 use super::{Mode, bad_input, load};
 use anyhow::Context;
 use cfmmr_runtime::node::report::NodeFailure;
+use cfmmr_runtime::node::epoch::{CLOCK_WAIT, EpochClock, epoch_on_this_host};
 use cfmmr_runtime::node::{self, NodeRunError, RunArgs};
 use cfmmr_runtime::wire::NodeKind;
 use std::path::PathBuf;
@@ -18,6 +19,15 @@ enum Kind {
     Axle,
     Telemetry,
     Live,
+}
+
+/// Which clock `--epoch-ns` is on.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum EpochClockArg {
+    /// This host's.
+    Local,
+    /// The run host's, moved onto this host's through this host's bridge.
+    Bridge,
 }
 
 /// `cfmmr node`.
@@ -41,6 +51,11 @@ pub struct Args {
     /// The common epoch of the real-time loops (CLOCK_MONOTONIC ns).
     #[arg(long = "epoch-ns")]
     epoch_ns: u64,
+    /// Which clock `--epoch-ns` is on: `local` (this host's), or `bridge` (the run host's:
+    /// moved onto this host's with the offset this host's `cfmmr bridge` measured; `launch`
+    /// prints it in a remote node's command).
+    #[arg(long = "epoch-clock", value_enum, default_value = "local")]
+    epoch_clock: EpochClockArg,
     /// Plant steps of the run.
     #[arg(long)]
     steps: u64,
@@ -93,7 +108,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             return Ok(bad_input());
         }
     };
-    let run = RunArgs {
+    let mut run = RunArgs {
         config,
         run_id: a.run_id,
         mode: a.mode.into(),
@@ -101,6 +116,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         steps: a.steps,
         roster: a.roster,
     };
+    let clock = match a.epoch_clock {
+        EpochClockArg::Local => EpochClock::Local,
+        EpochClockArg::Bridge => EpochClock::Bridge,
+    };
+    run.epoch_ns = failed(kind, epoch_on_this_host(&run, clock, CLOCK_WAIT))?;
     let context = || format!("node {}", kind.name());
     match kind {
         NodeKind::Plant => print_json(&failed(kind, node::run_plant(&run, a.with_telemetry))?),

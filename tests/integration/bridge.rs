@@ -8,7 +8,7 @@ use crate::hosts::{Host, Hosts, zenoh_config};
 use crate::launch::{args, scout_arg, unique, wait_with_timeout};
 use crate::stderr;
 use cfmmr_runtime::rt::now_ns;
-use cfmmr_runtime::wire::{SensorSample, TruthSample, WireMessage};
+use cfmmr_runtime::wire::{LoopTiming, SensorSample, TruthSample, WireMessage};
 use serde_json::Value;
 use std::collections::{BTreeSet, HashMap};
 use std::io::{BufRead, BufReader};
@@ -139,17 +139,19 @@ fn a_replay_on_another_host_arrives_byte_for_byte_and_nothing_echoes() {
     let sent = messages(&b, "to_zenoh", "truth");
     let unmatched = b["to_zenoh"]["truth"]["unmatched"].as_u64().unwrap_or(0);
     let received = messages(&a, "from_zenoh", "truth");
+    // Samples that came before bridge A had heard from B's clock were dropped and counted.
+    let no_clock = a["from_zenoh"]["truth"]["no_clock"].as_u64().unwrap_or(0);
     eprintln!(
         "bridge, loopback: {} of 1000 truth steps in {:.1} s; bridge B sent {sent} truth \
-         ({unmatched} before bridge A had subscribed), bridge A received {received}; {compared} \
-         samples compared",
+         ({unmatched} before bridge A had subscribed), bridge A received {received} ({no_clock} \
+         before it knew B's clock); {compared} samples compared",
         seen.len(),
         began.elapsed().as_secs_f64(),
     );
     // What bridge B put while a subscriber matched, bridge A received (the replay stopped first).
     assert!(
-        (received + unmatched) as f64 >= 0.95 * sent as f64,
-        "sent {sent}, unmatched {unmatched}, received {received}"
+        (received + unmatched + no_clock) as f64 >= 0.95 * sent as f64,
+        "sent {sent}, unmatched {unmatched}, received {received}, no clock {no_clock}"
     );
     assert_eq!(
         seen.len(),
@@ -211,6 +213,12 @@ struct RemoteAxle {
 impl RemoteAxle {
     /// Reads the remote command from `launch`'s standard error and starts it on host B.
     fn start(launch: &mut std::process::Child, hosts: &Hosts) -> Self {
+        Self::start_with(launch, hosts, true)
+    }
+
+    /// [`Self::start`]; `mapped` false: without its `--epoch-clock bridge` (the epoch taken
+    /// as given, on host A's clock).
+    fn start_with(launch: &mut std::process::Child, hosts: &Hosts, mapped: bool) -> Self {
         let Some(err) = launch.stderr.take() else {
             panic!("no stderr")
         };
@@ -227,7 +235,10 @@ impl RemoteAxle {
         let Some((_, command)) = line.split_once(" ms: ") else {
             panic!("not a remote command: {line}")
         };
-        let words: Vec<String> = command.split_whitespace().map(str::to_owned).collect();
+        let mut words: Vec<String> = command.split_whitespace().map(str::to_owned).collect();
+        if !mapped && let Some(i) = words.iter().position(|w| w == "--epoch-clock") {
+            words.drain(i..i + 2);
+        }
         let epoch_ns = words
             .iter()
             .position(|w| w == "--epoch-ns")
@@ -396,5 +407,200 @@ fn a_remote_axle_closes_the_loop_over_the_bridge_and_the_watchdog_brakes_it_when
         "the loop over the bridge converged: {v}"
     );
     assert!(remote50 > local50, "the bridge adds to the data age");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What one run with a remote axle gave.
+struct RemoteRun {
+    launch: Value,
+    axle: Value,
+    bridge_a: Value,
+    bridge_b: Value,
+    /// Axle 2's data age at actuation in the recording (us), p50 and p99.
+    age: [f64; 2],
+    /// The recording's `timing/axle2` stamps that lie outside the plant's first and last truth
+    /// stamps (the remote loop's times put on host A's clock).
+    timing_outside: usize,
+    timing_total: usize,
+    /// The recording's `clock` samples (bridge A's estimates of host B's clock).
+    clocks: Vec<cfmmr_runtime::wire::ClockOffset>,
+}
+
+/// A real-time run on host A whose axle 2 runs on host B (over the bridges), host B's clock
+/// `monotonic_s` ahead when given; `mapped` false: the bridges pass stamps as they are and the
+/// remote axle takes the epoch as given, as before the clocks were mapped.
+fn remote_run(dir: &Path, tag: &str, monotonic_s: Option<i64>, mapped: bool) -> RemoteRun {
+    let hosts = match Hosts::netns_with_clock(monotonic_s) {
+        Ok(h) => h,
+        Err(e) => panic!("cannot make two hosts (needs root, iproute2, util-linux): {e}"),
+    };
+    let run_id = unique(tag);
+    let port = 7447;
+    let bridge_with = |host: &Host, listen: bool| {
+        let config = zenoh_config(dir, &format!("{tag}-{listen}.json5"), listen, &hosts.a.addr, port);
+        let config = config.display().to_string();
+        let mut words = vec!["bridge", "--prefix", &run_id, "--zenoh-config", &config, "--json"];
+        if !mapped {
+            words.push("--no-clock-map");
+        }
+        start(host, &args(&words))
+    };
+    let bridge_a = bridge_with(&hosts.a, true);
+    let bridge_b = bridge_with(&hosts.b, false);
+    let record = dir.join(format!("{tag}.mcap"));
+    let mut launch = start(
+        &hosts.a,
+        &args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--run-id",
+            &run_id,
+            "--duration-s",
+            "22",
+            "--record",
+            &record.display().to_string(),
+            "--remote",
+            "axle2",
+            "--set",
+            "realtime.startup_ms=3000",
+        ]),
+    );
+    let remote = RemoteAxle::start_with(&mut launch, &hosts, mapped);
+    let out = wait_with_timeout(launch, Duration::from_secs(60));
+    let _ = remote.reader.join();
+    let rest: Vec<String> = remote.stderr.try_iter().collect();
+    let launch: Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("launch: no JSON ({e}): {}", rest.join("\n")));
+    let axle_out = wait_with_timeout(remote.axle, Duration::from_secs(30));
+    let axle: Value = serde_json::from_slice(&axle_out.stdout).unwrap_or_else(|_| {
+        serde_json::json!({ "stdout": String::from_utf8_lossy(&axle_out.stdout), "stderr": stderr(&axle_out) })
+    });
+    let (bridge_a, bridge_b) = (stop(bridge_a, "bridge A"), stop(bridge_b, "bridge B"));
+    let (mut ages, mut timing, mut clocks) = (Vec::new(), Vec::new(), Vec::new());
+    let mut truth_span = (u64::MAX, 0);
+    let scan = cfmmr_telemetry::read::read_log(&record, |m| match m.channel.topic.as_str() {
+        "truth" => {
+            if let Some(t) = TruthSample::from_cdr(m.data) {
+                truth_span = (truth_span.0.min(t.stamp_ns), truth_span.1.max(t.stamp_ns));
+                if t.data_age_ns[1] > 0 && t.safe_stop_mask == 0 {
+                    ages.push(t.data_age_ns[1] as f64 / 1e3);
+                }
+            }
+        }
+        "timing/axle2" => timing.extend(LoopTiming::from_cdr(m.data).map(|t| t.stamp_ns)),
+        "clock" => clocks.extend(cfmmr_runtime::wire::ClockOffset::from_cdr(m.data)),
+        _ => {}
+    });
+    assert!(scan.is_ok(), "{scan:?}");
+    let p = percentiles(&mut ages);
+    RemoteRun {
+        launch,
+        axle,
+        bridge_a,
+        bridge_b,
+        age: [p[0], p[2]],
+        timing_outside: timing
+            .iter()
+            .filter(|s| **s < truth_span.0 || **s > truth_span.1)
+            .count(),
+        timing_total: timing.len(),
+        clocks,
+    }
+}
+
+/// What a user asks of a run with a remote axle: it completed, the remote axle ran to the end,
+/// O came within 5 cm, axle 2's data ages are within 1 ms of `baseline`'s, and its loop's
+/// times lie within the run on host A's clock.
+fn judge(run: &RemoteRun, baseline: Option<&RemoteRun>) -> Result<(), String> {
+    let v = &run.launch;
+    if v["outcome"] != "completed" {
+        return Err(format!("outcome {}", v["outcome"]));
+    }
+    if run.axle["completed"] != true {
+        return Err(format!("the remote axle did not complete: {}", run.axle));
+    }
+    let f = &v["final"];
+    let o = f["actual_x_m"]
+        .as_f64()
+        .unwrap_or(1.0)
+        .hypot(f["actual_y_m"].as_f64().unwrap_or(1.0));
+    if o >= 0.05 {
+        return Err(format!("O ended {o:.3} m from the target"));
+    }
+    if let Some(b) = baseline {
+        for (i, name) in ["p50", "p99"].iter().enumerate() {
+            if !((run.age[i] - b.age[i]).abs() < 1000.0) {
+                return Err(format!(
+                    "axle 2's data age {name} {:.0} us against {:.0} us with one clock",
+                    run.age[i], b.age[i]
+                ));
+            }
+        }
+    }
+    if run.timing_total == 0 || run.timing_outside * 100 > run.timing_total {
+        return Err(format!(
+            "{} of {} of axle 2's loop times lie outside the run on host A's clock",
+            run.timing_outside, run.timing_total
+        ));
+    }
+    Ok(())
+}
+
+#[test]
+fn a_remote_axle_on_a_clock_37_s_ahead_takes_part_with_the_clocks_mapped_and_fails_without() {
+    let _machine = crate::whole_machine();
+    let dir = crate::scratch("bridge-clock");
+    let same = remote_run(&dir, "brclk0", None, true);
+    let ahead = remote_run(&dir, "brclk37", Some(37), true);
+    let unmapped = remote_run(&dir, "brclk37u", Some(37), false);
+    let clock = |r: &Value| r["clocks"].as_object().and_then(|c| c.values().next().cloned());
+    let (clock_a, clock_b) = (clock(&ahead.bridge_a), clock(&ahead.bridge_b));
+    eprintln!(
+        "clock across hosts: data age of the remote axle p50/p99 {:.0}/{:.0} us with one clock, \
+         {:.0}/{:.0} us 37 s ahead and mapped; bridge A's estimate of B {clock_a:?}, B's of A \
+         {clock_b:?}; unmapped: {:?}",
+        same.age[0],
+        same.age[1],
+        ahead.age[0],
+        ahead.age[1],
+        judge(&unmapped, Some(&same)).err()
+    );
+    if let Err(e) = judge(&same, None) {
+        panic!("with one clock: {e}\n{}", same.launch);
+    }
+    if let Err(e) = judge(&ahead, Some(&same)) {
+        panic!("37 s ahead, mapped: {e}\n{}\n{}", ahead.launch, ahead.bridge_b);
+    }
+    assert!(
+        judge(&unmapped, Some(&same)).is_err(),
+        "without the mapping the run should not hold: {}",
+        unmapped.launch
+    );
+    // Each bridge measured the other's clock: B reads 37 s more than A, within the uncertainty.
+    let offset = |c: &Option<Value>| {
+        let c = c.clone().unwrap_or(Value::Null);
+        (c["offset_ns"].as_i64(), c["uncertainty_ns"].as_u64(), c["run_host"].clone())
+    };
+    for (c, sign, run_host) in [(&clock_a, 1, false), (&clock_b, -1, true)] {
+        let (Some(off), Some(u), host) = offset(c) else {
+            panic!("no clock estimate: {c:?}");
+        };
+        assert!(
+            (off - sign * 37_000_000_000).unsigned_abs() <= u.max(1) && u < 2_000_000,
+            "{c:?}"
+        );
+        assert_eq!(host, run_host, "{c:?}");
+    }
+    // The recording holds bridge A's estimates.
+    assert!(!ahead.clocks.is_empty(), "no clock in the recording");
+    assert!(
+        ahead
+            .clocks
+            .iter()
+            .all(|c| (c.offset_ns - 37_000_000_000).unsigned_abs() <= c.uncertainty_ns.max(1)),
+        "{:?}",
+        ahead.clocks.first()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -4,6 +4,9 @@
 //! pair. Host A may be this machine itself (its iceoryx2 and network), so that tests can listen
 //! in on it.
 //!
+//! Host B may also have its own clock: a time namespace whose CLOCK_MONOTONIC reads a fixed
+//! offset more than this machine's (`unshare --time --monotonic`), as two computers' clocks do.
+//!
 //! Made with `ip netns`, `unshare` and `nsenter` (iproute2 and util-linux), as root; removed on
 //! drop. Shared by the integration tests and `benches/bridge.rs`.
 
@@ -17,8 +20,13 @@ use std::time::{Duration, Instant};
 
 /// One host: a process that holds its namespaces, which every command of the host enters.
 pub struct Host {
-    /// The holder (`sleep`), or none for this machine itself.
+    /// The holder (`sleep`, or `unshare` over it when the host has its own clock), or none for
+    /// this machine itself.
     holder: Option<Child>,
+    /// The process whose namespaces the host's commands enter (the `sleep`).
+    target: u32,
+    /// The host has its own time namespace.
+    own_clock: bool,
     /// Its address on the link between the two hosts.
     pub addr: String,
 }
@@ -28,13 +36,14 @@ impl Host {
     pub fn command(&self, program: impl AsRef<std::ffi::OsStr>) -> Command {
         match &self.holder {
             None => Command::new(program),
-            Some(holder) => {
+            Some(_) => {
                 let mut cmd = Command::new("nsenter");
                 let cwd = std::env::current_dir().unwrap_or_else(|_| "/".into());
-                cmd.arg("-t")
-                    .arg(holder.id().to_string())
-                    .arg("-m")
-                    .arg("-n")
+                cmd.arg("-t").arg(self.target.to_string()).arg("-m").arg("-n");
+                if self.own_clock {
+                    cmd.arg("-T");
+                }
+                cmd
                     .arg(format!("--wd={}", cwd.display()))
                     .arg("--")
                     .arg(program);
@@ -71,8 +80,14 @@ fn run(cmd: &mut Command) -> io::Result<()> {
 }
 
 /// A holder process in a private mount namespace with its own iceoryx2 directories, inside
-/// network namespace `netns` (or this machine's network).
-fn holder(netns: Option<&str>, own_iceoryx2: bool) -> io::Result<Child> {
+/// network namespace `netns` (or this machine's network), and with its CLOCK_MONOTONIC
+/// `monotonic_s` seconds ahead of this machine's when given; and the process to enter (the
+/// holder's `sleep`: a time namespace is its creator's children's).
+fn holder(
+    netns: Option<&str>,
+    own_iceoryx2: bool,
+    monotonic_s: Option<i64>,
+) -> io::Result<(Child, u32)> {
     let script = if own_iceoryx2 {
         "mount -t tmpfs tmpfs /dev/shm && mkdir -p /tmp/iceoryx2 && \
          mount -t tmpfs tmpfs /tmp/iceoryx2 && exec sleep 100000"
@@ -88,7 +103,11 @@ fn holder(netns: Option<&str>, own_iceoryx2: bool) -> io::Result<Child> {
         }
         None => Command::new("unshare"),
     };
-    cmd.args(["--mount", "--propagation", "private", "sh", "-c", script])
+    cmd.args(["--mount", "--propagation", "private"]);
+    if let Some(s) = monotonic_s {
+        cmd.args(["--time", "--monotonic", &s.to_string(), "--fork"]);
+    }
+    cmd.args(["sh", "-c", script])
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::inherit());
@@ -97,10 +116,21 @@ fn holder(netns: Option<&str>, own_iceoryx2: bool) -> io::Result<Child> {
     let began = Instant::now();
     let ours = std::fs::read_link("/proc/self/ns/mnt")?;
     loop {
-        let theirs = std::fs::read_link(format!("/proc/{}/ns/mnt", child.id()));
-        let comm = std::fs::read_to_string(format!("/proc/{}/comm", child.id()));
-        if theirs.is_ok_and(|t| t != ours) && comm.is_ok_and(|c| c.trim() == "sleep") {
-            return Ok(child);
+        let target = match monotonic_s {
+            None => Some(child.id()),
+            Some(_) => std::fs::read_to_string(format!(
+                "/proc/{0}/task/{0}/children",
+                child.id()
+            ))
+            .ok()
+            .and_then(|c| c.split_whitespace().next()?.parse::<u32>().ok()),
+        };
+        if let Some(target) = target {
+            let theirs = std::fs::read_link(format!("/proc/{target}/ns/mnt"));
+            let comm = std::fs::read_to_string(format!("/proc/{target}/comm"));
+            if theirs.is_ok_and(|t| t != ours) && comm.is_ok_and(|c| c.trim() == "sleep") {
+                return Ok((child, target));
+            }
         }
         if began.elapsed() > Duration::from_secs(10) {
             return Err(io::Error::other("the namespace holder did not start"));
@@ -157,13 +187,18 @@ impl Hosts {
     /// Host A is this machine; host B has its own iceoryx2 and shares the loopback network.
     pub fn loopback() -> io::Result<Self> {
         provision_tools()?;
+        let (holder, target) = holder(None, true, None)?;
         Ok(Self {
             a: Host {
                 holder: None,
+                target: 0,
+                own_clock: false,
                 addr: "127.0.0.1".into(),
             },
             b: Host {
-                holder: Some(holder(None, true)?),
+                holder: Some(holder),
+                target,
+                own_clock: false,
                 addr: "127.0.0.1".into(),
             },
             netns: Vec::new(),
@@ -174,6 +209,12 @@ impl Hosts {
     /// Two network namespaces joined by a veth pair (10.231.N.1 and .2). Host A keeps this
     /// machine's iceoryx2 (a test can listen in on it); host B has its own.
     pub fn netns() -> io::Result<Self> {
+        Self::netns_with_clock(None)
+    }
+
+    /// [`Self::netns`], host B's CLOCK_MONOTONIC `monotonic_s` seconds ahead of host A's when
+    /// given.
+    pub fn netns_with_clock(monotonic_s: Option<i64>) -> io::Result<Self> {
         provision_tools()?;
         let n = (std::process::id() + NEXT.fetch_add(1, Ordering::Relaxed)) % 250;
         let tag = format!("{}{n}", std::process::id() % 1000);
@@ -183,10 +224,14 @@ impl Hosts {
         let mut hosts = Self {
             a: Host {
                 holder: None,
+                target: 0,
+                own_clock: false,
                 addr: addr_a.clone(),
             },
             b: Host {
                 holder: None,
+                target: 0,
+                own_clock: monotonic_s.is_some(),
                 addr: addr_b.clone(),
             },
             netns: Vec::new(),
@@ -214,8 +259,10 @@ impl Hosts {
             run(Command::new("ip").args(["-n", ns, "link", "set", "lo", "up"]))?;
         }
         hosts.link = Some((ns_a.clone(), veth_a));
-        hosts.a.holder = Some(holder(Some(&ns_a), false)?);
-        hosts.b.holder = Some(holder(Some(&ns_b), true)?);
+        let (a, target_a) = holder(Some(&ns_a), false, None)?;
+        (hosts.a.holder, hosts.a.target) = (Some(a), target_a);
+        let (b, target_b) = holder(Some(&ns_b), true, monotonic_s)?;
+        (hosts.b.holder, hosts.b.target) = (Some(b), target_b);
         Ok(hosts)
     }
 
@@ -233,6 +280,10 @@ impl Drop for Hosts {
     fn drop(&mut self) {
         for host in [&mut self.a, &mut self.b] {
             if let Some(h) = host.holder.as_mut() {
+                // The sleep first: an `unshare --fork` over it leaves it running when killed.
+                if host.target != h.id() {
+                    cfmmr_runtime::rt::send_signal(host.target, libc::SIGKILL);
+                }
                 let _ = h.kill();
                 let _ = h.wait();
             }

@@ -12,16 +12,30 @@
 //! - **No echo**: samples the bridge published itself into iceoryx2 are told apart by their
 //!   publisher id and never sent back out; its Zenoh publishers reach only remote subscribers.
 //!
+//! - **One clock across hosts**: the bridges of a run estimate the offset between their hosts'
+//!   CLOCK_MONOTONIC with NTP-style four-timestamp exchanges over Zenoh (every `clock_ms`,
+//!   keeping the smallest round trip, tracking drift: [`clock`], [`exchange`]), and every
+//!   sample that comes in has its stamps moved onto this host's clock with the estimate of the
+//!   host it came from (named by the Zenoh id each sample carries as its attachment). Until a
+//!   host's clock is known its samples are dropped and counted (`no_clock`). The estimates are
+//!   published on this host's `clock` topic (telemetry records it; a remote node started with
+//!   `--epoch-clock bridge` takes the run's epoch from it) and are in the report.
+//!
 //! The bridge is not a control loop: it polls every `poll_us` and wakes at once for a sample
 //! from Zenoh. Zenoh puts allocate; no real-time node ever runs this code.
 //!
 //! It uses only the runtime's wire protocol (the topic table), its shared-memory ports and its
 //! clock, and Zenoh.
 
+mod clock;
+mod exchange;
 mod links;
 
-use cfmmr_runtime::ipc::{PortCreateError, Ports, list_services, run_prefix};
-use cfmmr_runtime::wire::Topic;
+use cfmmr_runtime::ipc::{PortCreateError, Ports, Pub, list_services, run_prefix};
+use cfmmr_runtime::rt::now_ns;
+use cfmmr_runtime::wire::{ClockOffset, Topic};
+use clock::PeerClock;
+use exchange::{Answer, PeerId, peer_code};
 use cfmmr_runtime::wire::topics::topic_selected;
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
 use links::{InLink, OpenIn, OpenOut, OutLink, zenoh_err};
@@ -50,12 +64,19 @@ pub struct BridgeOptions {
     pub discover_ms: u64,
     /// Stop after this long (s); none: until SIGINT or SIGTERM.
     pub duration_s: Option<f64>,
+    /// Period of the clock exchanges with the other bridges (ms).
+    pub clock_ms: u64,
+    /// Move the stamps of the samples that come in onto this host's clock (else they pass as
+    /// they are, as if the hosts' clocks agreed).
+    pub clock_map: bool,
 }
 
 /// Allowed range of [`BridgeOptions::poll_us`].
 pub const POLL_US_RANGE: std::ops::RangeInclusive<u64> = 10..=100_000;
 /// Allowed range of [`BridgeOptions::discover_ms`].
 pub const DISCOVER_MS_RANGE: std::ops::RangeInclusive<u64> = 10..=60_000;
+/// Allowed range of [`BridgeOptions::clock_ms`].
+pub const CLOCK_MS_RANGE: std::ops::RangeInclusive<u64> = 10..=10_000;
 
 /// Samples from Zenoh that may wait for the bridge's loop: at 20 topics of 1 kHz, 3 s.
 const INBOX_DEPTH: usize = 65_536;
@@ -101,6 +122,28 @@ pub struct TopicTraffic {
     /// Out only: samples put while no remote subscriber matched the key (no peer connected yet,
     /// or the link down). Zenoh keeps no history: they reached nobody.
     pub unmatched: u64,
+    /// In only: samples dropped because no clock exchange with their host had been answered
+    /// yet (their stamps could not be put on this host's clock), or that named no host.
+    pub no_clock: u64,
+}
+
+/// This bridge's estimate of another host's clock, at the end.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PeerClockReport {
+    /// The peer's CLOCK_MONOTONIC minus this host's (ns).
+    pub offset_ns: i64,
+    /// The offset is within this of the truth: half the smallest round trip (ns).
+    pub uncertainty_ns: u64,
+    /// The smallest round trip of the recent exchanges (ns).
+    pub round_trip_ns: u64,
+    /// The peer's clock's drift against this host's (ppb).
+    pub drift_ppb: f64,
+    /// Exchanges answered.
+    pub exchanges: u64,
+    /// Answers with impossible timestamps, ignored.
+    pub refused: u64,
+    /// The peer is the run's host (the plant publishes there).
+    pub run_host: bool,
 }
 
 /// What a bridge did.
@@ -120,6 +163,12 @@ pub struct BridgeReport {
     pub inbox_dropped: u64,
     /// Samples from Zenoh on keys that are not a known topic of a run.
     pub unknown_keys: u64,
+    /// The stamps of samples that came in were moved onto this host's clock.
+    pub clock_map: bool,
+    /// This host is the run's host (the plant publishes here).
+    pub run_host: bool,
+    /// This bridge's estimate of each other bridge's host clock, by Zenoh id.
+    pub clocks: BTreeMap<String, PeerClockReport>,
     /// Wall time the bridge ran (s).
     pub wall_s: f64,
     /// Stopped by a signal.
@@ -140,6 +189,13 @@ pub fn validate(options: &BridgeOptions) -> Result<(), BridgeError> {
             key: "--discover-ms",
             value: options.discover_ms.to_string(),
             allowed: "must be in 10..=60000",
+        });
+    }
+    if !CLOCK_MS_RANGE.contains(&options.clock_ms) {
+        return Err(BridgeError::Invalid {
+            key: "--clock-ms",
+            value: options.clock_ms.to_string(),
+            allowed: "must be in 10..=10000",
         });
     }
     if let Some(d) = options.duration_s
@@ -183,7 +239,7 @@ fn subscribe(
     session: &zenoh::Session,
     options: &BridgeOptions,
     prefix: &str,
-    tx: Sender<(String, Vec<u8>)>,
+    tx: Sender<Incoming>,
     inbox: &Arc<Inbox>,
 ) -> Result<zenoh::pubsub::Subscriber<()>, BridgeError> {
     let prefix = prefix.to_owned();
@@ -204,13 +260,90 @@ fn subscribe(
             if !topic_selected(&topics, topic) {
                 return;
             }
-            let item = (topic.to_owned(), sample.payload().to_bytes().into_owned());
+            let origin = sample.attachment().and_then(|a| a.to_bytes().as_ref().try_into().ok());
+            let item = Incoming {
+                topic: topic.to_owned(),
+                payload: sample.payload().to_bytes().into_owned(),
+                origin,
+            };
             if let Err(TrySendError::Full(_)) = tx.try_send(item) {
                 inbox.dropped.fetch_add(1, Ordering::Relaxed);
             }
         })
         .wait()
         .map_err(zenoh_err)
+}
+
+/// A sample from Zenoh: its topic, its bytes, and the bridge that sent it.
+struct Incoming {
+    topic: String,
+    payload: Vec<u8>,
+    origin: Option<PeerId>,
+}
+
+/// Another bridge's host clock: the estimate and its newest value.
+#[derive(Default)]
+struct Peer {
+    clock: PeerClock,
+    run_host: bool,
+    newest: Option<ClockOffset>,
+}
+
+/// The other hosts' clocks, and where their estimates go on this host.
+struct Clocks {
+    peers: BTreeMap<PeerId, Peer>,
+    publisher: Pub<ClockOffset>,
+    map: bool,
+}
+
+impl Clocks {
+    /// Takes an answer to a clock exchange and publishes the peer's new estimate.
+    fn take(&mut self, answer: Answer) {
+        let peer = self.peers.entry(answer.peer).or_default();
+        peer.clock.add(answer.exchange);
+        peer.run_host = answer.run_host;
+        peer.newest = peer.clock.estimate(peer_code(&answer.peer), answer.run_host);
+        if let Some(estimate) = &peer.newest {
+            self.publisher.send(estimate);
+        }
+    }
+
+    /// What the stamps of a sample from `origin` need: `Ok(None)` when they pass as they are,
+    /// `Err(())` when its host's clock is not known yet.
+    fn mapping(&self, origin: Option<&PeerId>) -> Result<Option<(&ClockOffset, u64)>, ()> {
+        if !self.map {
+            return Ok(None);
+        }
+        let estimate = origin
+            .and_then(|o| self.peers.get(o))
+            .and_then(|p| p.newest.as_ref())
+            .ok_or(())?;
+        Ok(Some((estimate, now_ns())))
+    }
+
+    fn report(&self) -> BTreeMap<String, PeerClockReport> {
+        self.peers
+            .iter()
+            .filter_map(|(id, p)| {
+                let e = p.newest?;
+                let (exchanges, refused) = p.clock.counts();
+                let name = zenoh::session::ZenohId::try_from(&id[..])
+                    .map_or_else(|_| format!("{:016x}", e.peer), |z| z.to_string());
+                Some((
+                    name,
+                    PeerClockReport {
+                        offset_ns: e.offset_ns,
+                        uncertainty_ns: e.uncertainty_ns,
+                        round_trip_ns: e.round_trip_ns,
+                        drift_ppb: e.drift_ppb,
+                        exchanges,
+                        refused,
+                        run_host: p.run_host,
+                    },
+                ))
+            })
+            .collect()
+    }
 }
 
 /// Both directions' links, by topic name.
@@ -258,8 +391,19 @@ impl Links {
         Ok(())
     }
 
-    /// Publishes a sample from Zenoh, opening the topic's inbound link at its first.
-    fn take_in(&mut self, ports: &Ports, topic: String, payload: &[u8]) -> Result<(), BridgeError> {
+    /// Publishes a sample from Zenoh on this host's clock, opening the topic's inbound link at
+    /// its first.
+    fn take_in(
+        &mut self,
+        ports: &Ports,
+        incoming: Incoming,
+        clocks: &Clocks,
+    ) -> Result<(), BridgeError> {
+        let Incoming {
+            topic,
+            payload,
+            origin,
+        } = incoming;
         if !self.inbound.contains_key(&topic)
             && let Some(t) = relayed(&topic)
             && let Some(link) = t.message().visit(OpenIn {
@@ -274,9 +418,18 @@ impl Links {
             self.inbound.insert(topic.clone(), link);
         }
         if let Some(link) = self.inbound.get_mut(&topic) {
-            link.publish(payload);
+            match clocks.mapping(origin.as_ref()) {
+                Ok(clock) => link.publish(&payload, clock),
+                Err(()) => link.no_clock(),
+            }
         }
         Ok(())
+    }
+
+    /// This host is the run's: the plant's truth is published here, not relayed in.
+    fn run_host(&self) -> bool {
+        let truth = Topic::Truth.name();
+        self.outbound.contains_key(&truth) && !self.inbound.contains_key(&truth)
     }
 
     fn pump(&mut self) {
@@ -303,13 +456,27 @@ pub fn run_bridge(
     )?;
     let session = zenoh::open(config).wait().map_err(zenoh_err)?;
     let zenoh_id = session.zid().to_string();
-    let (tx, rx): (Sender<(String, Vec<u8>)>, Receiver<_>) =
-        crossbeam_channel::bounded(INBOX_DEPTH);
+    let (tx, rx): (Sender<Incoming>, Receiver<_>) = crossbeam_channel::bounded(INBOX_DEPTH);
     let inbox = Arc::new(Inbox::default());
     let subscriber = subscribe(&session, options, &prefix, tx, &inbox)?;
+    let run_host = Arc::new(AtomicBool::new(false));
+    let queryable = exchange::serve(
+        &session,
+        &options.run_id,
+        session.zid().to_le_bytes(),
+        Arc::clone(&run_host),
+    )?;
+    let (answer_tx, answers) = crossbeam_channel::bounded::<Answer>(1024);
+    let mut clocks = Clocks {
+        peers: BTreeMap::new(),
+        publisher: ports.publisher(&Topic::Clock.name())?,
+        map: options.clock_map,
+    };
     let mut links = Links::default();
     let mut next_discovery = Instant::now();
+    let mut next_exchange = Instant::now();
     let discover_every = Duration::from_millis(options.discover_ms);
+    let exchange_every = Duration::from_millis(options.clock_ms);
     let poll = Duration::from_micros(options.poll_us);
     let deadline = options
         .duration_s
@@ -319,9 +486,17 @@ pub fn run_bridge(
         if Instant::now() >= next_discovery {
             next_discovery = Instant::now() + discover_every;
             links.discover(&ports, &session, &prefix, options)?;
+            run_host.store(links.run_host(), Ordering::Relaxed);
             if let Some(ready) = ready.take() {
                 ready(&zenoh_id);
             }
+        }
+        if Instant::now() >= next_exchange {
+            next_exchange = Instant::now() + exchange_every;
+            exchange::ask(&session, &options.run_id, &answer_tx)?;
+        }
+        while let Ok(answer) = answers.try_recv() {
+            clocks.take(answer);
         }
         links.pump();
         // Wait for Zenoh's samples up to one poll period, then take all that are waiting.
@@ -330,8 +505,8 @@ pub fn run_bridge(
             Err(RecvTimeoutError::Timeout) => None,
             Err(RecvTimeoutError::Disconnected) => break,
         };
-        while let Some((topic, payload)) = next {
-            links.take_in(&ports, topic, &payload)?;
+        while let Some(incoming) = next {
+            links.take_in(&ports, incoming, &clocks)?;
             next = rx.try_recv().ok();
         }
     }
@@ -344,6 +519,7 @@ pub fn run_bridge(
         .map(|z| z.to_string())
         .collect();
     drop(subscriber);
+    drop(queryable);
     let traffic = |links: &BTreeMap<String, Box<dyn OutLink>>| {
         links
             .iter()
@@ -362,6 +538,9 @@ pub fn run_bridge(
             .collect(),
         inbox_dropped: inbox.dropped.load(Ordering::Relaxed),
         unknown_keys: inbox.unknown.load(Ordering::Relaxed),
+        clock_map: options.clock_map,
+        run_host: links.run_host(),
+        clocks: clocks.report(),
         wall_s: began.elapsed().as_secs_f64(),
         interrupted: stop.load(Ordering::Relaxed),
     };
@@ -415,6 +594,8 @@ mod tests {
             poll_us: 100,
             discover_ms: 200,
             duration_s: None,
+            clock_ms: 100,
+            clock_map: true,
         };
         assert!(validate(&ok).is_ok());
         for (bad, key) in [
@@ -431,6 +612,13 @@ mod tests {
                     ..ok.clone()
                 },
                 "--discover-ms",
+            ),
+            (
+                BridgeOptions {
+                    clock_ms: 5,
+                    ..ok.clone()
+                },
+                "--clock-ms",
             ),
             (
                 BridgeOptions {

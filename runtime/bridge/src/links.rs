@@ -4,7 +4,7 @@
 
 use crate::{BridgeError, TopicTraffic};
 use cfmmr_runtime::ipc::{Ports, Pub, PublisherId, Sub};
-use cfmmr_runtime::wire::Sample;
+use cfmmr_runtime::wire::{ClockOffset, Sample};
 use cfmmr_runtime::wire::topics::MessageVisitor;
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
@@ -19,6 +19,9 @@ pub(crate) struct Outbound<T: Sample> {
     own: Option<PublisherId>,
     traffic: TopicTraffic,
     buf: Vec<u8>,
+    /// This bridge's Zenoh id, sent with every sample: the receiver maps the stamps with its
+    /// estimate of this host's clock.
+    origin: [u8; 16],
 }
 
 /// A topic relayed in: Zenoh's samples to this host.
@@ -34,7 +37,11 @@ pub(crate) trait OutLink {
 }
 
 pub(crate) trait InLink {
-    fn publish(&mut self, payload: &[u8]);
+    /// Publishes a sample from Zenoh; `clock` (the sender's host's clock and this host's time
+    /// now) moves its stamps onto this host's clock.
+    fn publish(&mut self, payload: &[u8], clock: Option<(&ClockOffset, u64)>);
+    /// Counts a sample dropped because its sender's clock is not known yet.
+    fn no_clock(&mut self);
     fn id(&self) -> PublisherId;
     fn traffic(&self) -> &TopicTraffic;
 }
@@ -47,6 +54,7 @@ impl<T: Sample> OutLink for Outbound<T> {
             own,
             traffic,
             buf,
+            origin,
         } = self;
         // Whether a remote subscriber matches, asked once per batch.
         let mut matched: Option<bool> = None;
@@ -63,7 +71,11 @@ impl<T: Sample> OutLink for Outbound<T> {
                     .map_or(true, |m| m.matching())
             });
             traffic.unmatched += u64::from(!matched);
-            match publisher.put(buf.as_slice()).wait() {
+            match publisher
+                .put(buf.as_slice())
+                .attachment(origin.to_vec())
+                .wait()
+            {
                 Ok(()) => {
                     traffic.messages += 1;
                     traffic.bytes += buf.len() as u64;
@@ -81,15 +93,21 @@ impl<T: Sample> OutLink for Outbound<T> {
 }
 
 impl<T: Sample> InLink for Inbound<T> {
-    fn publish(&mut self, payload: &[u8]) {
+    fn publish(&mut self, payload: &[u8], clock: Option<(&ClockOffset, u64)>) {
         match T::from_payload(payload) {
-            Some(v) => {
+            Some(mut v) => {
+                if let Some((offset, now)) = clock {
+                    v.map_stamps(&mut |s| offset.to_local(s, now));
+                }
                 self.publisher.send(&v);
                 self.traffic.messages += 1;
                 self.traffic.bytes += payload.len() as u64;
             }
             None => self.traffic.failed += 1,
         }
+    }
+    fn no_clock(&mut self) {
+        self.traffic.no_clock += 1;
     }
     fn id(&self) -> PublisherId {
         self.publisher.id()
@@ -109,6 +127,7 @@ pub(crate) fn open_out<T: Sample>(
     key: String,
     topic: &str,
 ) -> Result<Box<dyn OutLink>, BridgeError> {
+    let origin = session.zid().to_le_bytes();
     let publisher = session
         .declare_publisher(key)
         .encoding(Encoding::APPLICATION_CDR.with_schema(T::TYPE_NAME))
@@ -124,6 +143,7 @@ pub(crate) fn open_out<T: Sample>(
         own: None,
         traffic: TopicTraffic::default(),
         buf: Vec::with_capacity(4096),
+        origin,
     }))
 }
 

@@ -17,6 +17,7 @@
 //! which the binary prints as one JSON line; the plant's carries the run summary.
 
 mod axle;
+pub mod epoch;
 mod kinematic;
 mod plant;
 pub mod report;
@@ -97,6 +98,7 @@ pub(crate) fn publisher_name(topic: crate::wire::Topic) -> String {
     match topic.publisher() {
         crate::wire::topics::Publisher::Node(n) => n.name(),
         crate::wire::topics::Publisher::Supervisor => "supervisor".into(),
+        crate::wire::topics::Publisher::Bridge => "bridge".into(),
     }
 }
 
@@ -141,6 +143,18 @@ pub enum NodeRunError {
     /// Installing the signal handlers failed.
     #[error("cannot install signal handlers: {0}")]
     Signals(std::io::Error),
+    /// `--epoch-clock bridge`, and no bridge on this host published the run host's clock.
+    #[error(
+        "no estimate of the run host's clock on this host's `clock` topic within {waited_s} s \
+         (--epoch-clock bridge needs `cfmmr bridge --prefix {run_id}` running here and on the \
+         run's host)"
+    )]
+    NoClock {
+        /// The run.
+        run_id: String,
+        /// How long the node waited.
+        waited_s: f64,
+    },
     /// The run's roster could not be read.
     #[error("the run's roster {path}: {message}")]
     Roster {

@@ -29,6 +29,7 @@ impl Roster {
     pub fn origin(&self, topic: Topic, run_id: &str) -> Origin {
         match topic.publisher() {
             Publisher::Supervisor => Origin::Process(self.supervisor),
+            Publisher::Bridge => Origin::Bridge(run_id.to_owned()),
             Publisher::Node(kind) => self.origin_of_node(kind, run_id),
         }
     }

@@ -82,9 +82,11 @@ impl NodeCommand<'_> {
         cmd
     }
 
-    /// The command line of node `kind` as one line of words, to print.
+    /// The command line of node `kind` as one line of words, to print for another host: its
+    /// epoch is on this host's clock, which that host's bridge measures.
     pub(super) fn words(&self, kind: NodeKind) -> String {
-        let cmd = self.remote_command(kind);
+        let mut cmd = self.remote_command(kind);
+        cmd.arg("--epoch-clock").arg("bridge");
         let words: Vec<String> = std::iter::once(cmd.get_program())
             .chain(cmd.get_args())
             .map(|w| w.to_string_lossy().into_owned())

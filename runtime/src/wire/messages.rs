@@ -234,6 +234,53 @@ pub struct NodeExit {
     pub signal: i64,
 }
 
+/// A bridge's estimate of another host's CLOCK_MONOTONIC (topic `clock`, on the bridge's own
+/// host only): what its NTP-style exchanges with that host's bridge over Zenoh measured. A stamp
+/// `s` of the peer is `s - offset_ns` on this host's clock (with the drift since `stamp_ns`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cfmmr::ClockOffset")]
+pub struct ClockOffset {
+    /// This host's CLOCK_MONOTONIC at the estimate (ns).
+    pub stamp_ns: u64,
+    /// The peer: the low 64 bits of its bridge's Zenoh id.
+    pub peer: u64,
+    /// 1 when the peer is the run's host (the plant publishes there): the clock of the run's
+    /// epoch; 0 otherwise.
+    pub run_host: u64,
+    /// The peer's clock minus this host's at `stamp_ns` (ns).
+    pub offset_ns: i64,
+    /// Half the round trip of the exchange the estimate rests on: the offset is within this of
+    /// the truth whatever the asymmetry of the two ways (ns).
+    pub uncertainty_ns: u64,
+    /// The smallest round trip of the exchanges in the estimate's window (ns).
+    pub round_trip_ns: u64,
+    /// How fast the offset changes: the peer's clock against this host's (ns per s, ppb).
+    pub drift_ppb: f64,
+    /// Exchanges answered so far.
+    pub exchanges: u64,
+}
+
+impl ClockOffset {
+    /// The offset at this host's time `now_ns`, with the drift since the estimate (ns).
+    pub fn offset_at(&self, now_ns: u64) -> i64 {
+        let since_s = (now_ns as i64).wrapping_sub(self.stamp_ns as i64) as f64 * 1e-9;
+        self.offset_ns + (self.drift_ppb * since_s).round() as i64
+    }
+
+    /// A stamp of the peer's clock on this host's, at this host's time `now_ns`; 0 (no stamp)
+    /// stays 0. An offset within its uncertainty of zero is taken as zero: as far as the
+    /// exchanges can tell the clocks agree (two hosts on one machine), and stamps cross
+    /// unchanged, bit for bit.
+    pub fn to_local(&self, peer_stamp_ns: u64, now_ns: u64) -> u64 {
+        let offset = self.offset_at(now_ns);
+        if peer_stamp_ns == 0 || offset.unsigned_abs() <= self.uncertainty_ns {
+            return peer_stamp_ns;
+        }
+        (peer_stamp_ns as i64).wrapping_sub(offset).max(1) as u64
+    }
+}
+
 /// Bytes a [`TextBlob`] holds.
 pub const TEXT_BLOB_BYTES: usize = 32 * 1024;
 
@@ -297,6 +344,7 @@ const _: () = assert!(size_of::<KinematicStatus>() == 39 * 8);
 const _: () = assert!(size_of::<TorqueCommand>() == 19 * 8);
 const _: () = assert!(size_of::<LoopTiming>() == 10 * 8);
 const _: () = assert!(size_of::<NodeExit>() == 5 * 8);
+const _: () = assert!(size_of::<ClockOffset>() == 8 * 8);
 const _: () = assert!(align_of::<TruthSample>() == 8 && align_of::<KinematicStatus>() == 8);
 
 // SAFETY (all impls below): each struct is #[repr(C)], Copy, and made only of u64, i64 and f64
@@ -304,6 +352,9 @@ const _: () = assert!(align_of::<TruthSample>() == 8 && align_of::<KinematicStat
 unsafe impl WireMessage for SensorSample {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/SensorSample";
     const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 axle\nint64[2] counts\nfloat64 speed_mps\nfloat64 yaw_rate_radps\nfloat64[3] odometry\nfloat64 frame_load\n";
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
     fn any(&self) -> AnySample<'_> {
         AnySample::Sensor(self)
     }
@@ -312,6 +363,9 @@ unsafe impl WireMessage for SensorSample {
 unsafe impl WireMessage for TruthSample {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/TruthSample";
     const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 n_axles\nfloat64[3] centre\nfloat64[3] odometry_centre\nAxleTruth[16] axles\nuint64[16] data_age_ns\nuint64 safe_stop_mask\nuint64 safe_stops\n================================================================================\nMSG: cfmmr/AxleTruth\nfloat64[3] pose\nfloat64 speed_mps\nfloat64 yaw_rate_radps\nfloat64[3] frame_force\nfloat64 lateral_slip_mps\nfloat64[2] applied_torque_nm\n";
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
     fn any(&self) -> AnySample<'_> {
         AnySample::Truth(self)
     }
@@ -320,6 +374,9 @@ unsafe impl WireMessage for TruthSample {
 unsafe impl WireMessage for AxleReferenceMsg {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/AxleReference";
     const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 axle\nfloat64 v_mps\nfloat64 omega_radps\nuint64 init\nfloat64[3] init_pose\n";
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
     fn any(&self) -> AnySample<'_> {
         AnySample::Reference(self)
     }
@@ -329,6 +386,9 @@ unsafe impl WireMessage for KinematicStatus {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/KinematicStatus";
     const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nfloat64 v_mps\nfloat64 kappa_per_m\nfloat64 phi_dot_radps\nfloat64[3] err\nfloat64[3] pose\nfloat64[3] target\nfloat64 psi_rad\nuint64 mode\nuint64[7] counters\nuint64 manoeuvre_started\nfloat64 manoeuvre_time_s\nuint64 manoeuvre_cause\nuint64 manoeuvre_path\nfloat64 manoeuvre_length_m\nfloat64[3] manoeuvre_from\nfloat64[3] manoeuvre_staging\nfloat64 axle_v_max_mps\nfloat64 axle_v_min_mps\nfloat64 axle_kappa_max_per_m\nuint64 reference_clamps\n";
     const PREVIOUS_SIZES: &'static [usize] = &[35 * 8];
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
     fn any(&self) -> AnySample<'_> {
         AnySample::Kinematic(self)
     }
@@ -337,6 +397,10 @@ unsafe impl WireMessage for KinematicStatus {
 unsafe impl WireMessage for TorqueCommand {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/TorqueCommand";
     const SCHEMA: &'static str = "uint64 step\nfloat64 sim_time_s\nuint64 stamp_ns\nuint64 axle\nfloat64 left_nm\nfloat64 right_nm\nfloat64[3] reference_after\nfloat64[3] error\nfloat64[2] velocity_error\nfloat64 xi_sq\nuint64[3] counters\nuint64 acted_ns\n";
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+        self.acted_ns = f(self.acted_ns);
+    }
     fn any(&self) -> AnySample<'_> {
         AnySample::Torque(self)
     }
@@ -346,6 +410,9 @@ unsafe impl WireMessage for LoopTiming {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/LoopTiming";
     const SCHEMA: &'static str = "uint64 cycle\nuint64 step\nuint64 stamp_ns\nint64 wake_latency_ns\nuint64 exec_ns\nuint64 overruns\nuint64 skipped\nuint64 rejected\nuint64 stale_inputs\nfloat64 sim_time_s\n";
     const PREVIOUS_SIZES: &'static [usize] = &[8 * 8, 9 * 8];
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
     fn any(&self) -> AnySample<'_> {
         AnySample::Timing(self)
     }
@@ -355,7 +422,21 @@ unsafe impl WireMessage for NodeExit {
     const SCHEMA_NAME: &'static str = "cfmmr/msg/NodeExit";
     const SCHEMA: &'static str =
         "uint64 stamp_ns\nuint64 node\nuint64 pid\nint64 exit_code\nint64 signal\n";
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
     fn any(&self) -> AnySample<'_> {
         AnySample::Exit(self)
+    }
+}
+
+unsafe impl WireMessage for ClockOffset {
+    const SCHEMA_NAME: &'static str = "cfmmr/msg/ClockOffset";
+    const SCHEMA: &'static str = "uint64 stamp_ns\nuint64 peer\nuint64 run_host\nint64 offset_ns\nuint64 uncertainty_ns\nuint64 round_trip_ns\nfloat64 drift_ppb\nuint64 exchanges\n";
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
+    fn any(&self) -> AnySample<'_> {
+        AnySample::Clock(self)
     }
 }

@@ -24,7 +24,7 @@ pub mod messages;
 pub mod topics;
 
 pub use messages::{
-    AxleReferenceMsg, AxleTruthWire, KinematicStatus, LoopTiming, NodeExit, SensorSample,
+    AxleReferenceMsg, AxleTruthWire, ClockOffset, KinematicStatus, LoopTiming, NodeExit, SensorSample,
     TEXT_BLOB_BYTES, TextBlob, TorqueCommand, TruthSample,
 };
 pub use topics::{
@@ -50,6 +50,9 @@ pub trait Sample: Copy + Debug + ZeroCopySend + 'static {
     fn to_payload(&self, out: &mut Vec<u8>);
     /// The sample from such bytes; `None` when they are not one of this type.
     fn from_payload(payload: &[u8]) -> Option<Self>;
+    /// Replaces each CLOCK_MONOTONIC time it carries (its stamp, an axle's `acted_ns`) with
+    /// `f` of it: how a bridge moves a sample onto the receiving host's clock.
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64);
 }
 
 /// A wire message: a `#[repr(C)]` struct without padding, recordable as CDR.
@@ -67,6 +70,9 @@ pub unsafe trait WireMessage: Copy + Debug + ZeroCopySend + 'static {
 
     /// The message, by reference, as one of the closed set.
     fn any(&self) -> AnySample<'_>;
+
+    /// [`Sample::map_stamps`]: each CLOCK_MONOTONIC time of the message replaced by `f` of it.
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64);
 
     /// The struct's bytes (host order: little-endian on every target this runs on).
     fn as_bytes(&self) -> &[u8] {
@@ -119,6 +125,9 @@ impl<T: WireMessage> Sample for T {
     fn from_payload(payload: &[u8]) -> Option<Self> {
         T::from_cdr(payload)
     }
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        WireMessage::map_stamps(self, f);
+    }
 }
 
 /// The run summary travels as its stamp and its text (UTF-8 JSON), not the 32 KiB of the blob.
@@ -132,6 +141,9 @@ impl Sample for TextBlob {
         let (stamp, text) = payload.split_at_checked(8)?;
         let stamp = u64::from_le_bytes(stamp.try_into().ok()?);
         Some(TextBlob::new(stamp, std::str::from_utf8(text).ok()?))
+    }
+    fn map_stamps(&mut self, f: &mut dyn FnMut(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
     }
 }
 
@@ -153,6 +165,8 @@ pub enum AnySample<'a> {
     Timing(&'a LoopTiming),
     /// `supervisor/exits`.
     Exit(&'a NodeExit),
+    /// `clock`.
+    Clock(&'a ClockOffset),
 }
 
 impl AnySample<'_> {
@@ -166,6 +180,7 @@ impl AnySample<'_> {
             Self::Torque(s) => s.stamp_ns,
             Self::Timing(s) => s.stamp_ns,
             Self::Exit(s) => s.stamp_ns,
+            Self::Clock(s) => s.stamp_ns,
         }
     }
 
@@ -179,7 +194,7 @@ impl AnySample<'_> {
             Self::Kinematic(s) => s.sim_time_s,
             Self::Torque(s) => s.sim_time_s,
             Self::Timing(s) => s.sim_time_s,
-            Self::Exit(_) => return None,
+            Self::Exit(_) | Self::Clock(_) => return None,
         };
         (s.is_finite() && s >= 0.0).then(|| (s * 1e9).round() as u64)
     }
@@ -195,6 +210,7 @@ pub const MAX_MESSAGE_BYTES: usize = {
         size_of::<TorqueCommand>(),
         size_of::<LoopTiming>(),
         size_of::<NodeExit>(),
+        size_of::<ClockOffset>(),
     ];
     let mut max = 0;
     let mut i = 0;

@@ -13,6 +13,7 @@
 //! | `torque/<i>` | [`TorqueCommand`] | CDR |
 //! | `timing/<node>` | [`LoopTiming`] | CDR |
 //! | `supervisor/exits` | [`NodeExit`] | CDR |
+//! | `clock` | [`ClockOffset`] (a bridge's, of its own host) | CDR |
 //! | `supervisor/outcome` | [`TextBlob`] (JSON text) | JSON, `cfmmr.RunOutcome` |
 //! | `summary` | [`TextBlob`] (JSON text) | JSON, `cfmmr.SimulationReport` |
 //! | `events` | (telemetry only) | JSON, `cfmmr.Event` |
@@ -23,7 +24,7 @@
 //! as in the paper (`timing/axle1`).
 
 use super::{
-    AnySample, AxleReferenceMsg, KinematicStatus, LoopTiming, NodeExit, Sample, SensorSample,
+    AnySample, AxleReferenceMsg, ClockOffset, KinematicStatus, LoopTiming, NodeExit, Sample, SensorSample,
     TextBlob, TorqueCommand, TruthSample, WireMessage,
 };
 
@@ -112,6 +113,8 @@ pub enum Publisher {
     Node(NodeKind),
     /// The supervisor (`cfmmr launch`).
     Supervisor,
+    /// This host's bridge (`cfmmr bridge`).
+    Bridge,
 }
 
 /// The name of the OS baseline probe among the timed loops (a cyclictest-style loop in the
@@ -175,6 +178,8 @@ pub enum Topic {
     TelemetryReady,
     /// `summary/ack`: telemetry has the summary.
     SummaryAck,
+    /// `clock`: this host's bridge's estimate of each other host's clock.
+    Clock,
 }
 
 /// What a topic carries.
@@ -194,6 +199,8 @@ pub enum Message {
     Timing,
     /// [`NodeExit`].
     Exit,
+    /// [`ClockOffset`].
+    Clock,
     /// [`TextBlob`] in shared memory; its text (a `cfmmr.SimulationReport`) in a recording.
     Summary,
     /// [`TextBlob`] in shared memory; its text (a `cfmmr.RunOutcome`) in a recording.
@@ -263,6 +270,7 @@ impl Message {
             Self::Torque => v.visit::<TorqueCommand>(),
             Self::Timing => v.visit::<LoopTiming>(),
             Self::Exit => v.visit::<NodeExit>(),
+            Self::Clock => v.visit::<ClockOffset>(),
             Self::Summary | Self::Outcome | Self::Event | Self::Snapshot => return None,
         })
     }
@@ -315,6 +323,7 @@ impl Topic {
             Self::Histograms => "telemetry/histograms".into(),
             Self::TelemetryReady => "telemetry/ready".into(),
             Self::SummaryAck => "summary/ack".into(),
+            Self::Clock => "clock".into(),
         }
     }
 
@@ -337,6 +346,7 @@ impl Topic {
             "telemetry/histograms" => Self::Histograms,
             "telemetry/ready" => Self::TelemetryReady,
             "summary/ack" => Self::SummaryAck,
+            "clock" => Self::Clock,
             _ => {
                 if let Some(i) = indexed("sensors/") {
                     Self::Sensors(i)
@@ -365,6 +375,7 @@ impl Topic {
             Self::Outcome => Message::Outcome,
             Self::Events => Message::Event,
             Self::Histograms => Message::Snapshot,
+            Self::Clock => Message::Clock,
         }
     }
 
@@ -381,6 +392,7 @@ impl Topic {
             | Self::TelemetryReady
             | Self::SummaryAck => Publisher::Node(NodeKind::Telemetry),
             Self::Exits | Self::Outcome => Publisher::Supervisor,
+            Self::Clock => Publisher::Bridge,
         }
     }
 
@@ -393,9 +405,13 @@ impl Topic {
     }
 
     /// A bridge relays it between hosts: every shared-memory topic of a run but telemetry's
-    /// progress, which only the plant of the same host waits on.
+    /// progress, which only the plant of the same host waits on, and the clock, which is each
+    /// host's own.
     pub fn relayed(self) -> bool {
-        !matches!(self, Self::TelemetryReady | Self::Events | Self::Histograms)
+        !matches!(
+            self,
+            Self::TelemetryReady | Self::Events | Self::Histograms | Self::Clock
+        )
     }
 
     /// The sample's sequence number on this topic when a gap in it is a lost sample: the plant
@@ -476,6 +492,7 @@ mod tests {
             Topic::Histograms,
             Topic::TelemetryReady,
             Topic::SummaryAck,
+            Topic::Clock,
         ]);
         for t in all {
             assert_eq!(Topic::parse(&t.name()), Some(t), "{}", t.name());
@@ -487,6 +504,7 @@ mod tests {
             ("summary/ack", Message::Timing),
             ("supervisor/exits", Message::Exit),
             ("summary", Message::Summary),
+            ("clock", Message::Clock),
         ] {
             assert_eq!(
                 Topic::parse(name).map(Topic::message),
@@ -535,6 +553,7 @@ mod tests {
             Message::Torque,
             Message::Timing,
             Message::Exit,
+            Message::Clock,
             Message::Summary,
             Message::Outcome,
             Message::Event,

@@ -32,7 +32,7 @@ use cfmmr_runtime::node::report::{NodeTiming, TopicStats};
 use cfmmr_runtime::step::SimulationReport;
 use cfmmr_runtime::supervise::RunOutcome;
 use cfmmr_runtime::wire::{
-    AxleReferenceMsg, KinematicStatus, LoopTiming, OS_BASELINE, SensorSample, Topic, TorqueCommand,
+    AxleReferenceMsg, ClockOffset, KinematicStatus, LoopTiming, OS_BASELINE, SensorSample, Topic, TorqueCommand,
     TruthSample, WireMessage,
 };
 use cfmmr_telemetry::read::{LogError, LogMessage, LogScan, read_log_with_progress};
@@ -261,6 +261,7 @@ impl Pass {
             Topic::Outcome => serde_json::from_slice::<RunOutcome>(m.data)
                 .map(|o| self.outcome = Some(o))
                 .is_ok(),
+            Topic::Clock => decode::<ClockOffset>(m).is_some(),
             Topic::Exits | Topic::TelemetryReady | Topic::SummaryAck => true,
         }
     }

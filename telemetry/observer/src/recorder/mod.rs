@@ -242,7 +242,8 @@ fn open(
     let origins = Origins::of(run)?;
     let mut followed = Vec::new();
     let mut forged = Vec::new();
-    for topic in Topic::of_run(n) {
+    // The run's topics, and this host's bridge's clock estimates when a bridge runs.
+    for topic in Topic::of_run(n).into_iter().chain([Topic::Clock]) {
         let m = topic.message();
         if let Some(f) = follow::follow(ports, topic, origins.of_topic(topic), followed.len()) {
             followed.push(f?);
