@@ -4,8 +4,8 @@
 use super::print::print_json;
 use super::{Mode, bad_input, load};
 use anyhow::Context;
-use cfmmr_runtime::node::report::NodeFailure;
 use cfmmr_runtime::node::epoch::{CLOCK_WAIT, EpochClock, epoch_on_this_host};
+use cfmmr_runtime::node::report::NodeFailure;
 use cfmmr_runtime::node::{self, NodeRunError, RunArgs};
 use cfmmr_runtime::wire::NodeKind;
 use std::path::PathBuf;

@@ -8,7 +8,7 @@ use crate::hosts::{Host, Hosts, zenoh_config};
 use crate::launch::{args, scout_arg, unique, wait_with_timeout};
 use crate::stderr;
 use cfmmr_runtime::rt::now_ns;
-use cfmmr_runtime::wire::{LoopTiming, SensorSample, TruthSample, WireMessage};
+use cfmmr_runtime::wire::{LoopTiming, SensorSample, TorqueCommand, TruthSample, WireMessage};
 use serde_json::Value;
 use std::collections::{BTreeSet, HashMap};
 use std::io::{BufRead, BufReader};
@@ -418,6 +418,12 @@ struct RemoteRun {
     bridge_b: Value,
     /// Axle 2's data age at actuation in the recording (us), p50 and p99.
     age: [f64; 2],
+    /// How far each of axle 2's torques' stamps lies from the nearest stamp of a plant sample,
+    /// in the recording on host A (ns): a torque carries the older of its sensor sample's and
+    /// its reference's stamps, both the plant's, so this is the error the two clock mappings
+    /// (host A to B, then B to A) add to its data age, up to half a plant period. Zero when
+    /// stamps cross unchanged.
+    echo_error_ns: Vec<u64>,
     /// The recording's `timing/axle2` stamps that lie outside the plant's first and last truth
     /// stamps (the remote loop's times put on host A's clock).
     timing_outside: usize,
@@ -437,9 +443,22 @@ fn remote_run(dir: &Path, tag: &str, monotonic_s: Option<i64>, mapped: bool) -> 
     let run_id = unique(tag);
     let port = 7447;
     let bridge_with = |host: &Host, listen: bool| {
-        let config = zenoh_config(dir, &format!("{tag}-{listen}.json5"), listen, &hosts.a.addr, port);
+        let config = zenoh_config(
+            dir,
+            &format!("{tag}-{listen}.json5"),
+            listen,
+            &hosts.a.addr,
+            port,
+        );
         let config = config.display().to_string();
-        let mut words = vec!["bridge", "--prefix", &run_id, "--zenoh-config", &config, "--json"];
+        let mut words = vec![
+            "bridge",
+            "--prefix",
+            &run_id,
+            "--zenoh-config",
+            &config,
+            "--json",
+        ];
         if !mapped {
             words.push("--no-clock-map");
         }
@@ -478,6 +497,7 @@ fn remote_run(dir: &Path, tag: &str, monotonic_s: Option<i64>, mapped: bool) -> 
     });
     let (bridge_a, bridge_b) = (stop(bridge_a, "bridge A"), stop(bridge_b, "bridge B"));
     let (mut ages, mut timing, mut clocks) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut sensed, mut torques) = (BTreeSet::new(), Vec::new());
     let mut truth_span = (u64::MAX, 0);
     let scan = cfmmr_telemetry::read::read_log(&record, |m| match m.channel.topic.as_str() {
         "truth" => {
@@ -488,6 +508,8 @@ fn remote_run(dir: &Path, tag: &str, monotonic_s: Option<i64>, mapped: bool) -> 
                 }
             }
         }
+        "sensors/1" => sensed.extend(SensorSample::from_cdr(m.data).map(|s| s.stamp_ns)),
+        "torque/1" => torques.extend(TorqueCommand::from_cdr(m.data).map(|t| t.stamp_ns)),
         "timing/axle2" => timing.extend(LoopTiming::from_cdr(m.data).map(|t| t.stamp_ns)),
         "clock" => clocks.extend(cfmmr_runtime::wire::ClockOffset::from_cdr(m.data)),
         _ => {}
@@ -500,6 +522,14 @@ fn remote_run(dir: &Path, tag: &str, monotonic_s: Option<i64>, mapped: bool) -> 
         bridge_a,
         bridge_b,
         age: [p[0], p[2]],
+        echo_error_ns: torques
+            .iter()
+            .filter_map(|t| {
+                let below = sensed.range(..=*t).next_back().map(|s| t - s);
+                let above = sensed.range(*t..).next().map(|s| s - t);
+                below.into_iter().chain(above).min()
+            })
+            .collect(),
         timing_outside: timing
             .iter()
             .filter(|s| **s < truth_span.0 || **s > truth_span.1)
@@ -509,10 +539,19 @@ fn remote_run(dir: &Path, tag: &str, monotonic_s: Option<i64>, mapped: bool) -> 
     }
 }
 
+/// The median of `v`.
+fn median(v: &[u64]) -> Option<u64> {
+    let mut v = v.to_vec();
+    v.sort_unstable();
+    v.get(v.len() / 2).copied()
+}
+
 /// What a user asks of a run with a remote axle: it completed, the remote axle ran to the end,
-/// O came within 5 cm, axle 2's data ages are within 1 ms of `baseline`'s, and its loop's
-/// times lie within the run on host A's clock.
-fn judge(run: &RemoteRun, baseline: Option<&RemoteRun>) -> Result<(), String> {
+/// O came within 5 cm, axle 2's data ages are those of one clock to within 1 ms (its torques'
+/// stamps a median of less than 0.4 ms from a plant stamp on host A's clock, which is as far
+/// as this can tell: data ages themselves fall on one plant period or the next from run to
+/// run, whatever the clocks), and its loop's times lie within the run on host A's clock.
+fn judge(run: &RemoteRun) -> Result<(), String> {
     let v = &run.launch;
     if v["outcome"] != "completed" {
         return Err(format!("outcome {}", v["outcome"]));
@@ -528,15 +567,16 @@ fn judge(run: &RemoteRun, baseline: Option<&RemoteRun>) -> Result<(), String> {
     if o >= 0.05 {
         return Err(format!("O ended {o:.3} m from the target"));
     }
-    if let Some(b) = baseline {
-        for (i, name) in ["p50", "p99"].iter().enumerate() {
-            if !((run.age[i] - b.age[i]).abs() < 1000.0) {
-                return Err(format!(
-                    "axle 2's data age {name} {:.0} us against {:.0} us with one clock",
-                    run.age[i], b.age[i]
-                ));
-            }
-        }
+    let echo = median(&run.echo_error_ns);
+    if run.echo_error_ns.len() < 10_000 || echo.is_none_or(|e| e >= 400_000) {
+        return Err(format!(
+            "{} of axle 2's torques traced, their stamps a median {echo:?} \
+             ns from a plant sample's",
+            run.echo_error_ns.len()
+        ));
+    }
+    if run.age[1].is_nan() || run.age[1] >= 50_000.0 {
+        return Err(format!("axle 2's data age p99 {:.0} us", run.age[1]));
     }
     if run.timing_total == 0 || run.timing_outside * 100 > run.timing_total {
         return Err(format!(
@@ -554,33 +594,49 @@ fn a_remote_axle_on_a_clock_37_s_ahead_takes_part_with_the_clocks_mapped_and_fai
     let same = remote_run(&dir, "brclk0", None, true);
     let ahead = remote_run(&dir, "brclk37", Some(37), true);
     let unmapped = remote_run(&dir, "brclk37u", Some(37), false);
-    let clock = |r: &Value| r["clocks"].as_object().and_then(|c| c.values().next().cloned());
+    let clock = |r: &Value| {
+        r["clocks"]
+            .as_object()
+            .and_then(|c| c.values().next().cloned())
+    };
     let (clock_a, clock_b) = (clock(&ahead.bridge_a), clock(&ahead.bridge_b));
+    let worst = |r: &RemoteRun| median(&r.echo_error_ns).unwrap_or(u64::MAX);
     eprintln!(
-        "clock across hosts: data age of the remote axle p50/p99 {:.0}/{:.0} us with one clock, \
-         {:.0}/{:.0} us 37 s ahead and mapped; bridge A's estimate of B {clock_a:?}, B's of A \
-         {clock_b:?}; unmapped: {:?}",
+        "clock across hosts: data age of the remote axle p50/p99 {:.0}/{:.0} us with one clock \
+         (torque stamps a median {} ns off a plant stamp), {:.0}/{:.0} us 37 s ahead and \
+         mapped ({} ns off); bridge A's estimate of B {clock_a:?}, B's of A {clock_b:?}; \
+         unmapped: {:?}",
         same.age[0],
         same.age[1],
+        worst(&same),
         ahead.age[0],
         ahead.age[1],
-        judge(&unmapped, Some(&same)).err()
+        worst(&ahead),
+        judge(&unmapped).err()
     );
-    if let Err(e) = judge(&same, None) {
+    if let Err(e) = judge(&same) {
         panic!("with one clock: {e}\n{}", same.launch);
     }
-    if let Err(e) = judge(&ahead, Some(&same)) {
-        panic!("37 s ahead, mapped: {e}\n{}\n{}", ahead.launch, ahead.bridge_b);
+    assert_eq!(worst(&same), 0, "on one clock, stamps cross unchanged");
+    if let Err(e) = judge(&ahead) {
+        panic!(
+            "37 s ahead, mapped: {e}\n{}\n{}",
+            ahead.launch, ahead.bridge_b
+        );
     }
     assert!(
-        judge(&unmapped, Some(&same)).is_err(),
+        judge(&unmapped).is_err(),
         "without the mapping the run should not hold: {}",
         unmapped.launch
     );
     // Each bridge measured the other's clock: B reads 37 s more than A, within the uncertainty.
     let offset = |c: &Option<Value>| {
         let c = c.clone().unwrap_or(Value::Null);
-        (c["offset_ns"].as_i64(), c["uncertainty_ns"].as_u64(), c["run_host"].clone())
+        (
+            c["offset_ns"].as_i64(),
+            c["uncertainty_ns"].as_u64(),
+            c["run_host"].clone(),
+        )
     };
     for (c, sign, run_host) in [(&clock_a, 1, false), (&clock_b, -1, true)] {
         let (Some(off), Some(u), host) = offset(c) else {

@@ -39,12 +39,14 @@ impl Host {
             Some(_) => {
                 let mut cmd = Command::new("nsenter");
                 let cwd = std::env::current_dir().unwrap_or_else(|_| "/".into());
-                cmd.arg("-t").arg(self.target.to_string()).arg("-m").arg("-n");
+                cmd.arg("-t")
+                    .arg(self.target.to_string())
+                    .arg("-m")
+                    .arg("-n");
                 if self.own_clock {
                     cmd.arg("-T");
                 }
-                cmd
-                    .arg(format!("--wd={}", cwd.display()))
+                cmd.arg(format!("--wd={}", cwd.display()))
                     .arg("--")
                     .arg(program);
                 cmd
@@ -118,12 +120,9 @@ fn holder(
     loop {
         let target = match monotonic_s {
             None => Some(child.id()),
-            Some(_) => std::fs::read_to_string(format!(
-                "/proc/{0}/task/{0}/children",
-                child.id()
-            ))
-            .ok()
-            .and_then(|c| c.split_whitespace().next()?.parse::<u32>().ok()),
+            Some(_) => std::fs::read_to_string(format!("/proc/{0}/task/{0}/children", child.id()))
+                .ok()
+                .and_then(|c| c.split_whitespace().next()?.parse::<u32>().ok()),
         };
         if let Some(target) = target {
             let theirs = std::fs::read_link(format!("/proc/{target}/ns/mnt"));

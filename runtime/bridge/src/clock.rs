@@ -200,13 +200,19 @@ mod tests {
         let mut c = PeerClock::default();
         c.add(exchange(offset, 40_000_000_000, 80_000, 20_000, 80_000));
         let e = c.estimate(7, true).expect("an estimate");
-        assert_eq!((e.offset_ns, e.round_trip_ns, e.uncertainty_ns), (offset, 160_000, 80_000));
+        assert_eq!(
+            (e.offset_ns, e.round_trip_ns, e.uncertainty_ns),
+            (offset, 160_000, 80_000)
+        );
         assert_eq!((e.peer, e.run_host, e.exchanges), (7, 1, 1));
 
         let mut c = PeerClock::default();
         c.add(exchange(offset, 40_000_000_000, 10_000, 5_000, 290_000));
         let e = c.estimate(7, false).expect("an estimate");
-        assert!((e.offset_ns - offset).unsigned_abs() <= e.uncertainty_ns, "{e:?}");
+        assert!(
+            (e.offset_ns - offset).unsigned_abs() <= e.uncertainty_ns,
+            "{e:?}"
+        );
         assert_ne!(e.offset_ns, offset, "an asymmetric path biases the offset");
     }
 
@@ -218,7 +224,13 @@ mod tests {
             .into_iter()
             .enumerate()
         {
-            c.add(exchange(offset, 1_000_000_000 * (i as u64 + 1), out, 1_000, back));
+            c.add(exchange(
+                offset,
+                1_000_000_000 * (i as u64 + 1),
+                out,
+                1_000,
+                back,
+            ));
         }
         let e = c.estimate(1, false).expect("an estimate");
         assert_eq!(e.round_trip_ns, 61_000);
@@ -237,7 +249,13 @@ mod tests {
             let offset = base + (ppb * (t1 - 10_000_000_000) as f64 * 1e-9) as i64;
             // Round trips of 100 to 370 us: the best of each block lies anywhere in it.
             let jitter = (i * 7919) % 271 * 1_000;
-            c.add(exchange(offset, t1, 50_000 + jitter / 2, 1_000, 50_000 + jitter / 2));
+            c.add(exchange(
+                offset,
+                t1,
+                50_000 + jitter / 2,
+                1_000,
+                50_000 + jitter / 2,
+            ));
         }
         let e = c.estimate(1, true).expect("an estimate");
         assert!((e.drift_ppb - ppb).abs() < 0.02 * ppb, "{e:?}");
@@ -257,7 +275,10 @@ mod tests {
         let mut c = PeerClock::default();
         c.add(exchange(0, 5_000_000_000, 30_000, 2_000, 70_000));
         let e = c.estimate(1, true).expect("an estimate");
-        assert!(e.offset_ns != 0 && e.offset_ns.unsigned_abs() <= e.uncertainty_ns, "{e:?}");
+        assert!(
+            e.offset_ns != 0 && e.offset_ns.unsigned_abs() <= e.uncertainty_ns,
+            "{e:?}"
+        );
         assert_eq!(e.to_local(4_999_000_123, 5_000_200_000), 4_999_000_123);
     }
 
@@ -267,7 +288,13 @@ mod tests {
         let mut c = PeerClock::default();
         for i in 0..(BLOCK * 40) as u64 {
             let skew = (i * 104_729) % 300_000;
-            c.add(exchange(0, 1_000_000_000 + i * 100_000_000, 50_000 + skew, 1_000, 50_000));
+            c.add(exchange(
+                0,
+                1_000_000_000 + i * 100_000_000,
+                50_000 + skew,
+                1_000,
+                50_000,
+            ));
         }
         let e = c.estimate(1, true).expect("an estimate");
         assert_eq!(e.drift_ppb, 0.0, "{e:?}");

@@ -6,9 +6,9 @@
 //! An answer's payload, little-endian: `t2` (u64), `t3` (u64), flags (u64: bit 0, this host is
 //! the run's host), the answering bridge's Zenoh id (16 bytes).
 
+use crate::BridgeError;
 use crate::clock::Exchange;
 use crate::links::zenoh_err;
-use crate::BridgeError;
 use cfmmr_runtime::rt::now_ns;
 use crossbeam_channel::Sender;
 use std::sync::Arc;

@@ -33,11 +33,11 @@ mod links;
 
 use cfmmr_runtime::ipc::{PortCreateError, Ports, Pub, list_services, run_prefix};
 use cfmmr_runtime::rt::now_ns;
+use cfmmr_runtime::wire::topics::topic_selected;
 use cfmmr_runtime::wire::{ClockOffset, Topic};
 use clock::PeerClock;
-use exchange::{Answer, PeerId, peer_code};
-use cfmmr_runtime::wire::topics::topic_selected;
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use exchange::{Answer, PeerId, peer_code};
 use links::{InLink, OpenIn, OpenOut, OutLink, zenoh_err};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -260,7 +260,9 @@ fn subscribe(
             if !topic_selected(&topics, topic) {
                 return;
             }
-            let origin = sample.attachment().and_then(|a| a.to_bytes().as_ref().try_into().ok());
+            let origin = sample
+                .attachment()
+                .and_then(|a| a.to_bytes().as_ref().try_into().ok());
             let item = Incoming {
                 topic: topic.to_owned(),
                 payload: sample.payload().to_bytes().into_owned(),
@@ -302,7 +304,9 @@ impl Clocks {
         let peer = self.peers.entry(answer.peer).or_default();
         peer.clock.add(answer.exchange);
         peer.run_host = answer.run_host;
-        peer.newest = peer.clock.estimate(peer_code(&answer.peer), answer.run_host);
+        peer.newest = peer
+            .clock
+            .estimate(peer_code(&answer.peer), answer.run_host);
         if let Some(estimate) = &peer.newest {
             self.publisher.send(estimate);
         }

@@ -4,8 +4,8 @@
 
 use crate::{BridgeError, TopicTraffic};
 use cfmmr_runtime::ipc::{Ports, Pub, PublisherId, Sub};
-use cfmmr_runtime::wire::{ClockOffset, Sample};
 use cfmmr_runtime::wire::topics::MessageVisitor;
+use cfmmr_runtime::wire::{ClockOffset, Sample};
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::qos::{CongestionControl, Priority};

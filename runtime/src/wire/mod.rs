@@ -24,8 +24,8 @@ pub mod messages;
 pub mod topics;
 
 pub use messages::{
-    AxleReferenceMsg, AxleTruthWire, ClockOffset, KinematicStatus, LoopTiming, NodeExit, SensorSample,
-    TEXT_BLOB_BYTES, TextBlob, TorqueCommand, TruthSample,
+    AxleReferenceMsg, AxleTruthWire, ClockOffset, KinematicStatus, LoopTiming, NodeExit,
+    SensorSample, TEXT_BLOB_BYTES, TextBlob, TorqueCommand, TruthSample,
 };
 pub use topics::{
     Message, MessageVisitor, NodeKind, OS_BASELINE, TimingSource, Topic, WireVisitor,

@@ -24,8 +24,8 @@
 //! as in the paper (`timing/axle1`).
 
 use super::{
-    AnySample, AxleReferenceMsg, ClockOffset, KinematicStatus, LoopTiming, NodeExit, Sample, SensorSample,
-    TextBlob, TorqueCommand, TruthSample, WireMessage,
+    AnySample, AxleReferenceMsg, ClockOffset, KinematicStatus, LoopTiming, NodeExit, Sample,
+    SensorSample, TextBlob, TorqueCommand, TruthSample, WireMessage,
 };
 
 /// A process of a run.

@@ -32,8 +32,8 @@ use cfmmr_runtime::node::report::{NodeTiming, TopicStats};
 use cfmmr_runtime::step::SimulationReport;
 use cfmmr_runtime::supervise::RunOutcome;
 use cfmmr_runtime::wire::{
-    AxleReferenceMsg, ClockOffset, KinematicStatus, LoopTiming, OS_BASELINE, SensorSample, Topic, TorqueCommand,
-    TruthSample, WireMessage,
+    AxleReferenceMsg, ClockOffset, KinematicStatus, LoopTiming, OS_BASELINE, SensorSample, Topic,
+    TorqueCommand, TruthSample, WireMessage,
 };
 use cfmmr_telemetry::read::{LogError, LogMessage, LogScan, read_log_with_progress};
 use cfmmr_telemetry::timing::Percentiles;
