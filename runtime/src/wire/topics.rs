@@ -414,6 +414,12 @@ impl Topic {
         )
     }
 
+    /// A recording has its channel only once it has a sample: `clock`, which only a host with a
+    /// bridge has (a run on one host would show an empty topic).
+    pub fn recorded_late(self) -> bool {
+        self == Self::Clock
+    }
+
     /// The sample's sequence number on this topic when a gap in it is a lost sample: the plant
     /// step on `sensors/<i>` and `truth` (every step has one), the cycle on `timing/<node>`.
     pub fn sequence(self, s: AnySample<'_>) -> Option<u64> {

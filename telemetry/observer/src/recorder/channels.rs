@@ -63,7 +63,7 @@ pub(super) fn create(
     };
     let mut rec = Recorder::create_with(path, &options)?;
     let mut truth = None;
-    for f in followed.iter_mut() {
+    for f in followed.iter_mut().filter(|f| !f.topic().recorded_late()) {
         let channel = add(&mut rec, f.topic())?;
         if f.topic() == Topic::Truth {
             truth = Some(channel);

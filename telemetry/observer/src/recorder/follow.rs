@@ -55,16 +55,22 @@ impl<T: WireMessage> Follow for Followed<T> {
                 // recording, no part in the timing or the events).
                 stats.forged += 1;
                 if let Some(sink) = sink
-                    && !sink.push(Rec::forged(*slot, v.any().stamp_ns(), v))
+                    && !sink.push(Rec::late(*slot, true, v.any().stamp_ns(), v))
                 {
                     stats.record_dropped += 1;
                 }
                 return;
             }
             stats.received += 1;
-            if let (Some(sink), Some(channel)) = (sink, *channel)
-                && !sink.push(Rec::wire(channel, v.any().stamp_ns(), v))
-            {
+            let recorded = match (sink, *channel) {
+                (Some(sink), Some(channel)) => sink.push(Rec::wire(channel, v.any().stamp_ns(), v)),
+                // A topic recorded once it has a sample: its channel is made at the first.
+                (Some(sink), None) if topic.recorded_late() => {
+                    sink.push(Rec::late(*slot, false, v.any().stamp_ns(), v))
+                }
+                _ => true,
+            };
+            if !recorded {
                 stats.record_dropped += 1;
             }
             let any = v.any();

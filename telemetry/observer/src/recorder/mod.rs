@@ -210,7 +210,11 @@ impl Telemetry {
             .followed
             .iter()
             .partition(|f| f.topic() == Topic::Exits);
-        topics.extend(rest.iter().map(|f| f.stats().clone()));
+        // A topic recorded once it has a sample is reported once it has one too.
+        let had = |f: &&&Box<dyn Follow>| {
+            !f.topic().recorded_late() || f.stats().received + f.stats().forged > 0
+        };
+        topics.extend(rest.iter().filter(had).map(|f| f.stats().clone()));
         if let Some(b) = &self.baseline {
             topics.push(b.stats.clone());
         }
@@ -300,7 +304,7 @@ fn open(
                 let path = path.display().to_string();
                 let flush = (c.record.flush_ms > 0)
                     .then(|| Duration::from_millis(u64::from(c.record.flush_ms)));
-                let forged = writer::ForgedChannels::new(forged);
+                let forged = writer::LateChannels::new(forged);
                 let failed = Arc::clone(&write_failed);
                 writer = Some(std::thread::spawn(move || {
                     writer::write_records(rec, &rx, path, flush, (forged, scene, clock), &failed)

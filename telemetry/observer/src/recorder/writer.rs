@@ -77,10 +77,13 @@ pub(super) enum Rec {
         len: usize,
         bytes: [u8; MAX_MESSAGE_BYTES],
     },
-    /// A sample from a publisher that is not the topic's: recorded apart, on `forged/<topic>`
-    /// of the `slot`-th followed topic (a channel made at its first forged sample).
-    Forged {
+    /// A sample on a channel made at its first: a sample from a publisher that is not the
+    /// topic's (`forged`: on `forged/<topic>`), or a genuine one of a topic that may never
+    /// have any, recorded only once it does (`clock`, when a bridge runs); of the `slot`-th
+    /// followed topic.
+    Late {
         slot: usize,
+        forged: bool,
         log_time_ns: u64,
         sim_ns: Option<u64>,
         len: usize,
@@ -128,11 +131,13 @@ impl Rec {
         }
     }
 
-    /// A forged sample of the `slot`-th followed topic.
-    pub(super) fn forged<T: WireMessage>(slot: usize, log_time_ns: u64, v: &T) -> Self {
+    /// A sample of the `slot`-th followed topic on a channel made at its first (`forged`: one
+    /// from a publisher that is not the topic's).
+    pub(super) fn late<T: WireMessage>(slot: usize, forged: bool, log_time_ns: u64, v: &T) -> Self {
         let (len, bytes) = copy(v);
-        Self::Forged {
+        Self::Late {
             slot,
+            forged,
             log_time_ns,
             sim_ns: v.any().sim_time_ns(),
             len,
@@ -141,30 +146,34 @@ impl Rec {
     }
 }
 
-/// Where forged samples go: per followed topic, its name and schema, and its `forged/<topic>`
-/// channel once made.
-pub(super) struct ForgedChannels {
+/// Channels made at their first sample: per followed topic, its name and schema, and its
+/// `forged/<topic>` channel and its own (for a topic recorded only once it has a sample) once
+/// made.
+pub(super) struct LateChannels {
     topics: Vec<(String, &'static str, &'static str)>,
-    channels: Vec<Option<u16>>,
+    channels: Vec<[Option<u16>; 2]>,
 }
 
-impl ForgedChannels {
+impl LateChannels {
     /// For the followed topics, in order: (name, schema name, ros2msg schema).
     pub(super) fn new(topics: Vec<(String, &'static str, &'static str)>) -> Self {
-        let channels = vec![None; topics.len()];
+        let channels = vec![[None; 2]; topics.len()];
         Self { topics, channels }
     }
 
-    /// The channel of the `slot`-th topic's forgeries, made the first time.
-    fn channel(&mut self, rec: &mut Recorder, slot: usize) -> Option<u16> {
-        if let Some(c) = self.channels.get(slot).copied().flatten() {
+    /// The `slot`-th topic's channel of forgeries (`forged`) or its own, made the first time.
+    fn channel(&mut self, rec: &mut Recorder, slot: usize, forged: bool) -> Option<u16> {
+        let which = usize::from(!forged);
+        if let Some(c) = self.channels.get(slot).and_then(|c| c[which]) {
             return Some(c);
         }
         let (topic, name, schema) = self.topics.get(slot)?;
-        let c = rec
-            .add_channel(&format!("forged/{topic}"), name, schema)
-            .ok()?;
-        self.channels[slot] = Some(c);
+        let channel_name = match forged {
+            true => format!("forged/{topic}"),
+            false => topic.clone(),
+        };
+        let c = rec.add_channel(&channel_name, name, schema).ok()?;
+        self.channels[slot][which] = Some(c);
         Some(c)
     }
 }
@@ -203,12 +212,12 @@ pub(super) fn write_records(
     rx: &crossbeam_channel::Receiver<Rec>,
     path: String,
     flush: Option<Duration>,
-    (forged, scene, clock): (ForgedChannels, Option<SceneChannel>, LogClock),
+    (late, scene, clock): (LateChannels, Option<SceneChannel>, LogClock),
     failed: &std::sync::atomic::AtomicBool,
 ) -> RecordingReport {
     let mut w = Writer {
         rec,
-        forged,
+        late,
         scene,
         clock,
         messages: 0,
@@ -252,7 +261,7 @@ pub(super) fn write_records(
 /// The recorder behind the queue, and what it has written.
 struct Writer {
     rec: Recorder,
-    forged: ForgedChannels,
+    late: LateChannels,
     scene: Option<SceneChannel>,
     clock: LogClock,
     messages: u64,
@@ -295,13 +304,14 @@ impl Writer {
                     }
                 })
             }
-            Rec::Forged {
+            Rec::Late {
                 slot,
+                forged,
                 log_time_ns,
                 sim_ns,
                 len,
                 bytes,
-            } => match self.forged.channel(rec, *slot) {
+            } => match self.late.channel(rec, *slot, *forged) {
                 Some(c) => {
                     let t = clock.log_time(*log_time_ns, *sim_ns);
                     rec.write(c, t, t, &bytes[..*len])
