@@ -211,10 +211,12 @@ impl Telemetry {
             .iter()
             .partition(|f| f.topic() == Topic::Exits);
         // A topic recorded once it has a sample is reported once it has one too.
-        let had = |f: &&&Box<dyn Follow>| {
-            !f.topic().recorded_late() || f.stats().received + f.stats().forged > 0
-        };
-        topics.extend(rest.iter().filter(had).map(|f| f.stats().clone()));
+        let had = |s: &TopicStats| s.received + s.forged > 0;
+        topics.extend(
+            rest.iter()
+                .filter(|f| !f.topic().recorded_late() || had(f.stats()))
+                .map(|f| f.stats().clone()),
+        );
         if let Some(b) = &self.baseline {
             topics.push(b.stats.clone());
         }
