@@ -10,6 +10,9 @@
 //! `CFMMR_BENCH_SIDE=live` measures the live view instead: `--live` against nothing, and the
 //! live process's CPU; with `CFMMR_BENCH_LIVE_CLIENT=1` a Foxglove client is connected and
 //! subscribed to every channel for the whole run, and the traffic it received is printed.
+//! `CFMMR_BENCH_VS=/path/to/cfmmr` runs that binary too (a build from before a change), its
+//! runs interleaved with this one's in the same rounds, each with its own tables;
+//! `CFMMR_BENCH_AXLES` (default `2,8`) chooses the trains.
 
 #[path = "../tests/integration/fox.rs"]
 mod fox;
@@ -39,6 +42,7 @@ struct Run {
 }
 
 fn run(
+    exe: &str,
     n: usize,
     duration_s: f64,
     priority: u8,
@@ -46,7 +50,7 @@ fn run(
     live: bool,
 ) -> Result<Run, String> {
     let config = format!("{}/configs/scout.toml", env!("CARGO_MANIFEST_DIR"));
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_cfmmr"));
+    let mut cmd = Command::new(exe);
     cmd.args([
         "launch",
         &config,
@@ -151,95 +155,142 @@ fn main() {
          SCHED_{} priority {priority}",
         if priority > 0 { "FIFO" } else { "OTHER" }
     );
-    for n in [2usize, 8] {
-        let (mut off, mut on) = (Vec::new(), Vec::new());
+    let this = env!("CARGO_BIN_EXE_cfmmr").to_owned();
+    let mut exes = vec![("this build".to_owned(), this)];
+    if let Ok(other) = std::env::var("CFMMR_BENCH_VS") {
+        exes.push((format!("baseline {other}"), other));
+    }
+    let trains: Vec<usize> = std::env::var("CFMMR_BENCH_AXLES")
+        .unwrap_or_else(|_| "2,8".into())
+        .split(',')
+        .filter_map(|n| n.trim().parse().ok())
+        .collect();
+    let side = Side {
+        duration_s,
+        live,
+        what,
+    };
+    for n in trains {
+        // Per binary, its runs without and with; every round runs each binary, in turn first.
+        let mut runs: Vec<(Vec<Run>, Vec<Run>)> =
+            exes.iter().map(|_| (Vec::new(), Vec::new())).collect();
         for rep in 0..reps {
-            // Alternate which side goes first.
-            for recorded in [rep % 2 == 1, rep % 2 == 0] {
-                let path = dir.join(format!("n{n}-{rep}.mcap"));
-                let record = (recorded && !live).then_some(path.as_path());
-                match run(n, duration_s, priority, record, recorded && live) {
-                    Ok(r) if recorded => on.push(r),
-                    Ok(r) => off.push(r),
-                    Err(e) => println!("  {n} axles, run failed: {e}"),
-                }
-                let _ = std::fs::remove_file(&path);
-            }
-        }
-        println!();
-        println!("{n} axles: median over runs of p99 (us)");
-        println!(
-            "  {:<12} {:>10} {:>10} {:>7}   {:>10} {:>10} {:>7}   {:>8} {:>8}",
-            "node",
-            "exec off",
-            "exec on",
-            "ratio",
-            "wake off",
-            "wake on",
-            "ratio",
-            "miss off",
-            "miss on"
-        );
-        let names: Vec<String> = off
-            .first()
-            .map(|r| r.nodes.keys().cloned().collect())
-            .unwrap_or_default();
-        for name in names {
-            let pick = |runs: &[Run], f: fn(&(f64, f64, u64)) -> f64| {
-                median(
-                    runs.iter()
-                        .filter_map(|r| r.nodes.get(&name).map(f))
-                        .collect(),
-                )
-            };
-            let (e0, e1) = (pick(&off, |x| x.0), pick(&on, |x| x.0));
-            let (w0, w1) = (pick(&off, |x| x.1), pick(&on, |x| x.1));
-            let (m0, m1) = (pick(&off, |x| x.2 as f64), pick(&on, |x| x.2 as f64));
-            println!(
-                "  {name:<12} {e0:>10.1} {e1:>10.1} {:>7.3}   {w0:>10.1} {w1:>10.1} {:>7.3}   {m0:>8.0} {m1:>8.0}",
-                e1 / e0,
-                w1 / w0
-            );
-        }
-        let drops: Vec<u64> = on.iter().map(|r| r.drops).collect();
-        let mb_per_min: Vec<f64> = on
-            .iter()
-            .map(|r| r.bytes as f64 / 1e6 * 60.0 / duration_s)
-            .collect();
-        if !live {
-            println!(
-                "  recorded runs: samples dropped or not recorded {drops:?}; file size {:.1} MB per minute",
-                median(mb_per_min)
-            );
-        }
-        let cpu = |runs: &[Run]| {
-            100.0 * median(runs.iter().map(|r| r.telemetry_cpu_s).collect()) / duration_s
-        };
-        println!(
-            "  telemetry process CPU: {:.1} % of one core without {what}, {:.1} % with",
-            cpu(&off),
-            cpu(&on)
-        );
-        if live {
-            let live_cpu = 100.0 * median(on.iter().map(|r| r.live_cpu_s).collect()) / duration_s;
-            let clients: Vec<(u64, u64)> = on.iter().filter_map(|r| r.client).collect();
-            match clients.first() {
-                None => println!(
-                    "  live process CPU: {live_cpu:.1} % of one core (no client connected)"
-                ),
-                Some(_) => {
-                    let rate = |f: fn(&(u64, u64)) -> u64| {
-                        median(clients.iter().map(|c| f(c) as f64 / duration_s).collect())
-                    };
-                    println!(
-                        "  live process CPU: {live_cpu:.1} % of one core, a client subscribed to \
-                         every channel: {:.0} messages/s, {:.2} MB/s received",
-                        rate(|c| c.0),
-                        rate(|c| c.1) / 1e6
-                    );
+            for k in 0..exes.len() {
+                let e = (k + rep) % exes.len();
+                // Alternate which side goes first.
+                for recorded in [rep % 2 == 1, rep % 2 == 0] {
+                    let path = dir.join(format!("n{n}-{rep}-{e}.mcap"));
+                    let record = (recorded && !live).then_some(path.as_path());
+                    match run(
+                        &exes[e].1,
+                        n,
+                        duration_s,
+                        priority,
+                        record,
+                        recorded && live,
+                    ) {
+                        Ok(r) if recorded => runs[e].1.push(r),
+                        Ok(r) => runs[e].0.push(r),
+                        Err(e) => println!("  {n} axles, run failed: {e}"),
+                    }
+                    let _ = std::fs::remove_file(&path);
                 }
             }
+        }
+        for ((label, _), (off, on)) in exes.iter().zip(&runs) {
+            print_side(&side, &format!("{n} axles, {label}"), off, on);
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What every table of a run says.
+struct Side {
+    duration_s: f64,
+    live: bool,
+    what: &'static str,
+}
+
+/// The tables of one train and one binary: each node's p99 without and with, the drops, the
+/// file's size and telemetry's CPU.
+fn print_side(side: &Side, title: &str, off: &[Run], on: &[Run]) {
+    let Side {
+        duration_s,
+        live,
+        what,
+    } = *side;
+    println!();
+    println!("{title}: median over runs of p99 (us)");
+    println!(
+        "  {:<12} {:>10} {:>10} {:>7}   {:>10} {:>10} {:>7}   {:>8} {:>8}",
+        "node",
+        "exec off",
+        "exec on",
+        "ratio",
+        "wake off",
+        "wake on",
+        "ratio",
+        "miss off",
+        "miss on"
+    );
+    let names: Vec<String> = off
+        .first()
+        .map(|r| r.nodes.keys().cloned().collect())
+        .unwrap_or_default();
+    for name in names {
+        let pick = |runs: &[Run], f: fn(&(f64, f64, u64)) -> f64| {
+            median(
+                runs.iter()
+                    .filter_map(|r| r.nodes.get(&name).map(f))
+                    .collect(),
+            )
+        };
+        let (e0, e1) = (pick(off, |x| x.0), pick(on, |x| x.0));
+        let (w0, w1) = (pick(off, |x| x.1), pick(on, |x| x.1));
+        let (m0, m1) = (pick(off, |x| x.2 as f64), pick(on, |x| x.2 as f64));
+        println!(
+            "  {name:<12} {e0:>10.1} {e1:>10.1} {:>7.3}   {w0:>10.1} {w1:>10.1} {:>7.3}   {m0:>8.0} {m1:>8.0}",
+            e1 / e0,
+            w1 / w0
+        );
+    }
+    let drops: Vec<u64> = on.iter().map(|r| r.drops).collect();
+    let mb_per_min: Vec<f64> = on
+        .iter()
+        .map(|r| r.bytes as f64 / 1e6 * 60.0 / duration_s)
+        .collect();
+    if !live {
+        println!(
+            "  recorded runs: samples dropped or not recorded {drops:?}; file size {:.1} MB per minute",
+            median(mb_per_min)
+        );
+    }
+    let cpu = |runs: &[Run]| {
+        100.0 * median(runs.iter().map(|r| r.telemetry_cpu_s).collect()) / duration_s
+    };
+    println!(
+        "  telemetry process CPU: {:.1} % of one core without {what}, {:.1} % with",
+        cpu(off),
+        cpu(on)
+    );
+    if live {
+        let live_cpu = 100.0 * median(on.iter().map(|r| r.live_cpu_s).collect()) / duration_s;
+        let clients: Vec<(u64, u64)> = on.iter().filter_map(|r| r.client).collect();
+        match clients.first() {
+            None => {
+                println!("  live process CPU: {live_cpu:.1} % of one core (no client connected)")
+            }
+            Some(_) => {
+                let rate = |f: fn(&(u64, u64)) -> u64| {
+                    median(clients.iter().map(|c| f(c) as f64 / duration_s).collect())
+                };
+                println!(
+                    "  live process CPU: {live_cpu:.1} % of one core, a client subscribed to \
+                     every channel: {:.0} messages/s, {:.2} MB/s received",
+                    rate(|c| c.0),
+                    rate(|c| c.1) / 1e6
+                );
+            }
+        }
+    }
 }

@@ -3,7 +3,7 @@
 //! telemetry loop through a bounded queue as `LoopTiming` samples of `timing/os_baseline`, which
 //! telemetry records and publishes (the live view follows them like any node's timing).
 
-use super::writer::{Rec, Sink};
+use super::queue::{Rec, Sink};
 use crate::observe::RunTiming;
 use cfmmr_runtime::node::RunArgs;
 use cfmmr_runtime::rt::{self, RtGranted, RtRequest};

@@ -3,7 +3,7 @@
 //! recording. One generic type serves every topic of the table, opened by a visit of its
 //! message type.
 
-use super::writer::{Rec, Sink};
+use super::queue::{Rec, Sink};
 use cfmmr_runtime::ipc::{Origin, PortCreateError, Ports, Sub};
 use cfmmr_runtime::node::report::TopicStats;
 use cfmmr_runtime::wire::topics::WireVisitor;

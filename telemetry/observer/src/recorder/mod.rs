@@ -11,6 +11,7 @@
 mod baseline;
 mod channels;
 mod follow;
+mod queue;
 mod writer;
 
 use crate::observe::{Event, Observers};
@@ -25,13 +26,13 @@ use cfmmr_runtime::rt::{self, RtGranted, RtRequest};
 use cfmmr_runtime::wire::{LoopTiming, NodeKind, TextBlob, TimingSource, Topic};
 use channels::OwnChannels;
 use follow::Follow;
+use queue::{Rec, Sink};
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 use thiserror::Error;
-use writer::{Rec, Sink};
 
 /// How often the telemetry loop drains its subscribers in real-time mode.
 const TELEMETRY_POLL: Duration = Duration::from_millis(5);
@@ -119,7 +120,7 @@ impl Telemetry {
                 if !sink.push(Rec::Json {
                     channel,
                     log_time_ns: e.time_ns,
-                    text,
+                    text: &text,
                 }) {
                     *events_dropped += 1;
                 }
@@ -143,7 +144,7 @@ impl Telemetry {
                 sink.push_waiting(Rec::Json {
                     channel,
                     log_time_ns: b.stamp_ns,
-                    text: b.as_str().to_owned(),
+                    text: b.as_str(),
                 });
             }
         });
@@ -152,10 +153,14 @@ impl Telemetry {
                 sink.push_waiting(Rec::Json {
                     channel,
                     log_time_ns: b.stamp_ns,
-                    text: b.as_str().to_owned(),
+                    text: b.as_str(),
                 });
             }
         });
+        // One wake-up of the writer for all this cycle queued.
+        if let Some(sink) = sink {
+            sink.wake();
+        }
     }
 
     /// A histogram snapshot into the recording; a final one carries the per-topic counts.
@@ -170,7 +175,7 @@ impl Telemetry {
         let r = Rec::Json {
             channel,
             log_time_ns: now,
-            text,
+            text: &text,
         };
         if is_final {
             // The loop is over: wait for room rather than lose the final snapshot.
@@ -298,19 +303,18 @@ fn open(
         match channels::create(path, run, &mut followed, with_baseline) {
             Ok((rec, channels, scene, clock)) => {
                 own = channels;
-                let (tx, rx) = crossbeam_channel::bounded::<Rec>(c.record.queue_len as usize);
-                sink = Some(Sink {
-                    tx,
-                    wait: run.mode == DriveMode::Lockstep,
-                });
+                let bytes = c.record.queue_len as usize * queue::BYTES_PER_RECORD;
+                let (s, source) = queue::queue(bytes, run.mode == DriveMode::Lockstep);
                 let path = path.display().to_string();
                 let flush = (c.record.flush_ms > 0)
                     .then(|| Duration::from_millis(u64::from(c.record.flush_ms)));
                 let forged = writer::LateChannels::new(forged);
                 let failed = Arc::clone(&write_failed);
-                writer = Some(std::thread::spawn(move || {
-                    writer::write_records(rec, &rx, path, flush, (forged, scene, clock), &failed)
-                }));
+                let thread = std::thread::spawn(move || {
+                    writer::write_records(rec, source, path, flush, (forged, scene, clock), &failed)
+                });
+                s.wake_up(thread.thread().clone());
+                (sink, writer) = (Some(s), Some(thread));
             }
             Err(e) => {
                 let failed = RecordingReport {

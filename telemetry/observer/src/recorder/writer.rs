@@ -1,10 +1,12 @@
 //! The writer thread of a recording: records come from the telemetry loop through a bounded
-//! queue (a slow disk never slows that loop; a full queue is a counted drop in real time, a wait
-//! in lockstep), go into the MCAP file, and the file is finalised when the queue closes.
+//! queue of bytes (`queue`: a slow disk never slows that loop; a full queue is a counted drop in
+//! real time, a wait in lockstep), go into the MCAP file, and the file is finalised when the
+//! queue closes.
 
+use super::queue::{Next, Rec, Source};
 use cfmmr_runtime::config::Config;
 use cfmmr_runtime::node::report::RecordingReport;
-use cfmmr_runtime::wire::{MAX_MESSAGE_BYTES, TruthSample, WireMessage};
+use cfmmr_runtime::wire::{TruthSample, WireMessage};
 use cfmmr_telemetry::record::Recorder;
 use foxglove::Encode;
 use std::time::Duration;
@@ -62,90 +64,6 @@ impl SceneChannel {
     }
 }
 
-/// One record on its way to the writer thread: a fixed-size value, so queueing a wire sample
-/// never allocates.
-// The size difference is the point: every slot of the preallocated queue holds any sample;
-// boxing it would allocate per message.
-#[allow(clippy::large_enum_variant)]
-pub(super) enum Rec {
-    /// A wire message: its struct's bytes (the writer adds the CDR header), its stamp and the
-    /// simulated time of its step (what the writer's [`LogClock`] makes its log time of).
-    Wire {
-        channel: u16,
-        log_time_ns: u64,
-        sim_ns: Option<u64>,
-        len: usize,
-        bytes: [u8; MAX_MESSAGE_BYTES],
-    },
-    /// A sample on a channel made at its first: a sample from a publisher that is not the
-    /// topic's (`forged`: on `forged/<topic>`), or a genuine one of a topic that may never
-    /// have any, recorded only once it does (`clock`, when a bridge runs); of the `slot`-th
-    /// followed topic.
-    Late {
-        slot: usize,
-        forged: bool,
-        log_time_ns: u64,
-        sim_ns: Option<u64>,
-        len: usize,
-        bytes: [u8; MAX_MESSAGE_BYTES],
-    },
-    /// A low-rate JSON message (an event, a histogram snapshot, the summary): the only kind that
-    /// owns memory, allocated when it happens, never per sample.
-    Json {
-        channel: u16,
-        log_time_ns: u64,
-        text: String,
-    },
-}
-
-/// A wire message's bytes in a fixed-size buffer, and how many of them are in use.
-fn copy<T: WireMessage>(v: &T) -> (usize, [u8; MAX_MESSAGE_BYTES]) {
-    let src = v.as_bytes();
-    let mut bytes = [0u8; MAX_MESSAGE_BYTES];
-    let len = src.len().min(MAX_MESSAGE_BYTES);
-    bytes[..len].copy_from_slice(&src[..len]);
-    (len, bytes)
-}
-
-impl Rec {
-    /// A wire message on `channel` with its stamp.
-    pub(super) fn wire<T: WireMessage>(channel: u16, log_time_ns: u64, v: &T) -> Self {
-        Self::wire_at(channel, log_time_ns, v.any().sim_time_ns(), v)
-    }
-
-    /// A wire message on `channel` with its stamp and the simulated time it belongs to (`None`:
-    /// none, as for the OS baseline's timing).
-    pub(super) fn wire_at<T: WireMessage>(
-        channel: u16,
-        log_time_ns: u64,
-        sim_ns: Option<u64>,
-        v: &T,
-    ) -> Self {
-        let (len, bytes) = copy(v);
-        Self::Wire {
-            channel,
-            log_time_ns,
-            sim_ns,
-            len,
-            bytes,
-        }
-    }
-
-    /// A sample of the `slot`-th followed topic on a channel made at its first (`forged`: one
-    /// from a publisher that is not the topic's).
-    pub(super) fn late<T: WireMessage>(slot: usize, forged: bool, log_time_ns: u64, v: &T) -> Self {
-        let (len, bytes) = copy(v);
-        Self::Late {
-            slot,
-            forged,
-            log_time_ns,
-            sim_ns: v.any().sim_time_ns(),
-            len,
-            bytes,
-        }
-    }
-}
-
 /// Channels made at their first sample: per followed topic, its name and schema, and its
 /// `forged/<topic>` channel and its own (for a topic recorded only once it has a sample) once
 /// made.
@@ -178,30 +96,6 @@ impl LateChannels {
     }
 }
 
-/// The queue to the writer thread.
-pub(super) struct Sink {
-    pub(super) tx: crossbeam_channel::Sender<Rec>,
-    /// Lockstep: wait for room (the plant waits for telemetry in turn, so nothing is lost).
-    /// Real time: never wait; a full queue is a counted drop.
-    pub(super) wait: bool,
-}
-
-impl Sink {
-    /// Queues `r`; false when it was dropped.
-    pub(super) fn push(&self, r: Rec) -> bool {
-        if self.wait {
-            self.tx.send(r).is_ok()
-        } else {
-            self.tx.try_send(r).is_ok()
-        }
-    }
-
-    /// Queues `r`, waiting for room whatever the mode (the run is ending: nothing may be lost).
-    pub(super) fn push_waiting(&self, r: Rec) {
-        let _ = self.tx.send(r);
-    }
-}
-
 /// The writer thread: every queued record into the file, then the summary and indexes. With
 /// `flush`, the open chunk is closed and written out at least that often, so a SIGKILL loses no
 /// more than that (the supervisor recovers the file). At the first write error (a full disk, an
@@ -209,7 +103,7 @@ impl Sink {
 /// file is finished as far as the disk lets it.
 pub(super) fn write_records(
     rec: Recorder,
-    rx: &crossbeam_channel::Receiver<Rec>,
+    mut source: Source,
     path: String,
     flush: Option<Duration>,
     (late, scene, clock): (LateChannels, Option<SceneChannel>, LogClock),
@@ -227,36 +121,43 @@ pub(super) fn write_records(
     let mut flushed = std::time::Instant::now();
     let mut unflushed = false;
     loop {
-        let next = match flush {
-            Some(every) => rx.recv_timeout(every.saturating_sub(flushed.elapsed())),
-            None => rx
-                .recv()
-                .map_err(|_| crossbeam_channel::RecvTimeoutError::Disconnected),
-        };
-        let r = match next {
-            Ok(r) => r,
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
-                if unflushed {
-                    w.flush();
-                }
-                unflushed = false;
-                flushed = std::time::Instant::now();
-                continue;
+        // Whether the telemetry loop had gone before this pass: then what it read is all.
+        let closed = source.closed();
+        let mut took = false;
+        loop {
+            match source.next() {
+                Next::Record(r) => w.write(&r),
+                Next::Garbled => w.unwritten += 1,
+                Next::Empty => break,
             }
-            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
-        };
-        unflushed = true;
-        if flush.is_some_and(|every| flushed.elapsed() >= every) {
+            took = true;
+        }
+        if took {
+            unflushed = true;
+            if w.error.is_some() {
+                failed.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+        if closed {
+            break;
+        }
+        if let Some(every) = flush
+            && unflushed
+            && flushed.elapsed() >= every
+        {
             w.flush();
+            unflushed = false;
             flushed = std::time::Instant::now();
         }
-        w.write(&r);
-        if w.error.is_some() {
-            failed.store(true, std::sync::atomic::Ordering::Relaxed);
-        }
+        // Asleep until the telemetry loop wakes it after a drain, or a flush is due.
+        let nap = flush.map_or(IDLE_NAP, |every| every.saturating_sub(flushed.elapsed()));
+        std::thread::park_timeout(nap.clamp(Duration::from_millis(1), IDLE_NAP));
     }
     w.finish(path)
 }
+
+/// The longest the writer sleeps without being woken (it looks for records and for the end).
+const IDLE_NAP: Duration = Duration::from_millis(50);
 
 /// The recorder behind the queue, and what it has written.
 struct Writer {
@@ -272,7 +173,7 @@ struct Writer {
 }
 
 impl Writer {
-    fn write(&mut self, r: &Rec) {
+    fn write(&mut self, r: &Rec<'_>) {
         if self.error.is_some() {
             self.unwritten += 1;
             return;
@@ -289,16 +190,15 @@ impl Writer {
                 channel,
                 log_time_ns,
                 sim_ns,
-                len,
                 bytes,
             } => {
                 let t = clock.log_time(*log_time_ns, *sim_ns);
-                rec.write(*channel, t, t, &bytes[..*len]).and_then(|()| {
+                rec.write(*channel, t, t, bytes).and_then(|()| {
                     let Some(s) = self.scene.as_mut() else {
                         return Ok(());
                     };
                     let scene_channel = s.channel;
-                    match s.of(*channel, &bytes[..*len]) {
+                    match s.of(*channel, bytes) {
                         Some(scene) => rec.write_encoded(scene_channel, t, scene),
                         None => Ok(()),
                     }
@@ -309,12 +209,11 @@ impl Writer {
                 forged,
                 log_time_ns,
                 sim_ns,
-                len,
                 bytes,
-            } => match self.late.channel(rec, *slot, *forged) {
+            } => match self.late.channel(rec, usize::from(*slot), *forged) {
                 Some(c) => {
                     let t = clock.log_time(*log_time_ns, *sim_ns);
-                    rec.write(c, t, t, &bytes[..*len])
+                    rec.write(c, t, t, bytes)
                 }
                 None => Ok(()),
             },
