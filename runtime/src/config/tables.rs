@@ -316,7 +316,8 @@ pub struct RecordConfig {
     /// recorder killed by SIGKILL loses at most, since `launch` recovers the file up to its last
     /// whole chunk.
     pub flush_ms: u32,
-    /// Samples the queue to the writer thread holds (each slot holds the largest message).
+    /// The queue to the writer thread holds this many times 256 bytes (a record takes its own
+    /// length: about 180 bytes on average, 1.6 KB for a truth sample).
     pub queue_len: u32,
     /// Write a message index after every chunk (16 bytes a message; readers seek by time within
     /// a chunk with it; the chunk indexes in the summary are written in any case).
