@@ -4,8 +4,9 @@
 //! its p99 wake-up latency, the ratio with / without, its deadline misses, and for the recorded
 //! runs every sample dropped or not recorded (the budget: p99 execution within 5 %, zero drops).
 //!
-//! `cargo bench --bench recording` (about 3 minutes). Environment: `CFMMR_BENCH_QUICK=1` for a
-//! short run; `CFMMR_BENCH_REPS` (default 3) and `CFMMR_BENCH_DURATION_S` (default 10);
+//! `cargo bench --bench recording` (about 5 minutes). Environment: `CFMMR_BENCH_QUICK=1` for a
+//! short run; `CFMMR_BENCH_REPS` (default 3) and `CFMMR_BENCH_DURATION_S` (default 10; a train
+//! runs at least the 20 s it needs to reach its target, which the config's validation demands);
 //! `CFMMR_BENCH_PRIORITY` (default 80: SCHED_FIFO with mlockall; 0 keeps SCHED_OTHER).
 //! `CFMMR_BENCH_SIDE=live` measures the live view instead: `--live` against nothing, and the
 //! live process's CPU; with `CFMMR_BENCH_LIVE_CLIENT=1` a Foxglove client is connected and
@@ -171,6 +172,13 @@ fn main() {
         what,
     };
     for n in trains {
+        // A train's staging manoeuvre needs 18 s before it can reach its target.
+        let duration_s = if n > 2 {
+            duration_s.max(20.0)
+        } else {
+            duration_s
+        };
+        let side = Side { duration_s, ..side };
         // Per binary, its runs without and with; every round runs each binary, in turn first.
         let mut runs: Vec<(Vec<Run>, Vec<Run>)> =
             exes.iter().map(|_| (Vec::new(), Vec::new())).collect();
