@@ -201,6 +201,29 @@ fn percentiles(v: &mut [f64]) -> [f64; 4] {
     [at(0.5), at(0.9), at(0.99), at(1.0)]
 }
 
+/// A 22 s real-time launch of the scout on `host`, recorded to `record`, its axle 2 left to
+/// another host.
+fn launch_remote(host: &Host, run_id: &str, record: &Path) -> Child {
+    start(
+        host,
+        &args(&[
+            "launch",
+            &scout_arg(),
+            "--json",
+            "--run-id",
+            run_id,
+            "--duration-s",
+            "22",
+            "--record",
+            &record.display().to_string(),
+            "--remote",
+            "axle2",
+            "--set",
+            "realtime.startup_ms=3000",
+        ]),
+    )
+}
+
 /// The remote axle of a launch: started on host B from the command the supervisor printed.
 struct RemoteAxle {
     axle: std::process::Child,
@@ -318,24 +341,7 @@ fn a_remote_axle_closes_the_loop_over_the_bridge_and_the_watchdog_brakes_it_when
         &zenoh_config(&dir, "b.json5", false, &hosts.a.addr, port),
     );
     let record = dir.join("remote.mcap");
-    let mut launch = start(
-        &hosts.a,
-        &args(&[
-            "launch",
-            &scout_arg(),
-            "--json",
-            "--run-id",
-            &run_id,
-            "--duration-s",
-            "22",
-            "--record",
-            &record.display().to_string(),
-            "--remote",
-            "axle2",
-            "--set",
-            "realtime.startup_ms=3000",
-        ]),
-    );
+    let mut launch = launch_remote(&hosts.a, &run_id, &record);
     let remote = RemoteAxle::start(&mut launch, &hosts);
     let (cut_ns, restored_ns) = cut_link(&hosts, remote.epoch_ns);
     let out = wait_with_timeout(launch, Duration::from_secs(60));
@@ -467,24 +473,7 @@ fn remote_run(dir: &Path, tag: &str, monotonic_s: Option<i64>, mapped: bool) -> 
     let bridge_a = bridge_with(&hosts.a, true);
     let bridge_b = bridge_with(&hosts.b, false);
     let record = dir.join(format!("{tag}.mcap"));
-    let mut launch = start(
-        &hosts.a,
-        &args(&[
-            "launch",
-            &scout_arg(),
-            "--json",
-            "--run-id",
-            &run_id,
-            "--duration-s",
-            "22",
-            "--record",
-            &record.display().to_string(),
-            "--remote",
-            "axle2",
-            "--set",
-            "realtime.startup_ms=3000",
-        ]),
-    );
+    let mut launch = launch_remote(&hosts.a, &run_id, &record);
     let remote = RemoteAxle::start_with(&mut launch, &hosts, mapped);
     let out = wait_with_timeout(launch, Duration::from_secs(60));
     let _ = remote.reader.join();

@@ -304,9 +304,17 @@ impl Clocks {
         let peer = self.peers.entry(answer.peer).or_default();
         peer.clock.add(answer.exchange);
         peer.run_host = answer.run_host;
+        // The estimate rests on an exchange up to a window old: carried forward to now (with
+        // the drift), so that its stamp, a recording's log time, is the time it was published.
+        let now = now_ns();
         peer.newest = peer
             .clock
-            .estimate(peer_code(&answer.peer), answer.run_host);
+            .estimate(peer_code(&answer.peer), answer.run_host)
+            .map(|e| ClockOffset {
+                stamp_ns: now,
+                offset_ns: e.offset_at(now),
+                ..e
+            });
         if let Some(estimate) = &peer.newest {
             self.publisher.send(estimate);
         }

@@ -241,7 +241,7 @@ pub struct NodeExit {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("cfmmr::ClockOffset")]
 pub struct ClockOffset {
-    /// This host's CLOCK_MONOTONIC at the estimate (ns).
+    /// This host's CLOCK_MONOTONIC the offset is given at (when it was published, ns).
     pub stamp_ns: u64,
     /// The peer: the low 64 bits of its bridge's Zenoh id.
     pub peer: u64,
