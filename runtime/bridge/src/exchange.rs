@@ -50,9 +50,9 @@ fn key(run_id: &str, id: &str) -> String {
 pub(crate) fn serve(
     session: &zenoh::Session,
     run_id: &str,
-    id: PeerId,
     run_host: Arc<AtomicBool>,
 ) -> Result<zenoh::query::Queryable<()>, BridgeError> {
+    let id: PeerId = session.zid().to_le_bytes();
     let own = key(run_id, &session.zid().to_string());
     let reply_key = own.clone();
     session

@@ -283,11 +283,11 @@ struct Incoming {
     origin: Option<PeerId>,
 }
 
-/// Another bridge's host clock: the estimate and its newest value.
+/// Another bridge's host clock: the estimate and its newest value (which says whether the peer
+/// is the run's host).
 #[derive(Default)]
 struct Peer {
     clock: PeerClock,
-    run_host: bool,
     newest: Option<ClockOffset>,
 }
 
@@ -303,7 +303,6 @@ impl Clocks {
     fn take(&mut self, answer: Answer) {
         let peer = self.peers.entry(answer.peer).or_default();
         peer.clock.add(answer.exchange);
-        peer.run_host = answer.run_host;
         // The estimate rests on an exchange up to a window old: carried forward to now (with
         // the drift), so that its stamp, a recording's log time, is the time it was published.
         let now = now_ns();
@@ -350,7 +349,7 @@ impl Clocks {
                         drift_ppb: e.drift_ppb,
                         exchanges,
                         refused,
-                        run_host: p.run_host,
+                        run_host: e.run_host == 1,
                     },
                 ))
             })
@@ -472,12 +471,7 @@ pub fn run_bridge(
     let inbox = Arc::new(Inbox::default());
     let subscriber = subscribe(&session, options, &prefix, tx, &inbox)?;
     let run_host = Arc::new(AtomicBool::new(false));
-    let queryable = exchange::serve(
-        &session,
-        &options.run_id,
-        session.zid().to_le_bytes(),
-        Arc::clone(&run_host),
-    )?;
+    let queryable = exchange::serve(&session, &options.run_id, Arc::clone(&run_host))?;
     let (answer_tx, answers) = crossbeam_channel::bounded::<Answer>(1024);
     let mut clocks = Clocks {
         peers: BTreeMap::new(),

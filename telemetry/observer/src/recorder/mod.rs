@@ -252,13 +252,13 @@ fn open(
     let observers = Observers::new(n, with_baseline);
     let origins = Origins::of(run)?;
     let mut followed = Vec::new();
-    let mut forged = Vec::new();
+    let mut late = Vec::new();
     // The run's topics, and this host's bridge's clock estimates when a bridge runs.
     for topic in Topic::of_run(n).into_iter().chain([Topic::Clock]) {
         let m = topic.message();
         if let Some(f) = follow::follow(ports, topic, origins.of_topic(topic), followed.len()) {
             followed.push(f?);
-            forged.push((topic.name(), m.schema_name(), m.schema()));
+            late.push((topic.name(), m.schema_name(), m.schema()));
         }
     }
     let text_input = |topic: Topic| {
@@ -308,10 +308,10 @@ fn open(
                 let path = path.display().to_string();
                 let flush = (c.record.flush_ms > 0)
                     .then(|| Duration::from_millis(u64::from(c.record.flush_ms)));
-                let forged = writer::LateChannels::new(forged);
+                let late = writer::LateChannels::new(late);
                 let failed = Arc::clone(&write_failed);
                 let thread = std::thread::spawn(move || {
-                    writer::write_records(rec, source, path, flush, (forged, scene, clock), &failed)
+                    writer::write_records(rec, source, path, flush, (late, scene, clock), &failed)
                 });
                 s.wake_up(thread.thread().clone());
                 (sink, writer) = (Some(s), Some(thread));
