@@ -24,6 +24,11 @@ pub(crate) const BLOCK: usize = 8;
 pub(crate) const BLOCKS: usize = 64;
 /// The fit wants blocks spanning at least this long (ns) before it trusts a drift.
 const DRIFT_SPAN_NS: u64 = 2_000_000_000;
+/// The fit wants at least this many blocks: with three, one degree of freedom is left and a
+/// slope of pure noise passes the significance test often enough to move a run's stamps by more
+/// than their uncertainty (seen once in a fresh-clone CI run: a recorded estimate off by more
+/// than its half round trip, on two clocks exactly 37 s apart).
+const DRIFT_MIN_BLOCKS: usize = 8;
 /// A fitted drift is used only when it is this many standard errors from zero: the offsets of
 /// exchanges a few hundred us apart make a slope over seconds that is mostly noise, and
 /// extrapolating noise would move every stamp.
@@ -121,13 +126,13 @@ impl PeerClock {
     }
 
     /// The drift (ppb): the least-squares slope of the blocks' best offsets against time, once
-    /// they span [`DRIFT_SPAN_NS`] and when it is [`DRIFT_SIGNIFICANCE`] standard errors from
+    /// there are [`DRIFT_MIN_BLOCKS`] spanning [`DRIFT_SPAN_NS`] and when it is [`DRIFT_SIGNIFICANCE`] standard errors from
     /// zero; 0 otherwise.
     fn drift_ppb(&self) -> f64 {
         let (Some(first), Some(last)) = (self.blocks.front(), self.blocks.back()) else {
             return 0.0;
         };
-        if self.blocks.len() < 3 || last.at_ns - first.at_ns < DRIFT_SPAN_NS {
+        if self.blocks.len() < DRIFT_MIN_BLOCKS || last.at_ns - first.at_ns < DRIFT_SPAN_NS {
             return 0.0;
         }
         let n = self.blocks.len() as f64;

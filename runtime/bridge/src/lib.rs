@@ -304,15 +304,20 @@ impl Clocks {
         let peer = self.peers.entry(answer.peer).or_default();
         peer.clock.add(answer.exchange);
         // The estimate rests on an exchange up to a window old: carried forward to now (with
-        // the drift), so that its stamp, a recording's log time, is the time it was published.
+        // the drift), so that its stamp, a recording's log time, is the time it was published;
+        // what the drift moved it by is added to its uncertainty (a drift can be wrong).
         let now = now_ns();
         peer.newest = peer
             .clock
             .estimate(peer_code(&answer.peer), answer.run_host)
-            .map(|e| ClockOffset {
-                stamp_ns: now,
-                offset_ns: e.offset_at(now),
-                ..e
+            .map(|e| {
+                let offset_ns = e.offset_at(now);
+                ClockOffset {
+                    stamp_ns: now,
+                    offset_ns,
+                    uncertainty_ns: e.uncertainty_ns + offset_ns.abs_diff(e.offset_ns),
+                    ..e
+                }
             });
         if let Some(estimate) = &peer.newest {
             self.publisher.send(estimate);
