@@ -46,20 +46,34 @@ pub fn solve_psi_near(
     n_axles: usize,
     guess: Option<f64>,
 ) -> f64 {
+    solve(kappa_per_m, frame_length_m, n_axles, guess).0
+}
+
+/// [`solve_psi_near`] with cos(b psi) when the last iteration evaluated it at the root it
+/// returns (the cascade needs it for (36), and a second `cos` of the same argument would give
+/// the same bits).
+fn solve(
+    kappa_per_m: f64,
+    frame_length_m: f64,
+    n_axles: usize,
+    guess: Option<f64>,
+) -> (f64, Option<f64>) {
     let b = (n_axles.max(2) - 1) as f64;
     let k = kappa_per_m.abs() * frame_length_m;
     if !(k.is_finite()) || k == 0.0 {
-        return 0.0;
+        return (0.0, None);
     }
     let (mut lo, mut hi) = (0.0, std::f64::consts::FRAC_PI_2 / b);
     let mut psi = match guess {
         Some(g) if g.is_finite() && g > lo && g < hi => g,
         _ => (0.5 * k).min(0.5 * hi),
     };
+    let mut cos_at_psi = None;
     for _ in 0..100 {
         let (s, c) = (b * psi).sin_cos();
         let gp = 2.0 * psi - k * c;
         if gp.abs() <= 0.25 * PSI_TOLERANCE_RAD {
+            cos_at_psi = Some(c);
             break;
         }
         if gp > 0.0 {
@@ -78,7 +92,7 @@ pub fn solve_psi_near(
             break;
         }
     }
-    psi.copysign(kappa_per_m)
+    (psi.copysign(kappa_per_m), cos_at_psi)
 }
 
 /// The reference velocities of one axle, the input of (18).
@@ -99,6 +113,8 @@ pub struct Cascade {
     psi_prev: Option<f64>,
     psi_dot: f64,
     psi: f64,
+    /// cos(b psi) of the last step.
+    cos_b_psi: f64,
     kappa_prev: f64,
 }
 
@@ -113,6 +129,7 @@ impl Cascade {
             psi_prev: None,
             psi_dot: 0.0,
             psi: 0.0,
+            cos_b_psi: 1.0,
             kappa_prev: 0.0,
         }
     }
@@ -131,15 +148,23 @@ impl Cascade {
     /// (front first; `out.len()` is the number of axles). `dt_s` is the kinematic period.
     pub fn step(&mut self, cmd: &KinematicCommand, dt_s: f64, out: &mut [AxleReference]) {
         // The same curvature gives the same psi: skip the solve (bit-identical either way).
-        let psi = if cmd.kappa_per_m.to_bits() == self.kappa_prev.to_bits() {
-            self.psi
+        let n = out.len();
+        let b = (n.max(2) - 1) as f64;
+        let (psi, cos_b_psi) = if cmd.kappa_per_m.to_bits() == self.kappa_prev.to_bits() {
+            (self.psi, self.cos_b_psi)
         } else {
-            solve_psi_near(
+            let (psi, cos) = solve(
                 cmd.kappa_per_m,
                 self.frame_length_m,
                 self.n_axles,
                 Some(self.psi.abs()),
-            )
+            );
+            // cos is even, so the root's sign does not change it.
+            let cos = match cos {
+                Some(c) if n.max(2) == self.n_axles.max(2) => c,
+                _ => (b * psi).cos(),
+            };
+            (psi, cos)
         };
         self.kappa_prev = cmd.kappa_per_m;
         let prev = *self.psi_prev.get_or_insert(psi);
@@ -153,9 +178,8 @@ impl Cascade {
         };
         self.psi_prev = Some(psi);
         self.psi = psi;
-        let n = out.len();
-        let b = (n.max(2) - 1) as f64;
-        let v_centre = cmd.v_mps / (b * psi).cos();
+        self.cos_b_psi = cos_b_psi;
+        let v_centre = cmd.v_mps / cos_b_psi;
         for (i, r) in out.iter_mut().enumerate() {
             let a = axle_offset(i, n);
             // (36), generalised; for n = 2 the second term is (-1)^i L psi psi_dot / 6.

@@ -59,6 +59,12 @@ pub struct TrainPath {
     head: Pose,
     /// Queries behind the oldest sample (extrapolated straight back); none in a sound run.
     extrapolated: u64,
+    /// Samples dropped from the front since the start: a sample's absolute number is this plus
+    /// its index.
+    dropped: u64,
+    /// Per axle, the absolute number of the first sample past its last query: each axle's arc
+    /// length moves by less than a sample per step, so its next search starts there.
+    cursors: Vec<u64>,
 }
 
 impl TrainPath {
@@ -75,6 +81,8 @@ impl TrainPath {
             head_s_m: 0.0,
             head: Pose::default(),
             extrapolated: 0,
+            dropped: 0,
+            cursors: vec![0; n_axles],
         }
     }
 
@@ -83,6 +91,8 @@ impl TrainPath {
     pub fn start(&mut self, shape: &[Pose], frame_length_m: f64) {
         self.samples.clear();
         self.extrapolated = 0;
+        self.dropped = 0;
+        self.cursors.fill(0);
         let n = shape.len();
         let per_frame = self.per_frame;
         for k in (1..n).rev() {
@@ -108,6 +118,7 @@ impl TrainPath {
     fn push(&mut self, s_m: f64, pose: Pose) {
         if self.samples.len() >= self.capacity {
             self.samples.pop_front();
+            self.dropped += 1;
         }
         self.samples.push_back(PathSample { s_m, pose });
     }
@@ -137,6 +148,33 @@ impl TrainPath {
 
     /// The path's pose and curvature (1/m) at arc length `s_m` (at most the newest sample's).
     pub fn at(&mut self, s_m: f64) -> (Pose, f64) {
+        let pp = self.samples.partition_point(|p| p.s_m <= s_m);
+        self.at_sample(s_m, pp)
+    }
+
+    /// [`Self::at`] for axle `axle`'s query, searched from where its last one ended (the same
+    /// sample as the binary search finds, in a step or two).
+    pub fn at_axle(&mut self, axle: usize, s_m: f64) -> (Pose, f64) {
+        let n = self.samples.len();
+        let Some(cursor) = self.cursors.get_mut(axle) else {
+            return self.at(s_m);
+        };
+        // The first sample past s_m (the partition point), walked to from the cursor.
+        let mut pp = usize::try_from(cursor.saturating_sub(self.dropped))
+            .unwrap_or(n)
+            .min(n);
+        while pp < n && self.samples[pp].s_m <= s_m {
+            pp += 1;
+        }
+        while pp > 0 && self.samples[pp - 1].s_m > s_m {
+            pp -= 1;
+        }
+        *cursor = self.dropped + pp as u64;
+        self.at_sample(s_m, pp)
+    }
+
+    /// The pose and curvature at `s_m` given the number `pp` of samples at or before it.
+    fn at_sample(&mut self, s_m: f64, pp: usize) -> (Pose, f64) {
         let n = self.samples.len();
         let Some(&first) = self.samples.front() else {
             return (self.head, 0.0);
@@ -145,11 +183,7 @@ impl TrainPath {
             self.extrapolated += u64::from(s_m < first.s_m);
             return (first.pose.advance_arc(1.0, 0.0, s_m - first.s_m), 0.0);
         }
-        let j = self
-            .samples
-            .partition_point(|p| p.s_m <= s_m)
-            .clamp(1, n - 1)
-            - 1;
+        let j = pp.clamp(1, n - 1) - 1;
         let (a, b) = (self.samples[j], self.samples[j + 1]);
         let span = b.s_m - a.s_m;
         let kappa = if span > 0.0 {
@@ -161,8 +195,6 @@ impl TrainPath {
     }
 }
 
-/// The cubic Hermite curve from `rear` to `front` (tangents along their headings, scaled by the
-/// chord) at t in [0, 1], heading along the curve's tangent.
 fn hermite(rear: Pose, front: Pose, t: f64) -> Pose {
     let chord = rear.distance_m(front);
     let (s0, c0) = rear.heading_rad.sin_cos();
@@ -267,13 +299,13 @@ impl FollowTheLeader {
                 // Where the measured leader ran ahead of its command, its reference holds it
                 // back on its own path, as the followers are.
                 *p = if head < measured {
-                    self.path.at(head).0
+                    self.path.at_axle(0, head).0
                 } else {
                     leader
                 };
                 continue;
             }
-            let (pose, kappa) = self.path.at(head - i as f64 * self.frame_length_m);
+            let (pose, kappa) = self.path.at_axle(i, head - i as f64 * self.frame_length_m);
             let k = kappa.clamp(-self.kappa_max_per_m, self.kappa_max_per_m);
             self.curvature_clamps += u64::from(k != kappa);
             *r = AxleReference {

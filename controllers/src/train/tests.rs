@@ -222,6 +222,32 @@ fn the_path_is_sized_once_and_never_extrapolates() {
     }
 }
 
+/// Each axle's search from its cursor finds the sample the binary search finds: as the path
+/// grows and drops samples, for queries that creep on (a step's travel) and that jump back
+/// and forth, behind the oldest sample and past the newest.
+#[test]
+fn the_cursor_search_finds_what_the_binary_search_finds() {
+    let n = 4;
+    let mut f = drive(n, 20_000, |_, _, _, _| {});
+    let mut path = f.path.clone();
+    let mut leader = f.path().head;
+    for k in 0..5_000u32 {
+        let cmd = command(f64::from(k) * DT);
+        leader = leader.advance_arc(cmd.v_mps, cmd.phi_dot_radps, DT);
+        path.extend(leader);
+        let head = path.head_s_m();
+        let jump = if k % 997 == 0 { -0.7 } else if k % 991 == 0 { 0.5 } else { 0.0 };
+        for i in 0..n {
+            let s = head - i as f64 * L + jump;
+            let (by_cursor, by_search) = (path.at_axle(i, s), path.clone().at(s));
+            assert_eq!(by_cursor, by_search, "step {k} axle {i} at {s}");
+        }
+    }
+    assert!(path.dropped > 0, "the ring wrapped");
+    f.path = path;
+    assert!(f.path().extrapolated() > 0, "a jump fell behind the oldest sample");
+}
+
 /// A leader pushed ahead of its command (the frame's forces in Cases 2 and 3) does not carry
 /// the followers' references with it: they hold, and the leader's reference holds it back.
 #[test]

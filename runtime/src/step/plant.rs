@@ -38,6 +38,8 @@ pub struct PlantStep {
     watchdog: WatchdogCounters,
     plant_dt_s: f64,
     frame_length_m: f64,
+    /// The target heading's bits and its (sin, cos), kept across steps: the target rarely moves.
+    target_trig: (u64, f64, f64),
 }
 
 impl PlantStep {
@@ -69,6 +71,7 @@ impl PlantStep {
             watchdog: WatchdogCounters::default(),
             plant_dt_s: config.plant_dt_s(),
             frame_length_m: config.frame.length_m,
+            target_trig: (0f64.to_bits(), 0.0, 1.0),
         })
     }
 
@@ -209,6 +212,7 @@ impl PlantStep {
             pose(self.references_after[n - 1]),
         );
         let truth_centre = plant_xyh(self.plant.truth_centre());
+        let max_axle_offset_m = self.max_axle_offset_m(pose(s.target));
         self.summary.observe(&StepObservation {
             time_s: k as f64 * self.plant_dt_s,
             v_mps: s.v_mps,
@@ -222,15 +226,19 @@ impl PlantStep {
             axle_v_min_mps: s.axle_v_min_mps,
             axle_kappa_max_per_m: s.axle_kappa_max_per_m,
             heading_error_rad: cfmmr_controllers::wrap_angle(truth_centre[2] - s.target[2]),
-            max_axle_offset_m: self.max_axle_offset_m(pose(s.target)),
+            max_axle_offset_m,
         });
     }
 
     /// The largest distance of any axle (ground truth) from its slot in the straight train
     /// centred on `target` (m).
-    fn max_axle_offset_m(&self, target: Pose) -> f64 {
+    fn max_axle_offset_m(&mut self, target: Pose) -> f64 {
         let n = self.plant.n_axles();
-        let (s, c) = target.heading_rad.sin_cos();
+        if self.target_trig.0 != target.heading_rad.to_bits() {
+            let (s, c) = target.heading_rad.sin_cos();
+            self.target_trig = (target.heading_rad.to_bits(), s, c);
+        }
+        let (_, s, c) = self.target_trig;
         self.plant
             .truth()
             .iter()
