@@ -20,7 +20,7 @@
 //!   moment is kept), and counted.
 
 use crate::cascade::AxleReference;
-use crate::geometry::{Pose, wrap_angle};
+use crate::geometry::{NearAngle, Pose, wrap_angle};
 use thiserror::Error;
 
 /// Gains of one axle controller.
@@ -171,6 +171,10 @@ pub struct AxleController {
     v_r_prev: Option<[f64; 2]>,
     v_r_dot: [f64; 2],
     counters: AxleCounters,
+    /// The measured heading's sine and cosine, near last period's.
+    measured_heading: NearAngle,
+    /// The reference heading's (and the arc's mean heading's), near last period's.
+    reference_heading: NearAngle,
 }
 
 impl AxleController {
@@ -226,6 +230,8 @@ impl AxleController {
             v_r_prev: None,
             v_r_dot: [0.0; 2],
             counters: AxleCounters::default(),
+            measured_heading: NearAngle::default(),
+            reference_heading: NearAngle::default(),
         })
     }
 
@@ -290,20 +296,25 @@ impl AxleController {
 
         // (19)-(20).
         let q_r = self.reference;
-        let (s, c) = m.pose.heading_rad.sin_cos();
+        // Both headings move little from period to period: their sines and cosines by series
+        // from a recent exact value, and those of e_phi from theirs (no sin or cos per step).
+        let (s, c) = self.measured_heading.sin_cos(m.pose.heading_rad);
+        let (s_r, c_r) = self.reference_heading.sin_cos(q_r.heading_rad);
         let (dx, dy) = (q_r.x_m - m.pose.x_m, q_r.y_m - m.pose.y_m);
         let e = [
             c * dx + s * dy,
             -s * dx + c * dy,
             wrap_angle(q_r.heading_rad - m.pose.heading_rad),
         ];
+        // cos and sin of e_phi = phi_r - phi.
+        let (cos_e_phi, sin_e_phi) = (c_r * c + s_r * s, s_r * c - c_r * s);
 
         // (21).
         let v_c = [
-            r.v_mps * e[2].cos() + g.k_x * e[0],
+            r.v_mps * cos_e_phi + g.k_x * e[0],
             r.omega_radps
                 + g.k_y * r.v_mps * e[1]
-                + (g.k_phi * r.v_mps + g.k_phi_rest) * e[2].sin(),
+                + (g.k_phi * r.v_mps + g.k_phi_rest) * sin_e_phi,
         ];
         // (23).
         let e_c = [m.speed_mps - v_c[0], m.yaw_rate_radps - v_c[1]];
@@ -335,7 +346,7 @@ impl AxleController {
         }
 
         // (18), integrated exactly along the arc over one period.
-        self.reference = q_r.advance_arc(r.v_mps, r.omega_radps, dt);
+        self.reference = q_r.advance_arc_near(r.v_mps, r.omega_radps, dt, &mut self.reference_heading);
         let diag = AxleDiagnostics {
             reference: q_r,
             error: e,

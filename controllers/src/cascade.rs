@@ -23,7 +23,7 @@
 //! jumps whenever the curvature command does and saturates the axle torques (the robust law's
 //! xi contains v_r_dot). The filter starts at the first psi, so the first step has no 1/dt spike.
 
-use crate::geometry::Pose;
+use crate::geometry::{NearAngle, Pose};
 use crate::kinematic::KinematicCommand;
 
 /// The tolerance to which (35) is solved: |2 psi - kappa L cos(b psi)| <= this.
@@ -46,17 +46,17 @@ pub fn solve_psi_near(
     n_axles: usize,
     guess: Option<f64>,
 ) -> f64 {
-    solve(kappa_per_m, frame_length_m, n_axles, guess).0
+    solve(kappa_per_m, frame_length_m, n_axles, guess, f64::sin_cos).0
 }
 
-/// [`solve_psi_near`] with cos(b psi) when the last iteration evaluated it at the root it
-/// returns (the cascade needs it for (36), and a second `cos` of the same argument would give
-/// the same bits).
+/// [`solve_psi_near`] with the sine and cosine from `sin_cos`, and cos(b psi) when the last
+/// iteration evaluated it at the root it returns (the cascade needs it for (36)).
 fn solve(
     kappa_per_m: f64,
     frame_length_m: f64,
     n_axles: usize,
     guess: Option<f64>,
+    mut sin_cos: impl FnMut(f64) -> (f64, f64),
 ) -> (f64, Option<f64>) {
     let b = (n_axles.max(2) - 1) as f64;
     let k = kappa_per_m.abs() * frame_length_m;
@@ -70,7 +70,7 @@ fn solve(
     };
     let mut cos_at_psi = None;
     for _ in 0..100 {
-        let (s, c) = (b * psi).sin_cos();
+        let (s, c) = sin_cos(b * psi);
         let gp = 2.0 * psi - k * c;
         if gp.abs() <= 0.25 * PSI_TOLERANCE_RAD {
             cos_at_psi = Some(c);
@@ -115,6 +115,8 @@ pub struct Cascade {
     psi: f64,
     /// cos(b psi) of the last step.
     cos_b_psi: f64,
+    /// The solve's sines and cosines of b |psi|, near the last step's.
+    near_b_psi: NearAngle,
     kappa_prev: f64,
 }
 
@@ -130,6 +132,7 @@ impl Cascade {
             psi_dot: 0.0,
             psi: 0.0,
             cos_b_psi: 1.0,
+            near_b_psi: NearAngle::default(),
             kappa_prev: 0.0,
         }
     }
@@ -153,16 +156,19 @@ impl Cascade {
         let (psi, cos_b_psi) = if cmd.kappa_per_m.to_bits() == self.kappa_prev.to_bits() {
             (self.psi, self.cos_b_psi)
         } else {
+            // psi moves little from step to step: sines and cosines near the last ones.
+            let near = &mut self.near_b_psi;
             let (psi, cos) = solve(
                 cmd.kappa_per_m,
                 self.frame_length_m,
                 self.n_axles,
                 Some(self.psi.abs()),
+                |x| near.sin_cos(x),
             );
             // cos is even, so the root's sign does not change it.
             let cos = match cos {
                 Some(c) if n.max(2) == self.n_axles.max(2) => c,
-                _ => (b * psi).cos(),
+                _ => near.sin_cos((b * psi).abs()).1,
             };
             (psi, cos)
         };

@@ -234,7 +234,7 @@ impl KinematicLayer {
             Generator::Cascade(cascade) => {
                 let pose = self
                     .feedback
-                    .next(measured_centre(axles), measured_centre_velocity(axles));
+                    .next(measured_centre(axles), || measured_centre_velocity(axles));
                 let law = controller.step(pose, self.feedback.dt_s);
                 self.feedback.last_cmd = law.cmd;
                 cascade.step(&law.cmd, self.feedback.dt_s, refs);
@@ -255,7 +255,7 @@ impl KinematicLayer {
                 let front = axles.first().copied().unwrap_or_default();
                 let leader = self
                     .feedback
-                    .next(front.pose, (front.speed_mps, front.yaw_rate_radps));
+                    .next(front.pose, || (front.speed_mps, front.yaw_rate_radps));
                 if first {
                     for (p, a) in poses.iter_mut().zip(axles) {
                         *p = a.pose;
@@ -316,15 +316,18 @@ struct Feedback {
 }
 
 impl Feedback {
-    /// This step's pose from `measured` (the regulated point as measured) and its measured
-    /// speed and yaw rate.
-    fn next(&mut self, measured: Pose, velocity: (f64, f64)) -> Pose {
+    /// This step's pose from `measured` (the regulated point as measured) and, evaluated only
+    /// by the case that feeds it back, its measured speed and yaw rate.
+    fn next(&mut self, measured: Pose, velocity: impl FnOnce() -> (f64, f64)) -> Pose {
         let pose = match (self.pose, self.case) {
             (None, _) | (_, Case::PositionFeedback) => measured,
             (Some(p), Case::IdealKinematics) => {
                 p.advance_arc(self.last_cmd.v_mps, self.last_cmd.phi_dot_radps, self.dt_s)
             }
-            (Some(p), Case::VelocityFeedback) => p.advance_arc(velocity.0, velocity.1, self.dt_s),
+            (Some(p), Case::VelocityFeedback) => {
+                let (v, w) = velocity();
+                p.advance_arc(v, w, self.dt_s)
+            }
         };
         self.pose = Some(pose);
         pose

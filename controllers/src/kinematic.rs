@@ -134,7 +134,8 @@ impl PolarError {
         let dy = target.y_m - pose.y_m;
         let beta = dy.atan2(dx);
         Self {
-            e_m: dx.hypot(dy),
+            // No overflow at a robot's scale: the square root, not `hypot`.
+            e_m: (dx * dx + dy * dy).sqrt(),
             theta_rad: wrap_angle(beta - target.heading_rad),
             alpha_rad: wrap_angle(beta - pose.heading_rad),
         }
@@ -143,7 +144,9 @@ impl PolarError {
     /// The distance of the manifold (7) at this theta (with the perturbation of (10)):
     /// z = e - r sqrt(2) sqrt(zeta - cos 2 theta). z < 0 means inside the convergence circles.
     pub fn manifold_gap_m(&self, radius_m: f64, epsilon: f64) -> f64 {
-        self.e_m - radius_m * SQRT_2 * (1.0 + epsilon - (2.0 * self.theta_rad).cos()).sqrt()
+        let sin_theta = self.theta_rad.sin();
+        // zeta - cos 2 theta = epsilon + 2 sin^2 theta, without the cancellation near theta = 0.
+        self.e_m - radius_m * SQRT_2 * (epsilon + 2.0 * sin_theta * sin_theta).sqrt()
     }
 }
 
@@ -173,10 +176,14 @@ pub struct LawGuards {
 
 /// The reference frame's speed and curvature of (14): v_r = v_des tanh(0.1/e), kappa_r = kappa_des.
 pub fn reference_motion(limits: &KinematicLimits, e_m: f64) -> (f64, f64) {
-    (
-        limits.v_des_mps * (0.1 / e_m.max(E_MIN_M)).tanh(),
-        limits.kappa_des_per_m,
-    )
+    // A reference frame at rest (v_des = 0, the paper's regulation) needs no tanh: 0 times it
+    // is +0 whatever e.
+    let v_r = if limits.v_des_mps == 0.0 {
+        0.0
+    } else {
+        limits.v_des_mps * (0.1 / e_m.max(E_MIN_M)).tanh()
+    };
+    (v_r, limits.kappa_des_per_m)
 }
 
 /// The bounded control law (13) with the gains (14), for the polar error `err` and the distance
@@ -202,8 +209,9 @@ pub fn bounded_law(
     let e = err.e_m.max(E_MIN_M);
     let (theta, alpha) = (err.theta_rad, err.alpha_rad);
     let r = limits.radius_m;
-    let zeta = 1.0 + limits.epsilon;
-    let s = (zeta - (2.0 * theta).cos()).sqrt();
+    let (sin_t, cos_t) = theta.sin_cos();
+    // zeta - cos 2 theta = epsilon + 2 sin^2 theta (one sin_cos for theta and 2 theta).
+    let s = (limits.epsilon + 2.0 * sin_t * sin_t).sqrt();
     let z = e - r * SQRT_2 * s;
     guards.inside_manifold = z < 0.0;
 
@@ -217,10 +225,10 @@ pub fn bounded_law(
     let (v_r, kappa_r) = reference_motion(limits, e);
 
     // (13), speed.
-    let sin2t = (2.0 * theta).sin();
+    let sin2t = 2.0 * sin_t * cos_t;
     let num = k1 * e * s * z.tanh()
-        + v_r * e * theta.cos() * s
-        + v_r * r * SQRT_2 * sin2t * (theta.sin() + kappa_r * e);
+        + v_r * e * cos_t * s
+        + v_r * r * SQRT_2 * sin2t * (sin_t + kappa_r * e);
     let den = e * s + r * SQRT_2 * sin2t * alpha.sin();
     let v_raw = if den > DEN_MIN * e && num.is_finite() {
         num / den
@@ -236,7 +244,7 @@ pub fn bounded_law(
     guards.speed_clamped = v != v_raw;
 
     // (13), curvature: phi_dot from (11) with the clamped v, then kappa = phi_dot / v, clamped.
-    let phi_dot_raw = k2 * (theta + alpha).tanh() + 2.0 / e * (v * alpha.sin() - v_r * theta.sin())
+    let phi_dot_raw = k2 * (theta + alpha).tanh() + 2.0 / e * (v * alpha.sin() - v_r * sin_t)
         - v_r * kappa_r;
     let kappa_max = limits.kappa_max_per_m;
     let kappa = if v > V_MIN_MPS && phi_dot_raw.is_finite() {
