@@ -188,6 +188,25 @@ fn atan_small(t: f64) -> f64 {
     t * (1.0 - t2 * (1.0 / 3.0 - t2 * (1.0 / 5.0 - t2 * (1.0 / 7.0 - t2 * (1.0 / 9.0)))))
 }
 
+/// d = p_a - p_b, its length l (floored at [`MIN_CHORD_M`]) and 1 / l.
+#[inline]
+fn chord_vector(a: &FrameNode, b: &FrameNode) -> (f64, f64, f64, f64) {
+    let d_x = a.x_m - b.x_m;
+    let d_y = a.y_m - b.y_m;
+    let l_m = (d_x * d_x + d_y * d_y).sqrt().max(MIN_CHORD_M);
+    (d_x, d_y, l_m, 1.0 / l_m)
+}
+
+/// theta_a, theta_b and psi for the chord direction `beta`. psi = (theta_a - theta_b) / 2 is
+/// taken from the headings, half their wrapped difference (beta cancels), and theta_b from
+/// theta_a and psi: the same angles wherever the frame is bent less than half a turn.
+#[inline]
+fn end_rotations(a: &FrameNode, b: &FrameNode, beta: f64) -> (f64, f64, f64) {
+    let psi = 0.5 * wrap_angle(a.heading_rad - b.heading_rad);
+    let theta_a = wrap_angle(a.heading_rad - beta);
+    (theta_a, theta_a - 2.0 * psi, psi)
+}
+
 /// A frame element with its stiffness constants precomputed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameElement {
@@ -216,14 +235,11 @@ impl FrameElement {
     /// The chord of the pair, every angle computed from scratch.
     #[inline]
     fn chord(&self, a: &FrameNode, b: &FrameNode) -> Chord {
-        let d_x = a.x_m - b.x_m;
-        let d_y = a.y_m - b.y_m;
+        let (d_x, d_y, l_m, inv_l) = chord_vector(a, b);
         let beta = d_y.atan2(d_x);
-        let theta_a = wrap_angle(a.heading_rad - beta);
-        let theta_b = wrap_angle(b.heading_rad - beta);
-        let psi = 0.5 * (theta_a - theta_b);
+        let (theta_a, theta_b, psi) = end_rotations(a, b, beta);
         let (sin_psi, cos_psi) = psi.sin_cos();
-        self.finish_chord(d_x, d_y, theta_a, theta_b, psi, sin_psi, cos_psi)
+        self.finish_chord(d_x, d_y, l_m, inv_l, theta_a, theta_b, psi, sin_psi, cos_psi)
     }
 
     /// The chord of the pair, the same as the exact one to a few ulps, from the angles in `base`.
@@ -233,24 +249,24 @@ impl FrameElement {
     /// exactly and become the new base. The increments are always taken from an exact base, never
     /// chained, so rounding errors do not accumulate. This is the plant's hot path: between plant steps
     /// and RK4 stages the frame angles move by far less than 0.02 rad.
+    ///
+    /// Cost: psi comes from the headings alone, beside the chord direction's chain rather than
+    /// after it, and a new base takes its unit direction from d (no `sin_cos`).
     #[inline]
     pub(crate) fn chord_near(&self, a: &FrameNode, b: &FrameNode, base: &mut ChordBase) -> Chord {
-        let d_x = a.x_m - b.x_m;
-        let d_y = a.y_m - b.y_m;
-        // The angle from the base chord direction to d is atan(cross / dot).
+        let (d_x, d_y, l_m, inv_l) = chord_vector(a, b);
+        // The angle from the base chord direction to d is atan(cross / dot): its division runs
+        // beside the square root and division of l, not after them.
         let dot = base.e_x * d_x + base.e_y * d_y;
         let cross = base.e_x * d_y - base.e_y * d_x;
         let beta = if dot > 0.0 && cross.abs() < SMALL_INCREMENT_RAD * dot {
             base.beta + atan_small(cross / dot)
         } else {
             let beta = d_y.atan2(d_x);
-            let (sin_beta, cos_beta) = beta.sin_cos();
-            (base.e_x, base.e_y, base.beta) = (cos_beta, sin_beta, beta);
+            (base.e_x, base.e_y, base.beta) = (d_x * inv_l, d_y * inv_l, beta);
             beta
         };
-        let theta_a = wrap_angle(a.heading_rad - beta);
-        let theta_b = wrap_angle(b.heading_rad - beta);
-        let psi = 0.5 * (theta_a - theta_b);
+        let (theta_a, theta_b, psi) = end_rotations(a, b, beta);
         let (sin_psi, cos_psi) = match rotate_small(base.sin_psi, base.cos_psi, psi - base.psi) {
             Some(sin_cos) => sin_cos,
             None => {
@@ -259,7 +275,7 @@ impl FrameElement {
                 (sin_psi, cos_psi)
             }
         };
-        self.finish_chord(d_x, d_y, theta_a, theta_b, psi, sin_psi, cos_psi)
+        self.finish_chord(d_x, d_y, l_m, inv_l, theta_a, theta_b, psi, sin_psi, cos_psi)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -268,14 +284,14 @@ impl FrameElement {
         &self,
         d_x: f64,
         d_y: f64,
+        l_m: f64,
+        inv_l: f64,
         theta_a: f64,
         theta_b: f64,
         psi: f64,
         sin_psi: f64,
         cos_psi: f64,
     ) -> Chord {
-        let l_m = (d_x * d_x + d_y * d_y).sqrt().max(MIN_CHORD_M);
-        let inv_l = 1.0 / l_m;
         let (sinc, slope) = sinc_and_slope(psi, sin_psi, cos_psi);
         Chord {
             e_x: d_x * inv_l,
