@@ -19,7 +19,7 @@
 //! - Wheel torques beyond the motor limit are scaled down together (the ratio of force to yaw
 //!   moment is kept), and counted.
 
-use crate::cascade::AxleReference;
+use crate::cascade::{AxleReference, flush_subnormal};
 use crate::geometry::{NearAngle, Pose, wrap_angle};
 use thiserror::Error;
 
@@ -290,7 +290,8 @@ impl AxleController {
             1.0
         };
         for j in 0..2 {
-            self.v_r_dot[j] += a * ((v_r[j] - prev[j]) / dt - self.v_r_dot[j]);
+            self.v_r_dot[j] =
+                flush_subnormal(self.v_r_dot[j] + a * ((v_r[j] - prev[j]) / dt - self.v_r_dot[j]));
         }
         self.v_r_prev = Some(v_r);
 

@@ -178,7 +178,7 @@ impl Cascade {
         self.psi_dot = if self.filter_s > 0.0 {
             // Backward-Euler first-order low-pass of the finite difference: stable for any dt.
             let a = dt_s / (self.filter_s + dt_s);
-            self.psi_dot + a * (raw - self.psi_dot)
+            flush_subnormal(self.psi_dot + a * (raw - self.psi_dot))
         } else {
             raw
         };
@@ -194,6 +194,17 @@ impl Cascade {
             r.omega_radps = cmd.phi_dot_radps + a * self.psi_dot;
         }
     }
+}
+
+/// `x`, or 0 where it is subnormal (below 2.2e-308).
+///
+/// A low-pass filter of a derivative that has gone to zero decays geometrically and, after about
+/// a minute at rest, into subnormal numbers, on which every multiplication costs about a hundred
+/// cycles: a long simulation at rest ran at two thirds of its speed. Flushed, nothing else
+/// changes: the value was already 0 to any product that matters.
+#[inline]
+pub(crate) fn flush_subnormal(x: f64) -> f64 {
+    if x.abs() < f64::MIN_POSITIVE { 0.0 } else { x }
 }
 
 /// a_i = n + 1 - 2 i for the 1-based axle i: the axle's heading offset is a_i psi.
@@ -329,6 +340,27 @@ mod tests {
                 }
             );
         }
+    }
+
+    /// After a change of curvature the filtered psi_dot decays to exactly 0, never through the
+    /// subnormal numbers (where, unflushed, it stuck at 5e-324 for good and every step's
+    /// products with it ran a hundred times slower).
+    #[test]
+    fn a_decayed_psi_dot_is_zero_not_subnormal() {
+        let mut c = Cascade::new(0.35, 2, 0.05);
+        let mut out = [AxleReference::default(); 2];
+        for k in 0..60_000 {
+            let kappa_per_m = if k < 10 { 0.1 * f64::from(k) } else { 1.0 };
+            let cmd = KinematicCommand {
+                v_mps: 0.0,
+                kappa_per_m,
+                phi_dot_radps: 0.0,
+            };
+            c.step(&cmd, 0.001, &mut out);
+            let d = c.psi_dot_radps();
+            assert!(d == 0.0 || d.is_normal(), "step {k}: psi_dot {d:e}");
+        }
+        assert_eq!(c.psi_dot_radps(), 0.0);
     }
 
     /// The foreshortening term of (36), generalised, is the leading order of the along-heading

@@ -129,9 +129,16 @@ pub struct SummaryBuilder {
     summary: RunSummary,
 }
 
+/// The distance of O (ground truth) from the target (m): a square root, not `hypot` (no
+/// overflow at a robot's scale, and it runs every step).
+fn actual_error_m(o: &StepObservation) -> f64 {
+    let (dx, dy) = (o.truth_centre[0] - o.target[0], o.truth_centre[1] - o.target[1]);
+    (dx * dx + dy * dy).sqrt()
+}
+
 /// The whole convergence criterion for one observation.
 fn converged(o: &StepObservation) -> bool {
-    (o.truth_centre[0] - o.target[0]).hypot(o.truth_centre[1] - o.target[1]) < CONVERGED_RADIUS_M
+    actual_error_m(o) < CONVERGED_RADIUS_M
         && o.heading_error_rad.abs() <= CONVERGED_HEADING_RAD
         && o.max_axle_offset_m <= CONVERGED_AXLE_OFFSET_M
 }
@@ -177,8 +184,7 @@ impl SummaryBuilder {
         } else {
             self.converged_since_s = None;
         }
-        let actual = (o.truth_centre[0] - o.target[0]).hypot(o.truth_centre[1] - o.target[1]);
-        if actual < CONVERGED_RADIUS_M {
+        if actual_error_m(o) < CONVERGED_RADIUS_M {
             self.inside_since_s.get_or_insert(o.time_s);
         } else {
             self.inside_since_s = None;

@@ -246,9 +246,13 @@ impl PlantStep {
             .map(|(i, a)| {
                 // Axle i's slot: (n - 1 - 2 i) L / 2 ahead of the target along its heading.
                 let along = 0.5 * self.frame_length_m * (n as f64 - 1.0 - 2.0 * i as f64);
-                (a.pose.x_m - target.x_m - along * c).hypot(a.pose.y_m - target.y_m - along * s)
+                let dx = a.pose.x_m - target.x_m - along * c;
+                let dy = a.pose.y_m - target.y_m - along * s;
+                dx * dx + dy * dy
             })
             .fold(0.0, f64::max)
+            // One square root of the largest square, not a `hypot` per axle and step.
+            .sqrt()
     }
 
     /// The watchdog's counters.
