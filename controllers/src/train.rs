@@ -23,7 +23,7 @@
 //! straight: the supervisor stages the leader (`SupervisorParams::final_straight_m`).
 
 use crate::cascade::AxleReference;
-use crate::geometry::{Pose, wrap_angle};
+use crate::geometry::{NearAngle, Pose, wrap_angle};
 use crate::kinematic::KinematicCommand;
 use std::collections::VecDeque;
 
@@ -62,9 +62,10 @@ pub struct TrainPath {
     /// Samples dropped from the front since the start: a sample's absolute number is this plus
     /// its index.
     dropped: u64,
-    /// Per axle, the absolute number of the first sample past its last query: each axle's arc
-    /// length moves by less than a sample per step, so its next search starts there.
-    cursors: Vec<u64>,
+    /// Per axle, the absolute number of the first sample past its last query (each axle's arc
+    /// length moves by less than a sample per step, so its next search starts there) and the
+    /// sine and cosine of its last pose's heading.
+    cursors: Vec<(u64, NearAngle)>,
 }
 
 impl TrainPath {
@@ -82,7 +83,7 @@ impl TrainPath {
             head: Pose::default(),
             extrapolated: 0,
             dropped: 0,
-            cursors: vec![0; n_axles],
+            cursors: vec![(0, NearAngle::default()); n_axles],
         }
     }
 
@@ -92,7 +93,7 @@ impl TrainPath {
         self.samples.clear();
         self.extrapolated = 0;
         self.dropped = 0;
-        self.cursors.fill(0);
+        self.cursors.fill((0, NearAngle::default()));
         let n = shape.len();
         let per_frame = self.per_frame;
         for k in (1..n).rev() {
@@ -149,14 +150,16 @@ impl TrainPath {
     /// The path's pose and curvature (1/m) at arc length `s_m` (at most the newest sample's).
     pub fn at(&mut self, s_m: f64) -> (Pose, f64) {
         let pp = self.samples.partition_point(|p| p.s_m <= s_m);
-        self.at_sample(s_m, pp)
+        let (from, kappa, ds) = self.arc_at(s_m, pp);
+        (from.advance_arc(1.0, kappa, ds), kappa)
     }
 
     /// [`Self::at`] for axle `axle`'s query, searched from where its last one ended (the same
-    /// sample as the binary search finds, in a step or two).
+    /// sample as the binary search finds, in a step or two), the pose's heading's sine and
+    /// cosine near its last.
     pub fn at_axle(&mut self, axle: usize, s_m: f64) -> (Pose, f64) {
         let n = self.samples.len();
-        let Some(cursor) = self.cursors.get_mut(axle) else {
+        let Some(&(cursor, _)) = self.cursors.get(axle) else {
             return self.at(s_m);
         };
         // The first sample past s_m (the partition point), walked to from the cursor.
@@ -169,19 +172,22 @@ impl TrainPath {
         while pp > 0 && self.samples[pp - 1].s_m > s_m {
             pp -= 1;
         }
+        let (from, kappa, ds) = self.arc_at(s_m, pp);
+        let (cursor, near) = &mut self.cursors[axle];
         *cursor = self.dropped + pp as u64;
-        self.at_sample(s_m, pp)
+        (from.advance_arc_near(1.0, kappa, ds, near), kappa)
     }
 
-    /// The pose and curvature at `s_m` given the number `pp` of samples at or before it.
-    fn at_sample(&mut self, s_m: f64, pp: usize) -> (Pose, f64) {
+    /// The sample the pose at `s_m` is advanced from, the curvature and the arc length to
+    /// advance, given the number `pp` of samples at or before `s_m`.
+    fn arc_at(&mut self, s_m: f64, pp: usize) -> (Pose, f64, f64) {
         let n = self.samples.len();
         let Some(&first) = self.samples.front() else {
-            return (self.head, 0.0);
+            return (self.head, 0.0, 0.0);
         };
         if s_m < first.s_m || n < 2 {
             self.extrapolated += u64::from(s_m < first.s_m);
-            return (first.pose.advance_arc(1.0, 0.0, s_m - first.s_m), 0.0);
+            return (first.pose, 0.0, s_m - first.s_m);
         }
         let j = pp.clamp(1, n - 1) - 1;
         let (a, b) = (self.samples[j], self.samples[j + 1]);
@@ -191,7 +197,7 @@ impl TrainPath {
         } else {
             0.0
         };
-        (a.pose.advance_arc(1.0, kappa, s_m - a.s_m), kappa)
+        (a.pose, kappa, s_m - a.s_m)
     }
 }
 

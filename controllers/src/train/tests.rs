@@ -222,7 +222,8 @@ fn the_path_is_sized_once_and_never_extrapolates() {
     }
 }
 
-/// Each axle's search from its cursor finds the sample the binary search finds: as the path
+/// Each axle's search from its cursor finds the sample the binary search finds (and the pose
+/// to rounding: its heading's trig comes from a near angle): as the path
 /// grows and drops samples, for queries that creep on (a step's travel) and that jump back
 /// and forth, behind the oldest sample and past the newest.
 #[test]
@@ -239,8 +240,12 @@ fn the_cursor_search_finds_what_the_binary_search_finds() {
         let jump = if k % 997 == 0 { -0.7 } else if k % 991 == 0 { 0.5 } else { 0.0 };
         for i in 0..n {
             let s = head - i as f64 * L + jump;
-            let (by_cursor, by_search) = (path.at_axle(i, s), path.clone().at(s));
-            assert_eq!(by_cursor, by_search, "step {k} axle {i} at {s}");
+            let ((p, kappa), (q, kappa_searched)) = (path.at_axle(i, s), path.clone().at(s));
+            // The same sample (the same curvature, bit for bit); the pose's trig near its last.
+            assert_eq!(kappa, kappa_searched, "step {k} axle {i} at {s}");
+            assert_eq!(p.heading_rad, q.heading_rad, "step {k} axle {i} at {s}");
+            let off = (p.x_m - q.x_m).abs().max((p.y_m - q.y_m).abs());
+            assert!(off < 1e-15, "step {k} axle {i} at {s}: {p:?} {q:?}");
         }
     }
     assert!(path.dropped > 0, "the ring wrapped");
