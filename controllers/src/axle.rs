@@ -313,9 +313,7 @@ impl AxleController {
         // (21).
         let v_c = [
             r.v_mps * cos_e_phi + g.k_x * e[0],
-            r.omega_radps
-                + g.k_y * r.v_mps * e[1]
-                + (g.k_phi * r.v_mps + g.k_phi_rest) * sin_e_phi,
+            r.omega_radps + g.k_y * r.v_mps * e[1] + (g.k_phi * r.v_mps + g.k_phi_rest) * sin_e_phi,
         ];
         // (23).
         let e_c = [m.speed_mps - v_c[0], m.yaw_rate_radps - v_c[1]];
@@ -347,7 +345,8 @@ impl AxleController {
         }
 
         // (18), integrated exactly along the arc over one period.
-        self.reference = q_r.advance_arc_near(r.v_mps, r.omega_radps, dt, &mut self.reference_heading);
+        self.reference =
+            q_r.advance_arc_near(r.v_mps, r.omega_radps, dt, &mut self.reference_heading);
         let diag = AxleDiagnostics {
             reference: q_r,
             error: e,

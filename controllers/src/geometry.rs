@@ -197,7 +197,10 @@ mod tests {
             a = a.advance_arc(0.3, w, 1e-3);
             b = b.advance_arc_near(0.3, w, 1e-3, &mut near);
         }
-        assert!((a.x_m - b.x_m).abs() < 1e-12 && (a.y_m - b.y_m).abs() < 1e-12, "{a:?} {b:?}");
+        assert!(
+            (a.x_m - b.x_m).abs() < 1e-12 && (a.y_m - b.y_m).abs() < 1e-12,
+            "{a:?} {b:?}"
+        );
         assert_eq!(a.heading_rad, b.heading_rad);
     }
 

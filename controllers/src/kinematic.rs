@@ -244,8 +244,8 @@ pub fn bounded_law(
     guards.speed_clamped = v != v_raw;
 
     // (13), curvature: phi_dot from (11) with the clamped v, then kappa = phi_dot / v, clamped.
-    let phi_dot_raw = k2 * (theta + alpha).tanh() + 2.0 / e * (v * alpha.sin() - v_r * sin_t)
-        - v_r * kappa_r;
+    let phi_dot_raw =
+        k2 * (theta + alpha).tanh() + 2.0 / e * (v * alpha.sin() - v_r * sin_t) - v_r * kappa_r;
     let kappa_max = limits.kappa_max_per_m;
     let kappa = if v > V_MIN_MPS && phi_dot_raw.is_finite() {
         let k = phi_dot_raw / v;

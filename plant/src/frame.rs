@@ -239,7 +239,9 @@ impl FrameElement {
         let beta = d_y.atan2(d_x);
         let (theta_a, theta_b, psi) = end_rotations(a, b, beta);
         let (sin_psi, cos_psi) = psi.sin_cos();
-        self.finish_chord(d_x, d_y, l_m, inv_l, theta_a, theta_b, psi, sin_psi, cos_psi)
+        self.finish_chord(
+            d_x, d_y, l_m, inv_l, theta_a, theta_b, psi, sin_psi, cos_psi,
+        )
     }
 
     /// The chord of the pair, the same as the exact one to a few ulps, from the angles in `base`.
@@ -275,7 +277,9 @@ impl FrameElement {
                 (sin_psi, cos_psi)
             }
         };
-        self.finish_chord(d_x, d_y, l_m, inv_l, theta_a, theta_b, psi, sin_psi, cos_psi)
+        self.finish_chord(
+            d_x, d_y, l_m, inv_l, theta_a, theta_b, psi, sin_psi, cos_psi,
+        )
     }
 
     #[allow(clippy::too_many_arguments)]

@@ -132,7 +132,10 @@ pub struct SummaryBuilder {
 /// The distance of O (ground truth) from the target (m): a square root, not `hypot` (no
 /// overflow at a robot's scale, and it runs every step).
 fn actual_error_m(o: &StepObservation) -> f64 {
-    let (dx, dy) = (o.truth_centre[0] - o.target[0], o.truth_centre[1] - o.target[1]);
+    let (dx, dy) = (
+        o.truth_centre[0] - o.target[0],
+        o.truth_centre[1] - o.target[1],
+    );
     (dx * dx + dy * dy).sqrt()
 }
 

@@ -237,7 +237,13 @@ fn the_cursor_search_finds_what_the_binary_search_finds() {
         leader = leader.advance_arc(cmd.v_mps, cmd.phi_dot_radps, DT);
         path.extend(leader);
         let head = path.head_s_m();
-        let jump = if k % 997 == 0 { -0.7 } else if k % 991 == 0 { 0.5 } else { 0.0 };
+        let jump = if k % 997 == 0 {
+            -0.7
+        } else if k % 991 == 0 {
+            0.5
+        } else {
+            0.0
+        };
         for i in 0..n {
             let s = head - i as f64 * L + jump;
             let ((p, kappa), (q, kappa_searched)) = (path.at_axle(i, s), path.clone().at(s));
@@ -250,7 +256,10 @@ fn the_cursor_search_finds_what_the_binary_search_finds() {
     }
     assert!(path.dropped > 0, "the ring wrapped");
     f.path = path;
-    assert!(f.path().extrapolated() > 0, "a jump fell behind the oldest sample");
+    assert!(
+        f.path().extrapolated() > 0,
+        "a jump fell behind the oldest sample"
+    );
 }
 
 /// A leader pushed ahead of its command (the frame's forces in Cases 2 and 3) does not carry
