@@ -16,7 +16,18 @@ pub fn scout() -> String {
 /// `cfmmr launch` of the scout with `n` axles in `mode` for `duration_s`, with `--set` of
 /// `extra`: its `--json` object.
 pub fn launch(n: usize, mode: &str, duration_s: f64, extra: &[String]) -> Option<Value> {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_cfmmr"));
+    launch_with(env!("CARGO_BIN_EXE_cfmmr"), n, mode, duration_s, extra)
+}
+
+/// [`launch`] of the binary `bin` (a baseline build).
+pub fn launch_with(
+    bin: &str,
+    n: usize,
+    mode: &str,
+    duration_s: f64,
+    extra: &[String],
+) -> Option<Value> {
+    let mut cmd = Command::new(bin);
     cmd.args(["launch", &scout(), "--mode", mode, "--json", "--duration-s"])
         .arg(duration_s.to_string())
         .args(["--set", &format!("robot.n_axles={n}")]);
@@ -35,7 +46,12 @@ pub fn node<'a>(v: &'a Value, name: &str) -> Option<&'a Value> {
 /// Lockstep cost per plant step (us) across processes: the plant node's mean cycle, which spans
 /// the whole chain (it waits for every other node each step; start-up is not in it).
 pub fn lockstep_step_us(n: usize, duration_s: f64) -> Option<f64> {
-    let v = launch(n, "lockstep", duration_s, &[])?;
+    lockstep_step_us_of(env!("CARGO_BIN_EXE_cfmmr"), n, duration_s)
+}
+
+/// [`lockstep_step_us`] of the binary `bin`.
+pub fn lockstep_step_us_of(bin: &str, n: usize, duration_s: f64) -> Option<f64> {
+    let v = launch_with(bin, n, "lockstep", duration_s, &[])?;
     node(&v, "plant")?["report"]["stats"]["mean_exec_ns"]
         .as_f64()
         .map(|ns| ns / 1e3)

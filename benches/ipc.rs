@@ -3,7 +3,9 @@
 //! (same service settings) and a crossbeam channel, all measured in the same run.
 //!
 //! `cargo bench --bench ipc` prints two tables. Steps per second of a lockstep run come from the
-//! plant node's own loop timing (its mean cycle time, start-up excluded). Hop latency: a sender
+//! plant node's own loop timing (its mean cycle time, start-up excluded), over `CFMMR_BENCH_REPS`
+//! rounds (default 3), beside a baseline binary's in the same rounds when `CFMMR_BENCH_VS` names
+//! one. Hop latency: a sender
 //! thread stamps a sample with CLOCK_MONOTONIC every 20 us, a receiver thread polls and records
 //! (receive time - stamp) into an HdrHistogram; both threads are in one process, so they share
 //! the clock. Set `CFMMR_BENCH_QUICK=1` for a short run.
@@ -20,6 +22,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 fn quick() -> bool {
     std::env::var_os("CFMMR_BENCH_QUICK").is_some()
+}
+
+/// min / median / max with `digits` decimals, or "failed" when nothing was measured.
+fn spread(v: &[f64], digits: usize) -> String {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    match (s.first(), s.get(s.len() / 2), s.last()) {
+        (Some(lo), Some(mid), Some(hi)) => {
+            format!("{lo:.digits$} / {mid:.digits$} / {hi:.digits$}")
+        }
+        _ => "failed".into(),
+    }
 }
 
 fn percentiles(h: &Histogram<u64>) -> [f64; 4] {
@@ -69,23 +83,53 @@ where
 }
 
 fn main() {
-    let duration_s = if quick() { 5.0 } else { 30.0 };
+    // Trains need the 14 s their validation demands to reach the target; two axles do with 5.
+    let duration = |n: usize| match (quick(), n) {
+        (true, 2) => 5.0,
+        (true, _) => 20.0,
+        (false, _) => 30.0,
+    };
+    let baseline = std::env::var("CFMMR_BENCH_VS").ok();
+    let rounds: usize = std::env::var("CFMMR_BENCH_REPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3);
     println!(
-        "lockstep across processes vs in-process simulate ({duration_s} s scenario, steps per second)"
+        "lockstep across processes vs in-process simulate (steps per second, {rounds} rounds: min / median / max)"
     );
-    println!("| axles | lockstep (processes) | simulate (in-process) | ratio |");
-    println!("|---|---|---|---|");
+    if let Some(b) = &baseline {
+        println!("baseline binary in the same rounds: {b}");
+    }
+    println!(
+        "| axles | scenario s | lockstep (processes) | simulate (in-process) | lockstep / simulate | baseline lockstep | this / baseline, round by round |"
+    );
+    println!("|---|---|---|---|---|---|---|");
     for n in [2usize, 4, 8] {
         // Steps per second, from the cost per step.
         let rate = |us: Option<f64>| us.map(|us| 1e6 / us);
-        let ls = rate(common::lockstep_step_us(n, duration_s));
-        let sim = rate(common::simulate_step_us(n, duration_s));
-        let ratio = match (ls, sim) {
-            (Some(a), Some(b)) => format!("{:.3}", a / b),
-            _ => "-".into(),
-        };
-        let show = |v: Option<f64>| v.map_or("failed".into(), |v| format!("{v:.0}"));
-        println!("| {n} | {} | {} | {ratio} |", show(ls), show(sim));
+        let d = duration(n);
+        let (mut ls, mut sim, mut base, mut ratio) = (vec![], vec![], vec![], vec![]);
+        for _ in 0..rounds {
+            let a = rate(common::lockstep_step_us(n, d));
+            let b = baseline
+                .as_deref()
+                .and_then(|bin| rate(common::lockstep_step_us_of(bin, n, d)));
+            ls.extend(a);
+            sim.extend(rate(common::simulate_step_us(n, d)));
+            base.extend(b);
+            if let (Some(a), Some(b)) = (a, b) {
+                ratio.push(a / b);
+            }
+        }
+        let over: Vec<f64> = ls.iter().zip(&sim).map(|(a, b)| a / b).collect();
+        println!(
+            "| {n} | {d} | {} | {} | {} | {} | {} |",
+            spread(&ls, 0),
+            spread(&sim, 0),
+            spread(&over, 3),
+            spread(&base, 0),
+            spread(&ratio, 3)
+        );
     }
 
     let samples = if quick() { 30_000 } else { 150_000 };
