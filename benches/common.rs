@@ -68,3 +68,15 @@ pub fn simulate_step_us(n: usize, duration_s: f64) -> Option<f64> {
     let r = simulate(&config).ok()?;
     Some(began.elapsed().as_secs_f64() * 1e6 / r.summary.steps.max(1) as f64)
 }
+
+/// min / median / max with `digits` decimals, or "failed" when nothing was measured.
+pub fn spread(v: &[f64], digits: usize) -> String {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    match (s.first(), s.get(s.len() / 2), s.last()) {
+        (Some(lo), Some(mid), Some(hi)) => {
+            format!("{lo:.digits$} / {mid:.digits$} / {hi:.digits$}")
+        }
+        _ => "failed".into(),
+    }
+}

@@ -5,10 +5,9 @@
 //! `cargo bench --bench ipc` prints two tables. Steps per second of a lockstep run come from the
 //! plant node's own loop timing (its mean cycle time, start-up excluded), over `CFMMR_BENCH_REPS`
 //! rounds (default 3), beside a baseline binary's in the same rounds when `CFMMR_BENCH_VS` names
-//! one. Hop latency: a sender
-//! thread stamps a sample with CLOCK_MONOTONIC every 20 us, a receiver thread polls and records
-//! (receive time - stamp) into an HdrHistogram; both threads are in one process, so they share
-//! the clock. Set `CFMMR_BENCH_QUICK=1` for a short run.
+//! one. Hop latency: a sender thread stamps a sample with CLOCK_MONOTONIC every 20 us, a receiver
+//! thread polls and records (receive time - stamp) into an HdrHistogram; both threads are in one
+//! process, so they share the clock. Set `CFMMR_BENCH_QUICK=1` for a short run.
 
 mod common;
 
@@ -22,18 +21,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 fn quick() -> bool {
     std::env::var_os("CFMMR_BENCH_QUICK").is_some()
-}
-
-/// min / median / max with `digits` decimals, or "failed" when nothing was measured.
-fn spread(v: &[f64], digits: usize) -> String {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    match (s.first(), s.get(s.len() / 2), s.last()) {
-        (Some(lo), Some(mid), Some(hi)) => {
-            format!("{lo:.digits$} / {mid:.digits$} / {hi:.digits$}")
-        }
-        _ => "failed".into(),
-    }
 }
 
 fn percentiles(h: &Histogram<u64>) -> [f64; 4] {
@@ -124,11 +111,11 @@ fn main() {
         let over: Vec<f64> = ls.iter().zip(&sim).map(|(a, b)| a / b).collect();
         println!(
             "| {n} | {d} | {} | {} | {} | {} | {} |",
-            spread(&ls, 0),
-            spread(&sim, 0),
-            spread(&over, 3),
-            spread(&base, 0),
-            spread(&ratio, 3)
+            common::spread(&ls, 0),
+            common::spread(&sim, 0),
+            common::spread(&over, 3),
+            common::spread(&base, 0),
+            common::spread(&ratio, 3)
         );
     }
 

@@ -9,6 +9,8 @@
 //! Workloads: the two-axle scout, Cases 1-3, 30 s each (less 1 s); an eight-axle train, 40 s to
 //! (3, 0.5, 0) (less the 15 s its validation asks at least).
 
+mod common;
+
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
@@ -84,15 +86,6 @@ fn steps_per_s(bin: &str, w: &Workload) -> Option<f64> {
     (long > short).then(|| steps / (long - short))
 }
 
-fn spread(v: &[f64]) -> String {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    match (s.first(), s.get(s.len() / 2), s.last()) {
-        (Some(lo), Some(mid), Some(hi)) => format!("{lo:.3} / {mid:.3} / {hi:.3}"),
-        _ => "-".into(),
-    }
-}
-
 fn main() {
     let this = env!("CARGO_BIN_EXE_cfmmr");
     let baseline = std::env::var("CFMMR_BENCH_VS").ok();
@@ -125,9 +118,9 @@ fn main() {
         println!(
             "| {} | {} | {} | {} |",
             w.name,
-            spread(&ours),
-            spread(&theirs),
-            spread(&ratios)
+            common::spread(&ours, 3),
+            common::spread(&theirs, 3),
+            common::spread(&ratios, 3)
         );
     }
 }

@@ -149,6 +149,9 @@ impl TrainPath {
 
     /// The path's pose and curvature (1/m) at arc length `s_m` (at most the newest sample's).
     pub fn at(&mut self, s_m: f64) -> (Pose, f64) {
+        if self.samples.is_empty() {
+            return (self.head, 0.0);
+        }
         let pp = self.samples.partition_point(|p| p.s_m <= s_m);
         let (from, kappa, ds) = self.arc_at(s_m, pp);
         (from.advance_arc(1.0, kappa, ds), kappa)
@@ -159,7 +162,7 @@ impl TrainPath {
     /// cosine near its last.
     pub fn at_axle(&mut self, axle: usize, s_m: f64) -> (Pose, f64) {
         let n = self.samples.len();
-        let Some(&(cursor, _)) = self.cursors.get(axle) else {
+        let Some(&(cursor, _)) = self.cursors.get(axle).filter(|_| n > 0) else {
             return self.at(s_m);
         };
         // The first sample past s_m (the partition point), walked to from the cursor.
@@ -179,7 +182,8 @@ impl TrainPath {
     }
 
     /// The sample the pose at `s_m` is advanced from, the curvature and the arc length to
-    /// advance, given the number `pp` of samples at or before `s_m`.
+    /// advance, given the number `pp` of samples at or before `s_m` (the path's head when it has
+    /// none).
     fn arc_at(&mut self, s_m: f64, pp: usize) -> (Pose, f64, f64) {
         let n = self.samples.len();
         let Some(&first) = self.samples.front() else {
@@ -201,6 +205,8 @@ impl TrainPath {
     }
 }
 
+/// The cubic Hermite curve from `rear` to `front` (tangents along their headings, scaled by the
+/// chord) at t in [0, 1], heading along the curve's tangent.
 fn hermite(rear: Pose, front: Pose, t: f64) -> Pose {
     let chord = rear.distance_m(front);
     let (s0, c0) = rear.heading_rad.sin_cos();

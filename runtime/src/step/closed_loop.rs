@@ -161,7 +161,7 @@ mod tests {
     /// for byte, and every figure of it stays within 1e-4 (the table's last digit) of the one
     /// measured on 2026-12-14 before that gain existed: the speed work of 2026-12-16 (sines and
     /// cosines near their last values, psi from the headings) changed the rounding only, which
-    /// the closed loop carried to at most 2e-5 by the end of Case 2.
+    /// the closed loop carried to at most 7e-5 (Case 2's alpha) by the end.
     #[test]
     fn scout_table_1_with_the_papers_law_is_pinned() {
         let pinned = [
