@@ -95,20 +95,25 @@ fn main() {
         // Steps per second, from the cost per step.
         let rate = |us: Option<f64>| us.map(|us| 1e6 / us);
         let d = duration(n);
-        let (mut ls, mut sim, mut base, mut ratio) = (vec![], vec![], vec![], vec![]);
+        let (mut ls, mut sim, mut base) = (vec![], vec![], vec![]);
+        // Ratios of one round's figures only (a failed run leaves its round out of the ratio).
+        let (mut over, mut ratio) = (vec![], vec![]);
         for _ in 0..rounds {
             let a = rate(common::lockstep_step_us(n, d));
+            let s = rate(common::simulate_step_us(n, d));
             let b = baseline
                 .as_deref()
                 .and_then(|bin| rate(common::lockstep_step_us_of(bin, n, d)));
             ls.extend(a);
-            sim.extend(rate(common::simulate_step_us(n, d)));
+            sim.extend(s);
             base.extend(b);
+            if let (Some(a), Some(s)) = (a, s) {
+                over.push(a / s);
+            }
             if let (Some(a), Some(b)) = (a, b) {
                 ratio.push(a / b);
             }
         }
-        let over: Vec<f64> = ls.iter().zip(&sim).map(|(a, b)| a / b).collect();
         println!(
             "| {n} | {d} | {} | {} | {} | {} | {} |",
             common::spread(&ls, 0),

@@ -129,19 +129,19 @@ pub struct SummaryBuilder {
     summary: RunSummary,
 }
 
-/// The distance of O (ground truth) from the target (m): a square root, not `hypot` (no
-/// overflow at a robot's scale, and it runs every step).
-fn actual_error_m(o: &StepObservation) -> f64 {
+/// Whether O (ground truth) is within [`CONVERGED_RADIUS_M`] of the target: a square root, not
+/// `hypot` (no overflow at a robot's scale, and it runs every step).
+fn inside(o: &StepObservation) -> bool {
     let (dx, dy) = (
         o.truth_centre[0] - o.target[0],
         o.truth_centre[1] - o.target[1],
     );
-    (dx * dx + dy * dy).sqrt()
+    (dx * dx + dy * dy).sqrt() < CONVERGED_RADIUS_M
 }
 
-/// The whole convergence criterion for one observation.
-fn converged(o: &StepObservation) -> bool {
-    actual_error_m(o) < CONVERGED_RADIUS_M
+/// The whole convergence criterion for one observation, given [`inside`] of it.
+fn converged(o: &StepObservation, inside: bool) -> bool {
+    inside
         && o.heading_error_rad.abs() <= CONVERGED_HEADING_RAD
         && o.max_axle_offset_m <= CONVERGED_AXLE_OFFSET_M
 }
@@ -182,12 +182,13 @@ impl SummaryBuilder {
             && o.axle_kappa_max_per_m <= self.kappa_max_per_m * (1.0 + CURVATURE_ROUNDING);
         s.bound_violations += u64::from(!(centre_within && axles_within));
         s.axle_bound_violations += u64::from(!axles_within);
-        if converged(o) {
+        let is_inside = inside(o);
+        if converged(o, is_inside) {
             self.converged_since_s.get_or_insert(o.time_s);
         } else {
             self.converged_since_s = None;
         }
-        if actual_error_m(o) < CONVERGED_RADIUS_M {
+        if is_inside {
             self.inside_since_s.get_or_insert(o.time_s);
         } else {
             self.inside_since_s = None;
@@ -217,7 +218,7 @@ impl SummaryBuilder {
                 heading_error_rad: o.heading_error_rad,
                 max_axle_offset_m: o.max_axle_offset_m,
             };
-            s.converged = converged(o);
+            s.converged = converged(o, inside(o));
             s.time_to_5cm_s = self.inside_since_s;
             s.time_to_converge_s = self.converged_since_s;
         }
