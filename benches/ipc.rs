@@ -1,8 +1,8 @@
-//! The multi-process benchmark: lockstep steps per second for 2, 4 and 8 axles next to the
-//! in-process `simulate`, and the one-way hop latency of the port wrapper next to raw iceoryx2
+//! The multi-process benchmark: lockstep steps per second for 2 to 16 axles next to the
+//! in-process `simulate` (and whether its cost per step is linear in the axles), and the one-way hop latency of the port wrapper next to raw iceoryx2
 //! (same service settings) and a crossbeam channel, all measured in the same run.
 //!
-//! `cargo bench --bench ipc` prints two tables. Steps per second of a lockstep run come from the
+//! `cargo bench --bench ipc` prints three tables. Steps per second of a lockstep run come from the
 //! plant node's own loop timing (its mean cycle time, start-up excluded), over `CFMMR_BENCH_REPS`
 //! rounds (default 3), beside a baseline binary's in the same rounds when `CFMMR_BENCH_VS` names
 //! one. Hop latency: a sender thread stamps a sample with CLOCK_MONOTONIC every 20 us, a receiver
@@ -70,8 +70,10 @@ where
 }
 
 fn main() {
-    // Trains need the 14 s their validation demands to reach the target; two axles do with 5.
+    // Trains need the time their validation demands to reach the target (14 s for 8 axles, 31 s
+    // for 16); two axles do with 5.
     let duration = |n: usize| match (quick(), n) {
+        (_, 9..) => 40.0,
         (true, 2) => 5.0,
         (true, _) => 20.0,
         (false, _) => 30.0,
@@ -91,7 +93,11 @@ fn main() {
         "| axles | scenario s | lockstep (processes) | simulate (in-process) | lockstep / simulate | baseline lockstep | this / baseline, round by round |"
     );
     println!("|---|---|---|---|---|---|---|");
-    for n in [2usize, 4, 8] {
+    // Without a baseline its columns are empty, not "failed".
+    let vs = |s: String| if baseline.is_some() { s } else { "-".into() };
+    // The median cost per step (us) of each train, for the linearity table.
+    let mut costs = vec![];
+    for n in AXLES {
         // Steps per second, from the cost per step.
         let rate = |us: Option<f64>| us.map(|us| 1e6 / us);
         let d = duration(n);
@@ -119,10 +125,14 @@ fn main() {
             common::spread(&ls, 0),
             common::spread(&sim, 0),
             common::spread(&over, 3),
-            common::spread(&base, 0),
-            common::spread(&ratio, 3)
+            vs(common::spread(&base, 0)),
+            vs(common::spread(&ratio, 3))
         );
+        if let Some(rate) = median(&ls) {
+            costs.push((n, 1e6 / rate));
+        }
     }
+    linearity(&costs);
 
     let samples = if quick() { 30_000 } else { 150_000 };
     println!();
@@ -170,6 +180,50 @@ fn main() {
             }
             None => println!("| {name} | failed | | | | |"),
         }
+    }
+}
+
+/// The trains of the lockstep table.
+const AXLES: [usize; 5] = [2, 4, 8, 12, 16];
+
+fn median(v: &[f64]) -> Option<f64> {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s.get(s.len() / 2).copied()
+}
+
+/// Prints the cost per step against the least-squares line a + b n through the trains' median
+/// costs: how far each lies off it says whether the cost grows linearly in the axles.
+fn linearity(costs: &[(usize, f64)]) {
+    println!();
+    println!(
+        "lockstep cost per step (us, median of the rounds) against its least-squares line a + b n"
+    );
+    let m = costs.len() as f64;
+    let (sx, sy) = costs
+        .iter()
+        .fold((0.0, 0.0), |(sx, sy), &(n, c)| (sx + n as f64, sy + c));
+    let (mx, my) = (sx / m, sy / m);
+    let (sxy, sxx) = costs.iter().fold((0.0, 0.0), |(sxy, sxx), &(n, c)| {
+        let dx = n as f64 - mx;
+        (sxy + dx * (c - my), sxx + dx * dx)
+    });
+    if costs.len() < 2 || sxx == 0.0 {
+        println!("too few trains measured for a line");
+        return;
+    }
+    let b = sxy / sxx;
+    let a = my - b * mx;
+    println!("line: {a:.2} us + {b:.2} us per axle");
+    println!("| axles | us per step | us per axle | the line | off the line |");
+    println!("|---|---|---|---|---|");
+    for &(n, c) in costs {
+        let fit = a + b * n as f64;
+        println!(
+            "| {n} | {c:.2} | {:.2} | {fit:.2} | {:+.1} % |",
+            c / n as f64,
+            100.0 * (c - fit) / fit
+        );
     }
 }
 
