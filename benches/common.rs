@@ -49,12 +49,22 @@ pub fn lockstep_step_us(n: usize, duration_s: f64) -> Option<f64> {
     lockstep_step_us_of(env!("CARGO_BIN_EXE_cfmmr"), n, duration_s)
 }
 
-/// [`lockstep_step_us`] of the binary `bin`.
+/// [`lockstep_step_us`] of the binary `bin`, with the `--set`s of `CFMMR_BENCH_SET` (separated
+/// by white space, e.g. `realtime.cpus=[0,1]`).
 pub fn lockstep_step_us_of(bin: &str, n: usize, duration_s: f64) -> Option<f64> {
-    let v = launch_with(bin, n, "lockstep", duration_s, &[])?;
+    let v = launch_with(bin, n, "lockstep", duration_s, &bench_sets())?;
     node(&v, "plant")?["report"]["stats"]["mean_exec_ns"]
         .as_f64()
         .map(|ns| ns / 1e3)
+}
+
+/// The `--set`s of `CFMMR_BENCH_SET`.
+pub fn bench_sets() -> Vec<String> {
+    std::env::var("CFMMR_BENCH_SET")
+        .unwrap_or_default()
+        .split_whitespace()
+        .map(str::to_owned)
+        .collect()
 }
 
 /// In-process cost per plant step (us): `simulate`'s wall time over its steps.

@@ -1,13 +1,15 @@
 //! The multi-process benchmark: lockstep steps per second for 2 to 16 axles next to the
-//! in-process `simulate` (and whether its cost per step is linear in the axles), and the one-way hop latency of the port wrapper next to raw iceoryx2
-//! (same service settings) and a crossbeam channel, all measured in the same run.
+//! in-process `simulate` (and whether its cost per step is linear in the axles), and the one-way
+//! hop latency of the port wrapper next to raw iceoryx2 (same service settings) and a crossbeam
+//! channel, all measured in the same run.
 //!
 //! `cargo bench --bench ipc` prints three tables. Steps per second of a lockstep run come from the
 //! plant node's own loop timing (its mean cycle time, start-up excluded), over `CFMMR_BENCH_REPS`
 //! rounds (default 3), beside a baseline binary's in the same rounds when `CFMMR_BENCH_VS` names
-//! one. Hop latency: a sender thread stamps a sample with CLOCK_MONOTONIC every 20 us, a receiver
-//! thread polls and records (receive time - stamp) into an HdrHistogram; both threads are in one
-//! process, so they share the clock. Set `CFMMR_BENCH_QUICK=1` for a short run.
+//! one; `CFMMR_BENCH_SET` adds `--set`s to both (`realtime.cpus=[0,1]`: pinned). Hop latency: a
+//! sender thread stamps a sample with CLOCK_MONOTONIC every 20 us, a receiver thread polls and
+//! records (receive time - stamp) into an HdrHistogram; both threads are in one process, so they
+//! share the clock. Set `CFMMR_BENCH_QUICK=1` for a short run.
 
 mod common;
 
@@ -88,6 +90,10 @@ fn main() {
     );
     if let Some(b) = &baseline {
         println!("baseline binary in the same rounds: {b}");
+    }
+    let sets = common::bench_sets();
+    if !sets.is_empty() {
+        println!("lockstep with --set {}", sets.join(" --set "));
     }
     println!(
         "| axles | scenario s | lockstep (processes) | simulate (in-process) | lockstep / simulate | baseline lockstep | this / baseline, round by round |"

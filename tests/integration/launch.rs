@@ -186,10 +186,28 @@ pub(crate) fn unique(name: &str) -> String {
     format!("t{}-{name}", std::process::id())
 }
 
+/// The first CPU this process may run on (`Cpus_allowed_list` of /proc/self/status).
+fn first_allowed_cpu() -> u32 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            let list = s
+                .lines()
+                .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))?;
+            let first = list.trim().split([',', '-']).next()?;
+            first.parse().ok()
+        })
+        .unwrap_or(0)
+}
+
 #[test]
 fn lockstep_launch_equals_simulate_bit_for_bit() {
     let _machine = crate::shared_machine();
+    // Lockstep pins its nodes to `realtime.cpus` too, but never raises them to SCHED_FIFO (its
+    // waits poll): the last case asks for both.
+    let pinned = format!("realtime.cpus=[{}]", first_allowed_cpu());
     let cases: &[&[&str]] = &[
+        &["scenario.case=1", &pinned, "realtime.priority=50"],
         &["scenario.case=1"],
         &["scenario.case=2"],
         &["scenario.case=3"],
@@ -271,6 +289,15 @@ fn lockstep_launch_equals_simulate_bit_for_bit() {
             assert_eq!(t["received"].as_u64(), Some(steps), "{sets:?}: {t}");
         }
         for node in &nodes {
+            if sets.contains(&pinned.as_str()) && node["node"] != "telemetry" {
+                let rt = &node["report"]["rt"];
+                assert_eq!(
+                    rt["cpu"].as_u64(),
+                    Some(u64::from(first_allowed_cpu())),
+                    "{node}"
+                );
+                assert_eq!(rt["priority"], 0, "no SCHED_FIFO in lockstep: {node}");
+            }
             assert_eq!(node["exit_code"], 0, "{node}");
             assert!(node["loops"].as_u64().unwrap_or(0) > 0, "{node}");
             // No guard refuses a genuine sample, also when a node runs slower than the plant.

@@ -223,7 +223,8 @@ pub enum OverrunPolicy {
 pub struct RealtimeConfig {
     /// SCHED_FIFO priority 1-99 in real-time mode; 0 keeps SCHED_OTHER. Refusal is a warning.
     pub priority: u8,
-    /// CPUs to pin the nodes to, handed out round-robin (plant, kinematic, axle 1, ...); empty: none.
+    /// CPUs to pin the nodes to, handed out round-robin (plant, kinematic, axle 1, ...), in both
+    /// modes (lockstep keeps SCHED_OTHER); empty: none.
     pub cpus: Vec<u32>,
     /// Lock every node's pages in memory (mlockall). Refusal is a warning.
     pub mlockall: bool,

@@ -100,10 +100,6 @@ impl Schedule {
 }
 
 pub(super) fn rt_request(config: &Config, kind: NodeKind, mode: DriveMode) -> RtRequest {
-    if mode == DriveMode::Lockstep {
-        // Lockstep waits poll; at FIFO priority they would starve the node that works.
-        return RtRequest::default();
-    }
     let rt = &config.realtime;
     let slot = match kind {
         NodeKind::Plant => 0,
@@ -112,7 +108,13 @@ pub(super) fn rt_request(config: &Config, kind: NodeKind, mode: DriveMode) -> Rt
         NodeKind::Telemetry | NodeKind::Live => return RtRequest::default(),
     };
     RtRequest {
-        priority: rt.priority,
+        // Lockstep waits poll; at FIFO priority they would starve the node that works. Its nodes
+        // are pinned all the same: with `cpus = [0, 1]` the plant and the kinematic node, whose
+        // hand-overs make the chain, work on different CPUs from the first step.
+        priority: match mode {
+            DriveMode::Realtime => rt.priority,
+            DriveMode::Lockstep => 0,
+        },
         cpu: (!rt.cpus.is_empty()).then(|| rt.cpus[slot % rt.cpus.len()] as usize),
         mlockall: rt.mlockall,
     }
