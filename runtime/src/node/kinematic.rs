@@ -105,6 +105,11 @@ pub fn run_kinematic(run: &RunArgs) -> Result<ControllerReport, NodeRunError> {
         }
         timer.stats.rejected.unknown_publisher = sensor_subs.iter().map(Sub::refused_origin).sum();
         let end = rt::now_ns();
+        if run.mode == DriveMode::Lockstep {
+            // The node that waits on this one's output may share its CPU: let it run before the
+            // timing sample, which nobody in the chain waits on.
+            std::thread::yield_now();
+        }
         timer.record(sensors[0].step, woke, latency, end.saturating_sub(woke));
         match run.mode {
             DriveMode::Realtime => schedule.advance(end, &mut timer.stats),

@@ -245,6 +245,9 @@ pub fn run_plant(run: &RunArgs, with_telemetry: bool) -> Result<PlantReport, Nod
     };
     let mut schedule = Schedule::new(run, 0.0, 1);
     let mut completed = true;
+    // Lockstep: the timing of the step before, sent once this step's samples are out (the
+    // chain waits on those, not on it).
+    let mut pending: Option<(u64, u64, i64, u64)> = None;
     for k in 0..run.steps {
         if stop.load(Ordering::Relaxed) {
             completed = false;
@@ -254,15 +257,19 @@ pub fn run_plant(run: &RunArgs, with_telemetry: bool) -> Result<PlantReport, Nod
         if run.mode == DriveMode::Realtime {
             io.take_newest(&mut plant, k, &mut timer.stats.rejected);
         }
-        if !io.keep_up_with_telemetry(k, &stop, c)? {
-            completed = false;
-            break;
-        }
         plant.sensors(woke, &mut sensors);
         for (p, s) in io.sensors.iter_mut().zip(&sensors) {
             p.send(s);
         }
         io.truth.send(&plant.truth(woke));
+        if let Some((step, woke, latency, exec)) = pending.take() {
+            timer.record(step, woke, latency, exec);
+        }
+        // Within reach of telemetry, this step's samples included.
+        if !io.keep_up_with_telemetry(k, &stop, c)? {
+            completed = false;
+            break;
+        }
         if run.mode == DriveMode::Lockstep
             && !io.await_inputs(&mut plant, k, &ls, &mut timer.stats.rejected)?
         {
@@ -272,10 +279,17 @@ pub fn run_plant(run: &RunArgs, with_telemetry: bool) -> Result<PlantReport, Nod
         plant.advance();
         timer.stats.rejected.unknown_publisher = io.refused_origin();
         let end = rt::now_ns();
-        timer.record(k, woke, latency, end.saturating_sub(woke));
-        if run.mode == DriveMode::Realtime {
-            schedule.advance(end, &mut timer.stats);
+        let timing = (k, woke, latency, end.saturating_sub(woke));
+        match run.mode {
+            DriveMode::Lockstep => pending = Some(timing),
+            DriveMode::Realtime => {
+                timer.record(timing.0, timing.1, timing.2, timing.3);
+                schedule.advance(end, &mut timer.stats);
+            }
         }
+    }
+    if let Some((step, woke, latency, exec)) = pending {
+        timer.record(step, woke, latency, exec);
     }
     let stats = timer.finish(io.send_failures());
     let detail = summary(&plant);
