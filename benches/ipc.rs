@@ -205,6 +205,10 @@ fn linearity(costs: &[(usize, f64)]) {
     println!(
         "lockstep cost per step (us, median of the rounds) against its least-squares line a + b n"
     );
+    if costs.len() < 2 {
+        println!("too few trains measured for a line");
+        return;
+    }
     let m = costs.len() as f64;
     let (sx, sy) = costs
         .iter()
@@ -214,10 +218,6 @@ fn linearity(costs: &[(usize, f64)]) {
         let dx = n as f64 - mx;
         (sxy + dx * (c - my), sxx + dx * dx)
     });
-    if costs.len() < 2 || sxx == 0.0 {
-        println!("too few trains measured for a line");
-        return;
-    }
     let b = sxy / sxx;
     let a = my - b * mx;
     println!("line: {a:.2} us + {b:.2} us per axle");
