@@ -204,7 +204,7 @@ fn first_allowed_cpu() -> u32 {
 fn lockstep_launch_equals_simulate_bit_for_bit() {
     let _machine = crate::shared_machine();
     // Lockstep pins its nodes to `realtime.cpus` too, but never raises them to SCHED_FIFO (its
-    // waits poll): the last case asks for both.
+    // waits poll): the first case asks for both.
     let pinned = format!("realtime.cpus=[{}]", first_allowed_cpu());
     let cases: &[&[&str]] = &[
         &["scenario.case=1", &pinned, "realtime.priority=50"],
