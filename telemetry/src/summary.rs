@@ -218,7 +218,8 @@ impl SummaryBuilder {
                 heading_error_rad: o.heading_error_rad,
                 max_axle_offset_m: o.max_axle_offset_m,
             };
-            s.converged = converged(o, inside(o));
+            // The last observation's verdict, which `observe` kept.
+            s.converged = self.converged_since_s.is_some();
             s.time_to_5cm_s = self.inside_since_s;
             s.time_to_converge_s = self.converged_since_s;
         }

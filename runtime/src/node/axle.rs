@@ -3,7 +3,8 @@
 
 use super::report::{ControllerReport, NoDetail};
 use super::schedule::{
-    ControllerEnd, Lockstep, RunEnd, Schedule, Started, await_step, every, input, report, start,
+    ControllerEnd, Lockstep, RunEnd, Schedule, Started, await_step, every, input, let_consumer_run,
+    report, start,
 };
 use super::{DriveMode, NodeRunError, RunArgs};
 use crate::ipc::{Pub, Sub};
@@ -123,11 +124,7 @@ pub fn run_axle(run: &RunArgs, index: usize) -> Result<ControllerReport, NodeRun
         timer.stats.rejected.unknown_publisher =
             sensor_sub.refused_origin() + reference_sub.refused_origin();
         let end = rt::now_ns();
-        if run.mode == DriveMode::Lockstep {
-            // The node that waits on this one's output may share its CPU: let it run before the
-            // timing sample, which nobody in the chain waits on.
-            std::thread::yield_now();
-        }
+        let_consumer_run(run.mode);
         timer.record(sensor.step, woke, latency, end.saturating_sub(woke));
         match run.mode {
             DriveMode::Realtime => schedule.advance(end, &mut timer.stats),

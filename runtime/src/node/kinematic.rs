@@ -3,7 +3,8 @@
 
 use super::report::{ControllerReport, NoDetail};
 use super::schedule::{
-    ControllerEnd, Lockstep, RunEnd, Schedule, Started, await_step, every, input, report, start,
+    ControllerEnd, Lockstep, RunEnd, Schedule, Started, await_step, every, input, let_consumer_run,
+    report, start,
 };
 use super::{DriveMode, NodeRunError, RunArgs};
 use crate::ipc::{Pub, Sub};
@@ -105,11 +106,7 @@ pub fn run_kinematic(run: &RunArgs) -> Result<ControllerReport, NodeRunError> {
         }
         timer.stats.rejected.unknown_publisher = sensor_subs.iter().map(Sub::refused_origin).sum();
         let end = rt::now_ns();
-        if run.mode == DriveMode::Lockstep {
-            // The node that waits on this one's output may share its CPU: let it run before the
-            // timing sample, which nobody in the chain waits on.
-            std::thread::yield_now();
-        }
+        let_consumer_run(run.mode);
         timer.record(sensors[0].step, woke, latency, end.saturating_sub(woke));
         match run.mode {
             DriveMode::Realtime => schedule.advance(end, &mut timer.stats),

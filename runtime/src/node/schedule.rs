@@ -99,6 +99,14 @@ impl Schedule {
     }
 }
 
+/// Lockstep: a controller has sent its outputs, and the node waiting on them may share its CPU;
+/// let that one run before the controller's timing sample, which nobody in the chain waits on.
+pub(super) fn let_consumer_run(mode: DriveMode) {
+    if mode == DriveMode::Lockstep {
+        std::thread::yield_now();
+    }
+}
+
 pub(super) fn rt_request(config: &Config, kind: NodeKind, mode: DriveMode) -> RtRequest {
     let rt = &config.realtime;
     let slot = match kind {
