@@ -310,6 +310,8 @@ fn bad_sets() -> Vec<(&'static str, &'static str)> {
         ("record.queue_len=1", "record.queue_len"),
         ("record.scene_hz=1001", "record.scene_hz"),
         ("record.scene_hz=-1", "record.scene_hz"),
+        ("live.max_rate_hz=100001", "live.max_rate_hz"),
+        ("live.max_rate_hz=-1", "live.max_rate_hz"),
         ("model.mass_kg=10.0", "model.mass_kg"),
         ("model.half_track_m=0", "model.half_track_m"),
         (

@@ -288,6 +288,60 @@ fn launch_live_delivers_every_advertised_channel_on_the_wall_clock() {
     );
 }
 
+/// `live.max_rate_hz` caps what a client receives on each wire topic, at its log times; the JSON
+/// channels and the scene keep their own rates, and the report counts what was held back.
+#[test]
+fn launch_live_max_rate_hz_caps_each_wire_topic() {
+    let _machine = crate::shared_machine();
+    let port = crate::free_port();
+    let child = spawn(&args(&[
+        "launch",
+        &scout_arg(),
+        "--json",
+        "--duration-s",
+        "4",
+        "--run-id",
+        &unique("liverate"),
+        "--set",
+        "live.max_rate_hz=50",
+        "--live",
+        &format!("127.0.0.1:{port}"),
+    ]));
+    let mut socket = connect(port);
+    let taken = crate::fox::take_everything(&mut socket);
+    let out = wait_with_timeout(child, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let own_rate = [
+        "events",
+        "telemetry/histograms",
+        "summary",
+        "supervisor/outcome",
+        "scene",
+    ];
+    // 4 s of run and its start-up and stop, at 50 a second: well under 300 on every topic.
+    for (topic, n) in taken
+        .per_topic
+        .iter()
+        .filter(|(t, _)| !own_rate.contains(&t.as_str()))
+    {
+        assert!(*n <= 300, "{topic}: {n} > 300: {:?}", taken.per_topic);
+    }
+    // The 1 kHz topics are still sent, at the rate.
+    for topic in ["truth", "timing/plant", "timing/os_baseline"] {
+        let n = taken.per_topic.get(topic).copied().unwrap_or(0);
+        assert!(n >= 100, "{topic}: {n} < 100: {:?}", taken.per_topic);
+    }
+    assert!(taken.per_topic.get("summary").copied() >= Some(1));
+    let v = json(&out);
+    let live = v["nodes"]
+        .as_array()
+        .and_then(|n| n.iter().find(|n| n["node"] == "live"))
+        .map(|n| n["report"]["live"].clone())
+        .unwrap_or(Value::Null);
+    let (sent, held) = (live["messages"].as_u64(), live["decimated"].as_u64());
+    assert!(held > sent.map(|s| 5 * s), "{live}");
+}
+
 /// The panels a layout places: the leaves of its tree.
 fn layout_panels(node: &Value, out: &mut Vec<String>) {
     match node {

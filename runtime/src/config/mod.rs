@@ -136,6 +136,8 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     /// `[record]`.
     pub record: RecordConfig,
+    /// `[live]`.
+    pub live: LiveConfig,
 }
 
 impl Config {

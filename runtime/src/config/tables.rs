@@ -303,6 +303,16 @@ pub enum RecordOnError {
     Continue,
 }
 
+/// `[live]`: what the live view (`--live`) sends to a Foxglove client.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LiveConfig {
+    /// Most samples a second of log time sent on each wire topic (0: every sample). The rest
+    /// are counted (`decimated` in the live report), never recorded any less: `--record` keeps
+    /// every sample. The JSON channels and the scene are not affected.
+    pub max_rate_hz: u32,
+}
+
 /// `[record]`: how `launch --record` writes its MCAP file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

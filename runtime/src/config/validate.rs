@@ -78,6 +78,12 @@ impl Config {
         self.realtime.validate()?;
         self.campaign.validate(self)?;
         self.record.validate()?;
+        within(
+            "live.max_rate_hz",
+            self.live.max_rate_hz,
+            0..=100_000,
+            "must be in [0, 100000] (0: every sample)",
+        )?;
         self.scan.validate()
     }
 

@@ -174,6 +174,8 @@ pub struct LiveReport {
     pub messages: u64,
     /// Scene updates logged.
     pub scenes: u64,
+    /// Wire samples not sent because of `live.max_rate_hz`.
+    pub decimated: u64,
     /// Most clients connected at once.
     pub max_clients: u64,
 }

@@ -55,11 +55,21 @@ const BACKLOG: usize = 32_768;
 /// Least time between two scene updates (30 Hz).
 const SCENE_PERIOD_NS: u64 = 33_333_333;
 
+/// One advertised channel and, for a wire topic under `live.max_rate_hz`, when its next
+/// sample is due.
+struct Slot {
+    channel: Arc<RawChannel>,
+    decimate: bool,
+    due_ns: Option<u64>,
+}
+
 /// A running Foxglove server and its channels.
 pub struct LiveSink {
     server: Option<foxglove::WebSocketServerHandle>,
     ctx: Arc<Context>,
-    channels: Vec<Arc<RawChannel>>,
+    channels: Vec<Slot>,
+    /// Least log time between two samples sent on a wire topic (ns; 0: every sample).
+    min_gap_ns: u64,
     scene: Channel<SceneUpdate>,
     target: [f64; 3],
     half_track_m: f64,
@@ -91,6 +101,10 @@ impl LiveSink {
             server: None,
             ctx,
             channels: Vec::new(),
+            min_gap_ns: match config.live.max_rate_hz {
+                0 => 0,
+                hz => 1_000_000_000 / u64::from(hz),
+            },
             scene,
             target: config.scenario.target,
             half_track_m: config.robot.half_track_m,
@@ -144,7 +158,7 @@ impl LiveSink {
         schema: &[u8],
     ) -> Result<usize, LiveError> {
         let schema = Schema::new(schema_name, "ros2msg", schema.to_vec());
-        self.channel(topic, "cdr", schema)
+        self.channel(topic, "cdr", schema, true)
     }
 
     /// Advertises a `json` channel on `topic` with a `jsonschema` schema (the events, the
@@ -157,10 +171,16 @@ impl LiveSink {
         schema: &str,
     ) -> Result<usize, LiveError> {
         let schema = Schema::new(schema_name, "jsonschema", schema.as_bytes().to_vec());
-        self.channel(topic, "json", schema)
+        self.channel(topic, "json", schema, false)
     }
 
-    fn channel(&mut self, topic: &str, encoding: &str, schema: Schema) -> Result<usize, LiveError> {
+    fn channel(
+        &mut self,
+        topic: &str,
+        encoding: &str,
+        schema: Schema,
+        decimate: bool,
+    ) -> Result<usize, LiveError> {
         let channel = ChannelBuilder::new(topic)
             .context(&self.ctx)
             .message_encoding(encoding)
@@ -170,17 +190,39 @@ impl LiveSink {
                 addr: self.report.url.clone(),
                 message: format!("channel {topic}: {e}"),
             })?;
-        self.channels.push(channel);
+        self.channels.push(Slot {
+            channel,
+            decimate,
+            due_ns: None,
+        });
         self.report.channels += 1;
         Ok(self.channels.len() - 1)
     }
 
-    /// Logs one recorded CDR payload (header included) on channel `index`.
+    /// Logs one recorded CDR payload (header included) on channel `index`; on a wire topic
+    /// under `live.max_rate_hz`, only if it is due (else it is counted as decimated).
     pub fn log(&mut self, index: usize, log_time_ns: u64, cdr: &[u8]) {
-        if let Some(ch) = self.channels.get(index) {
-            ch.log_with_meta(cdr, PartialMetadata::with_log_time(log_time_ns));
-            self.report.messages += 1;
+        let gap = self.min_gap_ns;
+        let Some(slot) = self.channels.get_mut(index) else {
+            return;
+        };
+        if slot.decimate && gap > 0 {
+            match slot.due_ns {
+                // Not due yet; a time much earlier than due is a looped replay's new pass.
+                Some(due) if log_time_ns < due && due - log_time_ns <= gap => {
+                    self.report.decimated += 1;
+                    return;
+                }
+                // Due: the next one a gap later, on the same grid while it keeps up.
+                Some(due) if log_time_ns >= due && log_time_ns - due < gap => {
+                    slot.due_ns = Some(due + gap);
+                }
+                _ => slot.due_ns = Some(log_time_ns + gap),
+            }
         }
+        slot.channel
+            .log_with_meta(cdr, PartialMetadata::with_log_time(log_time_ns));
+        self.report.messages += 1;
     }
 
     /// Logs a wire message on channel `index`.
@@ -240,5 +282,42 @@ mod tests {
         for bad in ["8765", "host:", ":80", "h:99999", "h:x"] {
             assert!(parse_addr(bad).is_err(), "{bad}");
         }
+    }
+
+    /// Sends `times` on a wire channel and a JSON channel of a sink at `max_rate_hz`; returns
+    /// (wire messages sent, decimated, JSON messages sent).
+    fn sent_at(max_rate_hz: u32, times: &[u64]) -> (u64, u64, u64) {
+        let mut config = Config::default();
+        config.live.max_rate_hz = max_rate_hz;
+        let mut sink = LiveSink::new("127.0.0.1:0", &config).unwrap();
+        let wire = sink.declare("truth", "cfmmr/Truth", b"uint8 a").unwrap();
+        let json = sink.declare_json("events", "cfmmr.Event", "{}").unwrap();
+        for &t in times {
+            sink.log(wire, t, &[0, 1, 0, 0, 7]);
+        }
+        let wire_sent = sink.report.messages;
+        for &t in times {
+            sink.log(json, t, b"{}");
+        }
+        let r = sink.finish();
+        (wire_sent, r.decimated, r.messages - wire_sent)
+    }
+
+    #[test]
+    fn max_rate_hz_decimates_wire_topics_only() {
+        let ms = 1_000_000u64;
+        // One second at 1 kHz, on a clock that jitters by up to 0.4 ms.
+        let jittered: Vec<u64> = (0..1000u64)
+            .map(|i| i * ms + (i * 7919 % 5) * ms / 10)
+            .collect();
+        assert_eq!(sent_at(0, &jittered), (1000, 0, 1000));
+        assert_eq!(sent_at(100, &jittered), (100, 900, 1000));
+        assert_eq!(sent_at(1000, &jittered).0, 1000);
+        // A looped replay's second pass starts its times over: it is sent again at the rate.
+        let looped: Vec<u64> = jittered.iter().chain(&jittered).copied().collect();
+        assert_eq!(sent_at(100, &looped), (200, 1800, 2000));
+        // A gap in the stream (a paused replay) restarts the grid rather than bursting.
+        let gapped: Vec<u64> = (0..100u64).chain(5000..5100).map(|i| i * ms).collect();
+        assert_eq!(sent_at(100, &gapped).0, 20);
     }
 }
