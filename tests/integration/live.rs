@@ -161,6 +161,15 @@ fn check_run_view(seen: &Seen, what: &str, passes: usize) {
     );
 }
 
+/// The live node's report (`nodes[].report.live`) in a `launch --json`.
+fn live_report(out: &std::process::Output) -> Value {
+    json(out)["nodes"]
+        .as_array()
+        .and_then(|n| n.iter().find(|n| n["node"] == "live"))
+        .map(|n| n["report"]["live"].clone())
+        .unwrap_or(Value::Null)
+}
+
 fn v_passes(out: &std::process::Output) -> usize {
     json(out)["passes"].as_u64().unwrap_or(1) as usize
 }
@@ -187,12 +196,7 @@ fn launch_live_serves_the_run_to_a_foxglove_client() {
     drop(socket);
     let out = wait_with_timeout(child, Duration::from_secs(30));
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
-    let v = json(&out);
-    let live = v["nodes"]
-        .as_array()
-        .and_then(|n| n.iter().find(|n| n["node"] == "live"))
-        .map(|n| n["report"]["live"].clone())
-        .unwrap_or(Value::Null);
+    let live = live_report(&out);
     assert!(live["messages"].as_u64() > Some(10_000), "{live}");
     assert_eq!(live["max_clients"], 1, "{live}");
     assert!(
@@ -332,14 +336,9 @@ fn launch_live_max_rate_hz_caps_each_wire_topic() {
         assert!(n >= 100, "{topic}: {n} < 100: {:?}", taken.per_topic);
     }
     assert!(taken.per_topic.get("summary").copied() >= Some(1));
-    let v = json(&out);
-    let live = v["nodes"]
-        .as_array()
-        .and_then(|n| n.iter().find(|n| n["node"] == "live"))
-        .map(|n| n["report"]["live"].clone())
-        .unwrap_or(Value::Null);
+    let live = live_report(&out);
     let (sent, held) = (live["messages"].as_u64(), live["decimated"].as_u64());
-    assert!(held > sent.map(|s| 5 * s), "{live}");
+    assert!(sent > Some(0) && held > sent.map(|s| 5 * s), "{live}");
 }
 
 /// The panels a layout places: the leaves of its tree.
