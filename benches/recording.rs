@@ -13,7 +13,10 @@
 //! subscribed to every channel for the whole run, and the traffic it received is printed.
 //! `CFMMR_BENCH_VS=/path/to/cfmmr` runs that binary too (a build from before a change), its
 //! runs interleaved with this one's in the same rounds, each with its own tables;
-//! `CFMMR_BENCH_AXLES` (default `2,8`) chooses the trains.
+//! `CFMMR_BENCH_VS_SET='KEY=VALUE ...'` runs a baseline with these `--set`s (this build when
+//! `CFMMR_BENCH_VS` is unset: a setting against its default, e.g. `live.max_rate_hz=100`);
+//! `CFMMR_BENCH_SET` adds `--set`s to every run; `CFMMR_BENCH_AXLES` (default `2,8`) chooses
+//! the trains.
 
 #[path = "../tests/integration/fox.rs"]
 mod fox;
@@ -43,7 +46,7 @@ struct Run {
 }
 
 fn run(
-    exe: &str,
+    (exe, sets): (&str, &[String]),
     n: usize,
     duration_s: f64,
     priority: u8,
@@ -62,6 +65,9 @@ fn run(
     .args(["--set", &format!("robot.n_axles={n}")])
     .args(["--set", &format!("realtime.priority={priority}")])
     .args(["--set", &format!("realtime.mlockall={}", priority > 0)]);
+    for set in sets {
+        cmd.args(["--set", set]);
+    }
     if let Some(path) = record {
         cmd.arg("--record").arg(path);
     }
@@ -157,9 +163,23 @@ fn main() {
         if priority > 0 { "FIFO" } else { "OTHER" }
     );
     let this = env!("CARGO_BIN_EXE_cfmmr").to_owned();
-    let mut exes = vec![("this build".to_owned(), this)];
-    if let Ok(other) = std::env::var("CFMMR_BENCH_VS") {
-        exes.push((format!("baseline {other}"), other));
+    let sets_of = |key: &str| -> Vec<String> {
+        let v = std::env::var(key).unwrap_or_default();
+        v.split_whitespace().map(str::to_owned).collect()
+    };
+    let (common, vs_sets) = (sets_of("CFMMR_BENCH_SET"), sets_of("CFMMR_BENCH_VS_SET"));
+    // (label, binary, its `--set`s)
+    let mut exes = vec![("this build".to_owned(), this.clone(), common.clone())];
+    let other = std::env::var("CFMMR_BENCH_VS").ok();
+    if other.is_some() || !vs_sets.is_empty() {
+        let exe = other.unwrap_or(this);
+        let sets: Vec<String> = common.iter().chain(&vs_sets).cloned().collect();
+        let with = if vs_sets.is_empty() {
+            String::new()
+        } else {
+            format!(" with --set {}", vs_sets.join(" --set "))
+        };
+        exes.push((format!("baseline {exe}{with}"), exe, sets));
     }
     let trains: Vec<usize> = std::env::var("CFMMR_BENCH_AXLES")
         .unwrap_or_else(|_| "2,8".into())
@@ -190,7 +210,7 @@ fn main() {
                     let path = dir.join(format!("n{n}-{rep}-{e}.mcap"));
                     let record = (recorded && !live).then_some(path.as_path());
                     match run(
-                        &exes[e].1,
+                        (&exes[e].1, &exes[e].2),
                         n,
                         duration_s,
                         priority,
@@ -205,7 +225,7 @@ fn main() {
                 }
             }
         }
-        for ((label, _), (off, on)) in exes.iter().zip(&runs) {
+        for ((label, _, _), (off, on)) in exes.iter().zip(&runs) {
             print_side(&side, &format!("{n} axles, {label}"), off, on);
         }
     }
