@@ -161,6 +161,37 @@ fn check_run_view(seen: &Seen, what: &str, passes: usize) {
     );
 }
 
+/// `launch --json --live` of the scout for `duration_s` with `sets` (`--set`s), serving on `port`.
+fn launch_live(duration_s: &str, id: &str, sets: &[&str], port: u16) -> std::process::Child {
+    let mut argv = vec![
+        "launch".to_owned(),
+        scout_arg(),
+        "--json".into(),
+        "--duration-s".into(),
+        duration_s.into(),
+        "--run-id".into(),
+        unique(id),
+    ];
+    for set in sets {
+        argv.extend(["--set".into(), (*set).to_owned()]);
+    }
+    argv.extend(["--live".into(), format!("127.0.0.1:{port}")]);
+    let argv: Vec<&str> = argv.iter().map(String::as_str).collect();
+    spawn(&args(&argv))
+}
+
+/// A 4 s `launch --live` with `sets`, a client subscribed to every channel it advertises for the
+/// whole run: what the client took, and the launch's output (asserted to exit 0).
+fn take_everything_of_a_run(id: &str, sets: &[&str]) -> (crate::fox::Taken, std::process::Output) {
+    let port = crate::free_port();
+    let child = launch_live("4", id, sets, port);
+    let mut socket = connect(port);
+    let taken = crate::fox::take_everything(&mut socket);
+    let out = wait_with_timeout(child, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    (taken, out)
+}
+
 /// The live node's report (`nodes[].report.live`) in a `launch --json`.
 fn live_report(out: &std::process::Output) -> Value {
     json(out)["nodes"]
@@ -178,18 +209,7 @@ fn v_passes(out: &std::process::Output) -> usize {
 fn launch_live_serves_the_run_to_a_foxglove_client() {
     let _machine = crate::shared_machine();
     let port = crate::free_port();
-    let run_id = unique("live");
-    let child = spawn(&args(&[
-        "launch",
-        &scout_arg(),
-        "--json",
-        "--duration-s",
-        "8",
-        "--run-id",
-        &run_id,
-        "--live",
-        &format!("127.0.0.1:{port}"),
-    ]));
+    let child = launch_live("8", "live", &[], port);
     let mut socket = connect(port);
     let seen = watch(&mut socket, &["truth", "timing/plant", "scene"], 20);
     check_run_view(&seen, "launch --live", 1);
@@ -243,25 +263,10 @@ fn replay_live_serves_a_recording_to_a_foxglove_client() {
 #[test]
 fn launch_live_delivers_every_advertised_channel_on_the_wall_clock() {
     let _machine = crate::shared_machine();
-    let port = crate::free_port();
     let wall_start = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64);
-    let child = spawn(&args(&[
-        "launch",
-        &scout_arg(),
-        "--json",
-        "--duration-s",
-        "4",
-        "--run-id",
-        &unique("liveall"),
-        "--live",
-        &format!("127.0.0.1:{port}"),
-    ]));
-    let mut socket = connect(port);
-    let taken = crate::fox::take_everything(&mut socket);
-    let out = wait_with_timeout(child, Duration::from_secs(30));
-    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let (taken, _) = take_everything_of_a_run("liveall", &[]);
     let silent: Vec<&String> = taken
         .per_topic
         .iter()
@@ -297,24 +302,7 @@ fn launch_live_delivers_every_advertised_channel_on_the_wall_clock() {
 #[test]
 fn launch_live_max_rate_hz_caps_each_wire_topic() {
     let _machine = crate::shared_machine();
-    let port = crate::free_port();
-    let child = spawn(&args(&[
-        "launch",
-        &scout_arg(),
-        "--json",
-        "--duration-s",
-        "4",
-        "--run-id",
-        &unique("liverate"),
-        "--set",
-        "live.max_rate_hz=50",
-        "--live",
-        &format!("127.0.0.1:{port}"),
-    ]));
-    let mut socket = connect(port);
-    let taken = crate::fox::take_everything(&mut socket);
-    let out = wait_with_timeout(child, Duration::from_secs(30));
-    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let (taken, out) = take_everything_of_a_run("liverate", &["live.max_rate_hz=50"]);
     let own_rate = [
         "events",
         "telemetry/histograms",
