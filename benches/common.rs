@@ -60,7 +60,12 @@ pub fn lockstep_step_us_of(bin: &str, n: usize, duration_s: f64) -> Option<f64> 
 
 /// The `--set`s of `CFMMR_BENCH_SET`.
 pub fn bench_sets() -> Vec<String> {
-    std::env::var("CFMMR_BENCH_SET")
+    sets_of("CFMMR_BENCH_SET")
+}
+
+/// The `--set`s in the environment variable `key` (separated by white space).
+pub fn sets_of(key: &str) -> Vec<String> {
+    std::env::var(key)
         .unwrap_or_default()
         .split_whitespace()
         .map(str::to_owned)

@@ -18,6 +18,7 @@
 //! `CFMMR_BENCH_SET` adds `--set`s to every run; `CFMMR_BENCH_AXLES` (default `2,8`) chooses
 //! the trains.
 
+mod common;
 #[path = "../tests/integration/fox.rs"]
 mod fox;
 
@@ -163,17 +164,13 @@ fn main() {
         if priority > 0 { "FIFO" } else { "OTHER" }
     );
     let this = env!("CARGO_BIN_EXE_cfmmr").to_owned();
-    let sets_of = |key: &str| -> Vec<String> {
-        let v = std::env::var(key).unwrap_or_default();
-        v.split_whitespace().map(str::to_owned).collect()
-    };
-    let (common, vs_sets) = (sets_of("CFMMR_BENCH_SET"), sets_of("CFMMR_BENCH_VS_SET"));
+    let (every_run, vs_sets) = (common::bench_sets(), common::sets_of("CFMMR_BENCH_VS_SET"));
     // (label, binary, its `--set`s)
-    let mut exes = vec![("this build".to_owned(), this.clone(), common.clone())];
+    let mut exes = vec![("this build".to_owned(), this.clone(), every_run.clone())];
     let other = std::env::var("CFMMR_BENCH_VS").ok();
     if other.is_some() || !vs_sets.is_empty() {
         let exe = other.unwrap_or(this);
-        let sets: Vec<String> = common.iter().chain(&vs_sets).cloned().collect();
+        let sets: Vec<String> = every_run.iter().chain(&vs_sets).cloned().collect();
         let with = if vs_sets.is_empty() {
             String::new()
         } else {
