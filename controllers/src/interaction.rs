@@ -220,6 +220,15 @@ impl KinematicLayer {
         }
     }
 
+    /// A train's leader travel so far, the arc length of the path it laid (m); none for two
+    /// axles.
+    pub fn leader_travel_m(&self) -> Option<f64> {
+        match &self.generator {
+            Generator::Cascade(_) => None,
+            Generator::Train { follow, .. } => Some(follow.path().head_s_m()),
+        }
+    }
+
     /// One step from the axles' measurements: writes each axle's reference velocities into
     /// `refs` and reference poses into `poses` (taken by the axles as `anchor` says).
     pub fn step(

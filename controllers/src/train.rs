@@ -124,12 +124,20 @@ impl TrainPath {
         self.samples.push_back(PathSample { s_m, pose });
     }
 
-    /// The leader has moved to `pose`: its forward travel extends the path.
+    /// The leader has moved to `pose`: its travel along its heading, signed, moves the path's
+    /// head, and a head past the newest sample by [`PATH_SPACING_M`] extends the path.
+    ///
+    /// Signed, so that what is not travel cannot add up to travel: a measured pose jitters by
+    /// encoder noise (about 24 um a wheel at 5 counts of 60000 a revolution), and the positive
+    /// part alone of each step's displacement turned that jitter at rest into about 9 mm/s of
+    /// phantom travel, on which the followers' references crowded the leader. The signed sum
+    /// telescopes to the displacement along the heading: noise, missed counts and slip that
+    /// come and go cancel, and only what the odometry keeps (a bias) remains.
     pub fn extend(&mut self, pose: Pose) {
         let h = self.head;
         let mean = h.heading_rad + 0.5 * wrap_angle(pose.heading_rad - h.heading_rad);
         let ds = mean.cos() * (pose.x_m - h.x_m) + mean.sin() * (pose.y_m - h.y_m);
-        self.head_s_m += ds.max(0.0);
+        self.head_s_m += ds;
         self.head = pose;
         let last = self.samples.back().map_or(f64::NEG_INFINITY, |p| p.s_m);
         if self.head_s_m - last >= PATH_SPACING_M {

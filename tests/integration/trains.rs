@@ -1,9 +1,9 @@
 //! The n-axle train configs (`configs/train3.toml` to `train16.toml`): each converges, the
 //! whole train judged (O, its heading, every axle against its slot) with no axle's reference out
-//! of its bounds, in Cases 1, 2 and 3 in `simulate`; a lockstep launch (one process per axle)
-//! equals `simulate` bit for bit; a real-time launch at 1 kHz converges for 3, 4 and 8 axles.
-//! The scout's short move converges for 3, 4 and 8 axles, and a train that cannot get there is
-//! refused before the run.
+//! of its bounds, in Cases 1, 2 and 3 in `simulate`, with ideal and with noisy encoders; a
+//! lockstep launch (one process per axle) equals `simulate` bit for bit; a real-time launch at
+//! 1 kHz converges for 3, 4 and 8 axles. The scout's short move converges for 3, 4 and 8 axles,
+//! and a train that cannot get there is refused before the run.
 
 use crate::launch::{args, json, run_with_timeout, unique};
 use crate::{cfmmr, root, stderr};
@@ -92,6 +92,33 @@ fn trains_converge_in_every_case() {
             assert_eq!(v["n_axles"], n, "{path}");
             let what = format!("{n} axles, lane change, Case {case}");
             eprintln!("{}", assert_whole_train_converged(&v, &what));
+        }
+    }
+}
+
+/// With the encoders of the realistic profile (5 counts of noise, `configs/scout-realistic.toml`)
+/// and twice that, every train converges in every Case, judged whole, with no reference out of
+/// its bounds. When the leader's path took the positive part of each measured step, the noise
+/// became phantom travel at rest: train4 ended 0.81 m off, facing backwards, in Cases 2 and 3.
+#[test]
+fn trains_converge_with_noisy_encoders_in_every_case() {
+    for (n, path) in TRAINS {
+        for case in 1..=3 {
+            for counts in [5, 10] {
+                let out = cfmmr(args(&[
+                    "simulate",
+                    &config(path),
+                    "--set",
+                    &format!("scenario.case={case}"),
+                    "--set",
+                    &format!("sensors.encoder_noise_counts={counts}"),
+                    "--json",
+                ]));
+                assert!(out.status.success(), "{path}: {}", stderr(&out));
+                let v = json(&out);
+                let what = format!("{n} axles, lane change, Case {case}, {counts} counts of noise");
+                eprintln!("{}", assert_whole_train_converged(&v, &what));
+            }
         }
     }
 }

@@ -232,6 +232,49 @@ mod tests {
         }
     }
 
+    /// A train standing on its slots with the realistic profile's encoder noise (5 counts of
+    /// 60000 a revolution, `configs/scout-realistic.toml`), its leader fed back measured (Cases
+    /// 2 and 3): the path the leader lays grows by the leader's true travel only (the
+    /// difference, phantom travel, below 0.1 mm/s). When each step's measured displacement was
+    /// rectified, the noise became about 9 mm/s of phantom travel and the followers' references
+    /// crowded the leader.
+    #[test]
+    fn encoder_noise_at_rest_lays_no_phantom_travel() {
+        let (front_slot_x_m, duration_s) = (3.0 + 1.5 * 0.35, 20.0);
+        for case in ["scenario.case=2", "scenario.case=3"] {
+            let c = scout(&[
+                case,
+                "robot.n_axles=4",
+                "scenario.start=[3.0, 0.5, 0.0]",
+                "scenario.target=[3.0, 0.5, 0.0]",
+                "sensors.encoder_noise_counts=5",
+                "scenario.duration_s=20.0",
+            ]);
+            let mut run = match ClosedLoop::new(&c) {
+                Ok(r) => r,
+                Err(e) => panic!("{e}"),
+            };
+            run.run(c.steps_for(duration_s));
+            let travel = run
+                .kinematic()
+                .layer()
+                .leader_travel_m()
+                .unwrap_or(f64::NAN);
+            // The train stands along x: the front axle's true travel is its change of x.
+            let moved = run
+                .plant()
+                .truth()
+                .first()
+                .map_or(f64::NAN, |a| a.pose.x_m - front_slot_x_m);
+            let phantom_mps = (travel - moved) / duration_s;
+            assert!(
+                phantom_mps.abs() < 1e-4,
+                "{case}: path {travel} m, truly {moved} m in {duration_s} s"
+            );
+            assert!(moved.abs() < 0.01, "{case}: the front axle moved {moved} m");
+        }
+    }
+
     #[test]
     fn slower_controllers_than_the_plant_still_converge() {
         let r = run(&["rates.kinematic_hz=100", "rates.axle_hz=500"]);
