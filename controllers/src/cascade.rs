@@ -104,12 +104,41 @@ pub struct AxleReference {
     pub omega_radps: f64,
 }
 
+/// Beyond the paper: how fast two axles' bend may change (`kinematic.bend_rate_per_m`).
+///
+/// The paper's cascade takes psi from (35) at every step, so psi jumps whenever the law's
+/// curvature does, and (36) turns the jump into psi_dot, whatever O's speed: the axles pivot.
+/// As v -> 0 that is at its worst: the law's curvature is phi_dot / v of two vanishing numbers,
+/// it swings between -kappa_max and +kappa_max with the noise, psi swings by +-0.468 rad and
+/// the references ask yaw rates of 18 rad/s and speeds of -0.5 m/s (reverse) of axles standing
+/// still, which fold the frame.
+///
+/// A frame's bend changes as its axles roll. Under this limit the bend psi is a state of its
+/// own: it moves toward (35)'s as the psi_dot filter would move it, at most `rate_per_m`
+/// radians per metre O travels (so at rest it holds), and never so fast that (36)'s
+/// foreshortening term reverses an axle or drives it past v_max; O's speed is first held to
+/// v_max cos(b psi), the speed at which the end axles of the bend reach v_max. The axles'
+/// curvature may still exceed kappa_max while the bend changes (the summary counts it):
+/// holding it would slow the bend to a fraction of a radian per metre near kappa_max, which
+/// (13)'s final approach and the supervisor's paths, built for a unicycle, do not survive
+/// (docs/results.md).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BendLimit {
+    /// v_max of every axle (m/s).
+    pub v_max_mps: f64,
+    /// The most psi may change per metre O travels (rad/m), > 0.
+    pub rate_per_m: f64,
+}
+
 /// The cascade state: the filtered psi_dot of (36).
 #[derive(Debug, Clone)]
 pub struct Cascade {
     frame_length_m: f64,
     n_axles: usize,
     filter_s: f64,
+    bend_limit: Option<BendLimit>,
+    /// Steps the bend limit held psi_dot back from the filter's, or O's speed.
+    bend_limited: u64,
     psi_prev: Option<f64>,
     psi_dot: f64,
     psi: f64,
@@ -118,6 +147,9 @@ pub struct Cascade {
     /// The solve's sines and cosines of b |psi|, near the last step's.
     near_b_psi: NearAngle,
     kappa_prev: f64,
+    /// (35)'s psi for `kappa_prev` and cos(b psi) there (the bend itself under a
+    /// [`BendLimit`] is `psi`).
+    solved: (f64, f64),
 }
 
 impl Cascade {
@@ -128,13 +160,27 @@ impl Cascade {
             frame_length_m,
             n_axles,
             filter_s: psi_filter_s,
+            bend_limit: None,
+            bend_limited: 0,
             psi_prev: None,
             psi_dot: 0.0,
             psi: 0.0,
             cos_b_psi: 1.0,
             near_b_psi: NearAngle::default(),
             kappa_prev: 0.0,
+            solved: (0.0, 1.0),
         }
+    }
+
+    /// The same cascade with its bend held to `limit` ([`BendLimit`]).
+    pub fn with_bend_limit(mut self, limit: BendLimit) -> Self {
+        self.bend_limit = Some(limit);
+        self
+    }
+
+    /// Steps the bend limit held psi_dot back from the filter's, or O's speed.
+    pub fn bend_limited_steps(&self) -> u64 {
+        self.bend_limited
     }
 
     /// The relative steering angle psi of the last step (rad).
@@ -149,12 +195,19 @@ impl Cascade {
 
     /// One step: solves (35) for the command and writes each axle's reference (36) into `out`
     /// (front first; `out.len()` is the number of axles). `dt_s` is the kinematic period.
-    pub fn step(&mut self, cmd: &KinematicCommand, dt_s: f64, out: &mut [AxleReference]) {
+    /// Returns the command O is given: `cmd` itself, or under a [`BendLimit`] the command the
+    /// bend allows.
+    pub fn step(
+        &mut self,
+        cmd: &KinematicCommand,
+        dt_s: f64,
+        out: &mut [AxleReference],
+    ) -> KinematicCommand {
         // The same curvature gives the same psi: skip the solve (bit-identical either way).
         let n = out.len();
         let b = (n.max(2) - 1) as f64;
         let (psi, cos_b_psi) = if cmd.kappa_per_m.to_bits() == self.kappa_prev.to_bits() {
-            (self.psi, self.cos_b_psi)
+            self.solved
         } else {
             // psi moves little from step to step: sines and cosines near the last ones.
             let near = &mut self.near_b_psi;
@@ -162,7 +215,7 @@ impl Cascade {
                 cmd.kappa_per_m,
                 self.frame_length_m,
                 self.n_axles,
-                Some(self.psi.abs()),
+                Some(self.solved.0.abs()),
                 |x| near.sin_cos(x),
             );
             // cos is even, so the root's sign does not change it.
@@ -173,6 +226,10 @@ impl Cascade {
             (psi, cos)
         };
         self.kappa_prev = cmd.kappa_per_m;
+        self.solved = (psi, cos_b_psi);
+        if let Some(limit) = self.bend_limit {
+            return self.step_limited(cmd, psi, dt_s, limit, out);
+        }
         let prev = *self.psi_prev.get_or_insert(psi);
         let raw = (psi - prev) / dt_s;
         self.psi_dot = if self.filter_s > 0.0 {
@@ -193,6 +250,60 @@ impl Cascade {
                 + self.frame_length_m * psi * self.psi_dot * a * (a * a - 3.0 * b * b) / 12.0;
             r.omega_radps = cmd.phi_dot_radps + a * self.psi_dot;
         }
+        *cmd
+    }
+}
+
+impl Cascade {
+    /// [`Self::step`] under a [`BendLimit`] ([`BendLimit`] says how), with (35)'s psi
+    /// `psi_35`; returns the command O is given.
+    fn step_limited(
+        &mut self,
+        cmd: &KinematicCommand,
+        psi_35: f64,
+        dt_s: f64,
+        limit: BendLimit,
+        out: &mut [AxleReference],
+    ) -> KinematicCommand {
+        let n = out.len();
+        let b = (n.max(2) - 1) as f64;
+        let l = self.frame_length_m;
+        // The first step starts the bend at (35)'s, as the reference shape does.
+        let psi = *self.psi_prev.get_or_insert(psi_35);
+        let cos_b_psi = (b * psi).cos();
+        let v = cmd.v_mps.min(limit.v_max_mps * cos_b_psi);
+        let v_centre = v / cos_b_psi;
+        let wanted = (psi_35 - psi) / (self.filter_s + dt_s);
+        let (mut lo, mut hi) = (-limit.rate_per_m * v, limit.rate_per_m * v);
+        for i in 0..n {
+            // 0 <= v_i = v_centre + g psi_dot <= v_max.
+            let a = axle_offset(i, n);
+            let g = l * psi * a * (a * a - 3.0 * b * b) / 12.0;
+            let (stop, top) = (-v_centre / g, (limit.v_max_mps - v_centre) / g);
+            if g > 0.0 {
+                (lo, hi) = (lo.max(stop), hi.min(top));
+            } else if g < 0.0 {
+                (lo, hi) = (lo.max(top), hi.min(stop));
+            }
+        }
+        // Invariant: lo <= 0 <= hi (each bound holds at psi_dot = 0, v_centre <= v_max).
+        let psi_dot = flush_subnormal(if lo <= hi { wanted.clamp(lo, hi) } else { 0.0 });
+        self.bend_limited += u64::from(psi_dot != wanted || v < cmd.v_mps);
+        self.psi_dot = psi_dot;
+        self.psi = psi;
+        self.cos_b_psi = cos_b_psi;
+        self.psi_prev = Some(psi + psi_dot * dt_s);
+        let given = KinematicCommand {
+            v_mps: v,
+            kappa_per_m: cmd.kappa_per_m,
+            phi_dot_radps: cmd.kappa_per_m * v,
+        };
+        for (i, r) in out.iter_mut().enumerate() {
+            let a = axle_offset(i, n);
+            r.v_mps = v_centre + l * psi * psi_dot * a * (a * a - 3.0 * b * b) / 12.0;
+            r.omega_radps = given.phi_dot_radps + a * psi_dot;
+        }
+        given
     }
 }
 
@@ -279,6 +390,80 @@ mod tests {
                 // Neighbours sit on the chord of an arc of length L bent by 2 psi.
                 let chord = if psi == 0.0 { l } else { l * psi.sin() / psi };
                 prop_assert!((w[0].distance_m(w[1]) - chord).abs() < 1e-12);
+            }
+        }
+    }
+
+    proptest! {
+        /// Under a bend limit no axle's reference reverses or passes v_max, and psi changes by
+        /// at most the rate per metre O travels (so at rest it holds, whatever the curvature).
+        #[test]
+        fn a_limited_bend_never_reverses_an_axle(
+            steps in proptest::collection::vec((0.0f64..0.5, -3.0f64..3.0), 1..300),
+        ) {
+            let limit = BendLimit { v_max_mps: 0.5, rate_per_m: 30.0 };
+            let mut c = Cascade::new(0.35, 2, 0.05).with_bend_limit(limit);
+            let mut out = [AxleReference::default(); 2];
+            let dt = 0.001;
+            let mut psi = None;
+            for (i, &(v, kappa)) in steps.iter().enumerate() {
+                // Every third step at rest.
+                let v = if i % 3 == 0 { 0.0 } else { v };
+                let cmd = KinematicCommand { v_mps: v, kappa_per_m: kappa, phi_dot_radps: kappa * v };
+                let given = c.step(&cmd, dt, &mut out);
+                prop_assert!(given.v_mps <= v && given.kappa_per_m == kappa);
+                for r in out {
+                    prop_assert!(r.v_mps >= -1e-15 && r.v_mps <= 0.5 + 1e-15, "{r:?} at {cmd:?}");
+                }
+                prop_assert!(c.psi_dot_radps().abs() <= 30.0 * given.v_mps * (1.0 + 1e-12));
+                if let Some(before) = psi.replace(c.psi_rad()) && v == 0.0 {
+                    // The bend of this step is the last one's advanced by its rate.
+                    prop_assert!((c.psi_rad() - before).abs() <= 30.0 * 0.5 * dt * (1.0 + 1e-12));
+                }
+                if v == 0.0 {
+                    prop_assert_eq!(c.psi_dot_radps(), 0.0);
+                    for r in out {
+                        prop_assert_eq!(r.v_mps, 0.0);
+                        prop_assert_eq!(r.omega_radps, 0.0);
+                    }
+                }
+            }
+        }
+    }
+
+    /// At rest the paper's cascade pivots the axles when the curvature flips (psi jumps by
+    /// 0.94 rad and (36) asks for it at once); a bend limit holds the bend and the axles.
+    #[test]
+    fn a_curvature_flip_at_rest_pivots_the_paper_cascade_only() {
+        let at_rest = |kappa: f64| KinematicCommand {
+            v_mps: 0.0,
+            kappa_per_m: kappa,
+            phi_dot_radps: 0.0,
+        };
+        let limit = BendLimit {
+            v_max_mps: 0.5,
+            rate_per_m: 30.0,
+        };
+        for limited in [false, true] {
+            let c = Cascade::new(0.35, 2, 0.05);
+            let mut c = if limited { c.with_bend_limit(limit) } else { c };
+            let mut out = [AxleReference::default(); 2];
+            c.step(&at_rest(3.0), 0.001, &mut out);
+            let mut worst = 0.0f64;
+            for k in 0..50 {
+                c.step(
+                    &at_rest(if k % 10 < 5 { -3.0 } else { 3.0 }),
+                    0.001,
+                    &mut out,
+                );
+                worst = out
+                    .iter()
+                    .fold(worst, |w, r| w.max(r.omega_radps.abs()).max(-r.v_mps));
+            }
+            if limited {
+                assert_eq!(worst, 0.0);
+            } else {
+                assert!(worst > 1.0, "the paper's cascade pivots: {worst}");
             }
         }
     }

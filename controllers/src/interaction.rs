@@ -22,7 +22,7 @@
 //! forward, the references follow and the train creeps past its target.
 
 use crate::axle::AxleMeasurement;
-use crate::cascade::{AxleReference, Cascade, bent_shape};
+use crate::cascade::{AxleReference, BendLimit, Cascade, bent_shape};
 use crate::geometry::{Pose, centre_pose, wrap_angle};
 use crate::kinematic::{KinematicCommand, KinematicLimits, PolarError};
 use crate::supervisor::{KinematicController, KinematicOutput, SupervisorParams};
@@ -97,6 +97,9 @@ pub struct LayerParams {
     pub n_axles: usize,
     /// Time constant of the psi_dot filter (s).
     pub psi_filter_s: f64,
+    /// Beyond the paper: two axles' bend changes by at most this much per metre O travels
+    /// (`crate::cascade::BendLimit`, rad/m); 0 is the paper's (35) at every step.
+    pub bend_rate_per_m: f64,
     /// The layer's period (s).
     pub dt_s: f64,
 }
@@ -168,7 +171,17 @@ impl KinematicLayer {
         let (controller, generator) = if p.n_axles <= 2 {
             (
                 KinematicController::new(p.limits, p.supervisor, target),
-                Generator::Cascade(Cascade::new(p.frame_length_m, p.n_axles, p.psi_filter_s)),
+                Generator::Cascade({
+                    let c = Cascade::new(p.frame_length_m, p.n_axles, p.psi_filter_s);
+                    if p.bend_rate_per_m > 0.0 {
+                        c.with_bend_limit(BendLimit {
+                            v_max_mps: p.limits.v_max_mps,
+                            rate_per_m: p.bend_rate_per_m,
+                        })
+                    } else {
+                        c
+                    }
+                }),
             )
         } else {
             let sup = SupervisorParams {
@@ -244,9 +257,10 @@ impl KinematicLayer {
                 let pose = self
                     .feedback
                     .next(measured_centre(axles), || measured_centre_velocity(axles));
-                let law = controller.step(pose, self.feedback.dt_s);
+                let mut law = controller.step(pose, self.feedback.dt_s);
+                // The command O is given: the law's, or what the bend allows of it.
+                law.cmd = cascade.step(&law.cmd, self.feedback.dt_s, refs);
                 self.feedback.last_cmd = law.cmd;
-                cascade.step(&law.cmd, self.feedback.dt_s, refs);
                 let psi_rad = cascade.psi_rad();
                 if first {
                     bent_shape(pose, psi_rad, self.frame_length_m, poses);
@@ -388,6 +402,7 @@ mod tests {
             frame_length_m: 0.35,
             n_axles: 2,
             psi_filter_s: 0.05,
+            bend_rate_per_m: 0.0,
             dt_s: 0.001,
         };
         let mut layer = KinematicLayer::new(&params, Pose::new(1.0, 0.5, 0.0));

@@ -33,6 +33,12 @@ pub struct KinematicLimits {
     pub v_des_mps: f64,
     /// Desired curvature kappa_des of the reference frame R in (14) (1/m).
     pub kappa_des_per_m: f64,
+    /// Beyond the paper: below this speed of O the curvature holds at its last value above it
+    /// (m/s); 0 is the paper's kappa = phi_dot / v down to v = 0. At such speeds kappa is the
+    /// ratio of two vanishing numbers and at v = 0 the guard below reports +-kappa_max by the
+    /// sign of phi_dot, so near the target it swings between the bounds with the noise; what
+    /// O does there changes by at most 2 kappa_max times this speed in yaw rate.
+    pub rest_speed_mps: f64,
 }
 
 impl Default for KinematicLimits {
@@ -45,6 +51,7 @@ impl Default for KinematicLimits {
             epsilon: 1e-4,
             v_des_mps: 0.0,
             kappa_des_per_m: 0.0,
+            rest_speed_mps: 0.0,
         }
     }
 }
@@ -99,6 +106,15 @@ impl KinematicLimits {
                 "v_des_mps",
                 self.v_des_mps,
                 format!("must be in [0, v_max_mps = {}]", self.v_max_mps),
+            );
+        }
+        if !(self.rest_speed_mps.is_finite()
+            && (0.0..=0.1 * self.v_max_mps).contains(&self.rest_speed_mps))
+        {
+            return err(
+                "rest_speed_mps",
+                self.rest_speed_mps,
+                format!("must be in [0, v_max_mps / 10 = {}]", 0.1 * self.v_max_mps),
             );
         }
         if !(self.kappa_des_per_m.is_finite() && self.kappa_des_per_m.abs() <= self.kappa_max_per_m)

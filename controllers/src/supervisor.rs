@@ -47,6 +47,9 @@ pub struct SupervisorParams {
     pub progress_window_s: f64,
     /// Progress expected within a window (m).
     pub progress_min_m: f64,
+    /// Beyond the first rule: a window that closes less than e window / horizon is a creep
+    /// (the approach would take longer than this), whatever the manifold says (s); 0: off.
+    pub progress_horizon_s: f64,
     /// Within this distance of the target the supervisor does not intervene (m).
     pub done_radius_m: f64,
     /// Speed along the manoeuvre (m/s), at most v_max.
@@ -72,6 +75,7 @@ impl Default for SupervisorParams {
             standoff_m: 0.7,
             progress_window_s: 3.0,
             progress_min_m: 0.01,
+            progress_horizon_s: 20.0,
             done_radius_m: 0.04,
             speed_mps: 0.4,
             max_manoeuvres: 4,
@@ -115,6 +119,15 @@ impl SupervisorParams {
             3600.0,
         )?;
         check("supervisor_progress_min_m", self.progress_min_m, 0.0, 10.0)?;
+        if !(self.progress_horizon_s.is_finite()
+            && (0.0..=3600.0).contains(&self.progress_horizon_s))
+        {
+            return Err(SupervisorParamsError {
+                key: "supervisor_progress_horizon_s",
+                value: self.progress_horizon_s,
+                allowed: "must be in [0, 3600] (0: off)".into(),
+            });
+        }
         check("supervisor_done_radius_m", self.done_radius_m, 0.0, 10.0)?;
         check(
             "supervisor_speed_mps",
@@ -257,6 +270,8 @@ pub struct KinematicController {
     log: Vec<ManoeuvreRecord>,
     stage_first: bool,
     parked: bool,
+    /// The curvature of the last law command at or above `rest_speed_mps`.
+    moving_kappa: f64,
 }
 
 impl KinematicController {
@@ -275,6 +290,7 @@ impl KinematicController {
             log: Vec::with_capacity(sup.max_manoeuvres as usize),
             stage_first: sup.final_straight_m > 0.0,
             parked: false,
+            moving_kappa: 0.0,
         }
     }
 
@@ -359,11 +375,20 @@ impl KinematicController {
             None if parked => (KinematicCommand::default(), Mode::Parked),
             None => {
                 let e0 = *self.e0_m.get_or_insert(err.e_m);
-                let (cmd, guards) = bounded_law(&self.limits, err, e0);
+                let (mut cmd, guards) = bounded_law(&self.limits, err, e0);
                 self.count(guards);
+                // Beyond the paper (`KinematicLimits::rest_speed_mps`): at rest the curvature
+                // holds.
+                if cmd.v_mps < self.limits.rest_speed_mps {
+                    cmd.kappa_per_m = self.moving_kappa;
+                    cmd.phi_dot_radps = cmd.kappa_per_m * cmd.v_mps;
+                }
                 (cmd, Mode::Law)
             }
         };
+        if cmd.v_mps >= self.limits.rest_speed_mps {
+            self.moving_kappa = cmd.kappa_per_m;
+        }
         if let Some(plan) = self.plan
             && plan.travelled_m >= plan.segments.iter().map(|s| s.1).sum::<f64>()
         {
@@ -426,8 +451,16 @@ impl KinematicController {
             // Tracking errors can leave the robot just inside the circles near the target, where
             // tanh(z) < 0 holds v at 0 for good.
             let inside = err.manifold_gap_m(self.limits.radius_m, self.limits.epsilon) < 0.0;
-            if e_at_t0 - err.e_m < self.sup.progress_min_m
-                && (off_manifold || facing_away || inside)
+            let progress = e_at_t0 - err.e_m;
+            // On the manifold (13) can creep as well as stall: v ~ tanh(z) with z ~ 0, and the
+            // heading corrects at phi_dot <= kappa_max v. A window that closes less than
+            // e / horizon of the distance per second would need longer than the horizon to
+            // arrive: a creep, which staging and a straight approach end in seconds.
+            let horizon = self.sup.progress_horizon_s;
+            let creeping =
+                horizon > 0.0 && progress < e_at_t0 * self.sup.progress_window_s / horizon;
+            if progress < self.sup.progress_min_m && (off_manifold || facing_away || inside)
+                || creeping
             {
                 return Some(ManoeuvreCause::NoProgress);
             }
@@ -585,6 +618,42 @@ mod tests {
             p = p.advance_arc(out.cmd.v_mps, out.cmd.phi_dot_radps, dt);
         }
         (p, k.counters())
+    }
+
+    /// Near the target (13)'s v vanishes and its curvature is the bound by the sign of a
+    /// noise-sized phi_dot: below `rest_speed_mps` the command keeps the curvature it last
+    /// moved with (0: the paper's, which follows the sign).
+    #[test]
+    fn below_the_rest_speed_the_curvature_holds() {
+        let target = Pose::new(1.0, 0.0, 0.0);
+        let sup = SupervisorParams {
+            enabled: false,
+            ..Default::default()
+        };
+        let far = Pose::new(0.0, 0.0, 0.0);
+        // Just short of the target, headed off it one way and then the other.
+        let near = [Pose::new(0.995, 0.0, 0.2), Pose::new(0.995, 0.0, -0.2)];
+        for rest in [0.0, 0.005] {
+            let limits = KinematicLimits {
+                rest_speed_mps: rest,
+                ..KinematicLimits::default()
+            };
+            let mut k = KinematicController::new(limits, sup, target);
+            let moving = k.step(far, 0.001).cmd;
+            assert!(moving.v_mps >= 0.005, "{moving:?}");
+            for p in near {
+                let (law, _) = bounded_law(&limits, PolarError::of(p, target), 1.0);
+                assert!(law.v_mps < 0.005 && law.kappa_per_m.abs() > 1.0, "{law:?}");
+                let cmd = k.step(p, 0.001).cmd;
+                let kappa = if rest > 0.0 {
+                    moving.kappa_per_m
+                } else {
+                    law.kappa_per_m
+                };
+                assert_eq!(cmd.kappa_per_m, kappa, "rest {rest} at {p:?}");
+                assert_eq!(cmd.phi_dot_radps, kappa * cmd.v_mps);
+            }
+        }
     }
 
     #[test]

@@ -62,7 +62,8 @@ pub fn print_simulation(command: &str, cfg: &Config, r: &SimulationReport) {
         cfg.kinematic.kappa_max_per_m,
     );
     println!(
-        "          axles' references max speed {:.4} m/s, max |curvature| {:.4} 1/m; {} steps out of bounds, {} of them by an axle",
+        "          axles' references speed {:.4} to {:.4} m/s, max |curvature| {:.4} 1/m; {} steps out of bounds, {} of them by an axle",
+        s.min_axle_speed_mps,
         s.max_axle_speed_mps,
         s.max_axle_abs_curvature_per_m,
         s.bound_violations,

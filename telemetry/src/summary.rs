@@ -107,6 +107,8 @@ pub struct RunSummary {
     pub max_abs_curvature_per_m: f64,
     /// Largest reference speed of any axle (m/s).
     pub max_axle_speed_mps: f64,
+    /// Smallest reference speed of any axle (m/s): below 0, an axle was asked to reverse.
+    pub min_axle_speed_mps: f64,
     /// Largest reference |curvature| of any axle (1/m).
     pub max_axle_abs_curvature_per_m: f64,
     /// Steps whose command of O, or reference of any axle, left v in [0, v_max] or
@@ -172,6 +174,11 @@ impl SummaryBuilder {
         s.max_speed_mps = s.max_speed_mps.max(o.v_mps);
         s.max_abs_curvature_per_m = s.max_abs_curvature_per_m.max(o.kappa_per_m.abs());
         s.max_axle_speed_mps = s.max_axle_speed_mps.max(o.axle_v_max_mps);
+        s.min_axle_speed_mps = if s.steps == 1 {
+            o.axle_v_min_mps
+        } else {
+            s.min_axle_speed_mps.min(o.axle_v_min_mps)
+        };
         s.max_axle_abs_curvature_per_m = s.max_axle_abs_curvature_per_m.max(o.axle_kappa_max_per_m);
         // Written so that NaN counts as a violation.
         let centre_within = o.v_mps >= 0.0

@@ -451,6 +451,7 @@ fn report_json_is_the_launch_summary_and_the_plots_are_written() {
         "max_speed_mps",
         "max_abs_curvature_per_m",
         "max_axle_speed_mps",
+        "min_axle_speed_mps",
         "max_axle_abs_curvature_per_m",
         "bound_violations",
         "axle_bound_violations",

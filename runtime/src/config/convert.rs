@@ -94,6 +94,7 @@ impl Config {
             epsilon: k.epsilon,
             v_des_mps: k.v_des_mps,
             kappa_des_per_m: k.kappa_des_per_m,
+            rest_speed_mps: k.rest_speed_mps,
         }
     }
 
@@ -105,6 +106,7 @@ impl Config {
             standoff_m: k.supervisor_standoff_m,
             progress_window_s: k.supervisor_progress_window_s,
             progress_min_m: k.supervisor_progress_min_m,
+            progress_horizon_s: k.supervisor_progress_horizon_s,
             done_radius_m: k.supervisor_done_radius_m,
             speed_mps: k.supervisor_speed_mps,
             max_manoeuvres: k.supervisor_max_manoeuvres,
@@ -123,6 +125,7 @@ impl Config {
             frame_length_m: self.frame.length_m,
             n_axles: self.robot.n_axles,
             psi_filter_s: self.kinematic.psi_filter_s,
+            bend_rate_per_m: self.kinematic.bend_rate_per_m,
             dt_s: self.kinematic_dt_s(),
         }
     }

@@ -150,6 +150,13 @@ pub struct KinematicConfig {
     pub kappa_des_per_m: f64,
     /// Time constant of the cascade's psi_dot filter (s).
     pub psi_filter_s: f64,
+    /// Beyond the paper: below this speed O's curvature holds its last value (m/s); 0: the
+    /// paper's kappa = phi_dot / v down to v = 0.
+    pub rest_speed_mps: f64,
+    /// Beyond the paper: two axles' bend psi changes by at most this much per metre O travels,
+    /// never reversing an axle nor driving it past v_max (rad/m); 0: the paper's (35)-(36),
+    /// psi from (35) at every step.
+    pub bend_rate_per_m: f64,
     /// The supervisor on or off.
     pub supervisor: bool,
     /// Staging distance behind the target (m).
@@ -158,6 +165,8 @@ pub struct KinematicConfig {
     pub supervisor_progress_window_s: f64,
     /// Progress expected per window (m).
     pub supervisor_progress_min_m: f64,
+    /// A window that closes less than e window / horizon of the distance is a creep (s); 0: off.
+    pub supervisor_progress_horizon_s: f64,
     /// No intervention within this distance of the target (m).
     pub supervisor_done_radius_m: f64,
     /// Manoeuvre speed (m/s).
@@ -445,10 +454,13 @@ impl Default for KinematicConfig {
             v_des_mps: l.v_des_mps,
             kappa_des_per_m: l.kappa_des_per_m,
             psi_filter_s: 0.05,
+            rest_speed_mps: 0.005,
+            bend_rate_per_m: 30.0,
             supervisor: s.enabled,
             supervisor_standoff_m: s.standoff_m,
             supervisor_progress_window_s: s.progress_window_s,
             supervisor_progress_min_m: s.progress_min_m,
+            supervisor_progress_horizon_s: s.progress_horizon_s,
             supervisor_done_radius_m: s.done_radius_m,
             supervisor_speed_mps: s.speed_mps,
             supervisor_max_manoeuvres: s.max_manoeuvres,

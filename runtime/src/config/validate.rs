@@ -154,6 +154,14 @@ impl Config {
         if !(psi.is_finite() && (0.0..=10.0).contains(&psi)) {
             return Err(invalid("kinematic.psi_filter_s", psi, "must be in [0, 10]"));
         }
+        let rate = self.kinematic.bend_rate_per_m;
+        if !(rate.is_finite() && (0.0..=1e4).contains(&rate)) {
+            return Err(invalid(
+                "kinematic.bend_rate_per_m",
+                rate,
+                "must be in [0, 10000] (0: the paper's (35) at every step)",
+            ));
+        }
         Ok(())
     }
 

@@ -157,8 +157,10 @@ mod tests {
         assert!(s.time_to_5cm_s.is_some(), "{what}: {r:?}");
     }
 
-    /// With `k_phi_rest = 0` the axle law is the paper's (21). The scout's Table 1 is pinned byte
-    /// for byte, and every figure of it stays within 1e-4 (the table's last digit) of the one
+    /// With `k_phi_rest = 0` the axle law is the paper's (21), and with the kinematic layer's
+    /// choices beyond the paper off (`rest_speed_mps`, `bend_rate_per_m`, the supervisor's
+    /// `progress_horizon_s`) the law and cascade are (13)-(14) and (35)-(36). The scout's
+    /// Table 1 is pinned byte for byte, and every figure of it stays within 1e-4 (the table's last digit) of the one
     /// measured on 2026-12-14 before that gain existed: the speed work of 2026-12-16 (sines and
     /// cosines near their last values, psi from the headings) changed the rounding only, which
     /// the closed loop carried to at most 7e-5 (Case 2's alpha) by the end.
@@ -177,7 +179,13 @@ mod tests {
         let mut printed = Vec::new();
         for case in 1..=3 {
             let case = format!("scenario.case={case}");
-            let r = run(&[&case, "axle_controller.k_phi_rest=0"]);
+            let r = run(&[
+                &case,
+                "axle_controller.k_phi_rest=0",
+                "kinematic.rest_speed_mps=0",
+                "kinematic.bend_rate_per_m=0",
+                "kinematic.supervisor_progress_horizon_s=0",
+            ]);
             printed.push(serde_json::to_string(&r.summary.final_errors).unwrap_or_default());
         }
         for ((case, now), (pinned, then)) in (1..=3)
@@ -273,6 +281,43 @@ mod tests {
             );
             assert!(moved.abs() < 0.01, "{case}: the front axle moved {moved} m");
         }
+    }
+
+    /// Run 195 of `cfmmr campaign configs/scout.toml --set campaign.seed=12` (Case 2), its
+    /// reproduce line. With (35)-(36) at every step, the law's curvature at v ~ 0 swung between
+    /// +-kappa_max with the noise near the target, psi by +-0.468 rad, and the axles were asked
+    /// to pivot and reverse (-0.50 m/s) until the frame folded and the run ended 1.57 m off.
+    /// With the curvature held at rest and the bend changing only as O travels, no axle is
+    /// asked to reverse and the run converges.
+    #[test]
+    fn no_axle_reverses_at_rest_on_seed_12_run_195() {
+        let run_195 = [
+            "robot.mass_kg=2.034279355400739",
+            "robot.inertia_kgm2=0.0272929982056893",
+            "model.mass_kg=2.0",
+            "model.inertia_kgm2=0.025",
+            "disturbance.force_max_n=0.28566453787422774",
+            "disturbance.torque_max_nm=0.014283226893711387",
+            "scenario.start=[1.5441593630815293, -0.7955801487128533, -3.07487628184578]",
+            "scenario.case=2",
+            "scenario.seed=2726386929085270528",
+            "scenario.duration_s=60.0",
+        ];
+        let r = run(&run_195);
+        let s = &r.summary;
+        assert!(s.min_axle_speed_mps >= 0.0, "{r:?}");
+        assert!(s.max_axle_speed_mps <= 0.5, "{r:?}");
+        assert!(s.converged, "{r:?}");
+        // Every new choice off: what the run was before them.
+        let mut paper = run_195.to_vec();
+        paper.extend([
+            "kinematic.rest_speed_mps=0",
+            "kinematic.bend_rate_per_m=0",
+            "kinematic.supervisor_progress_horizon_s=0",
+        ]);
+        let p = run(&paper);
+        assert!(p.summary.min_axle_speed_mps < -0.1, "{p:?}");
+        assert!(!p.summary.converged, "{p:?}");
     }
 
     #[test]
