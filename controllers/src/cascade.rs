@@ -116,12 +116,13 @@ pub struct AxleReference {
 /// A frame's bend changes as its axles roll. Under this limit the bend psi is a state of its
 /// own: it moves toward (35)'s as the psi_dot filter would move it, at most `rate_per_m`
 /// radians per metre O travels (so at rest it holds), and never so fast that (36)'s
-/// foreshortening term reverses an axle or drives it past v_max; O's speed is first held to
-/// v_max cos(b psi), the speed at which the end axles of the bend reach v_max. The axles'
-/// curvature may still exceed kappa_max while the bend changes (the summary counts it):
-/// holding it would slow the bend to a fraction of a radian per metre near kappa_max, which
-/// (13)'s final approach and the supervisor's paths, built for a unicycle, do not survive
-/// (docs/results.md).
+/// foreshortening term reverses an axle. Where the fastest axle would pass v_max, O slows
+/// instead (the bend's rate with it); holding the bend back for v_max, the other way, left
+/// the references of a fast manoeuvre out of the frame's shape, and the stiff frame's force
+/// saturated 6.5 % of the campaign's axle steps (0.27 % so). The axles' curvature may still
+/// exceed kappa_max while the bend changes (the summary counts it): holding it would slow the
+/// bend to a fraction of a radian per metre near kappa_max, which (13)'s final approach and
+/// the supervisor's paths, built for a unicycle, do not survive (docs/results.md).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BendLimit {
     /// v_max of every axle (m/s).
@@ -271,23 +272,40 @@ impl Cascade {
         // The first step starts the bend at (35)'s, as the reference shape does.
         let psi = *self.psi_prev.get_or_insert(psi_35);
         let cos_b_psi = (b * psi).cos();
-        let v = cmd.v_mps.min(limit.v_max_mps * cos_b_psi);
-        let v_centre = v / cos_b_psi;
         let wanted = (psi_35 - psi) / (self.filter_s + dt_s);
-        let (mut lo, mut hi) = (-limit.rate_per_m * v, limit.rate_per_m * v);
-        for i in 0..n {
-            // 0 <= v_i = v_centre + g psi_dot <= v_max.
+        let g_of = |i: usize| {
             let a = axle_offset(i, n);
-            let g = l * psi * a * (a * a - 3.0 * b * b) / 12.0;
-            let (stop, top) = (-v_centre / g, (limit.v_max_mps - v_centre) / g);
-            if g > 0.0 {
-                (lo, hi) = (lo.max(stop), hi.min(top));
-            } else if g < 0.0 {
-                (lo, hi) = (lo.max(top), hi.min(stop));
+            l * psi * a * (a * a - 3.0 * b * b) / 12.0
+        };
+        // psi_dot within the rate of O's travel, and so that (36)'s foreshortening term never
+        // reverses an axle (0 <= v_i = v_centre + g psi_dot).
+        let rate_at = |v: f64| {
+            let v_centre = v / cos_b_psi;
+            let (mut lo, mut hi) = (-limit.rate_per_m * v, limit.rate_per_m * v);
+            for i in 0..n {
+                let g = g_of(i);
+                if g > 0.0 {
+                    lo = lo.max(-v_centre / g);
+                } else if g < 0.0 {
+                    hi = hi.min(-v_centre / g);
+                }
             }
-        }
-        // Invariant: lo <= 0 <= hi (each bound holds at psi_dot = 0, v_centre <= v_max).
-        let psi_dot = flush_subnormal(if lo <= hi { wanted.clamp(lo, hi) } else { 0.0 });
+            // Invariant: lo <= 0 <= hi (each bound holds at psi_dot = 0).
+            wanted.clamp(lo.min(0.0), hi.max(0.0))
+        };
+        let psi_dot = rate_at(cmd.v_mps);
+        // O slows where the fastest axle would pass v_max; the bend's rate then follows it
+        // (no faster, the same sign, so no axle is faster than before).
+        let fastest = (0..n).fold(0.0f64, |m, i| m.max(g_of(i) * psi_dot));
+        let v = cmd
+            .v_mps
+            .min(((limit.v_max_mps - fastest) * cos_b_psi).max(0.0));
+        let psi_dot = flush_subnormal(if v < cmd.v_mps {
+            rate_at(v).clamp(psi_dot.min(0.0), psi_dot.max(0.0))
+        } else {
+            psi_dot
+        });
+        let v_centre = v / cos_b_psi;
         self.bend_limited += u64::from(psi_dot != wanted || v < cmd.v_mps);
         self.psi_dot = psi_dot;
         self.psi = psi;

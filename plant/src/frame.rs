@@ -72,10 +72,19 @@ pub(crate) struct Chord {
     inv_l_per_m: f64,
     theta_a: f64,
     theta_b: f64,
-    /// Chord length of the pure-bending arc, L_c(psi).
+    /// The unstrained chord L_c(psi, delta).
     arc_chord_m: f64,
     /// dL_c/dpsi (m/rad).
     arc_chord_slope_m: f64,
+    /// dL_c/ddelta (m/rad).
+    arc_chord_s_slope_m: f64,
+}
+
+impl Chord {
+    /// The larger end rotation |theta_a|, |theta_b| from the chord (rad).
+    pub(crate) fn max_end_rotation_rad(&self) -> f64 {
+        self.theta_a.abs().max(self.theta_b.abs())
+    }
 }
 
 /// Exact angles of one element at some recent state, from which nearby states get theirs by series
@@ -198,14 +207,33 @@ fn chord_vector(a: &FrameNode, b: &FrameNode) -> (f64, f64, f64, f64) {
 }
 
 /// theta_a, theta_b and psi for the chord direction `beta`. psi = (theta_a - theta_b) / 2 is
-/// taken from the headings, half their wrapped difference (beta cancels), and theta_b from
-/// theta_a and psi: the same angles wherever the frame is bent less than half a turn.
+/// taken from the headings, half their difference (beta cancels), and theta_b from theta_a and
+/// psi.
+///
+/// The headings are the plant's, unwrapped (they count whole turns), so psi is continuous
+/// through any relative heading the axles reach: half the *wrapped* difference jumped from
+/// +pi/2 to -pi/2 as the relative heading passed pi, and with it the bending energy and every
+/// force. (Within half a turn wrapping changes nothing: the angles are the same bits.) Only
+/// theta_a is wrapped, which jumps where an axle points straight back along its chord: a frame
+/// folded past the model's range long before (`FRAME_RANGE_RAD`).
 #[inline]
 fn end_rotations(a: &FrameNode, b: &FrameNode, beta: f64) -> (f64, f64, f64) {
-    let psi = 0.5 * wrap_angle(a.heading_rad - b.heading_rad);
+    let psi = 0.5 * (a.heading_rad - b.heading_rad);
     let theta_a = wrap_angle(a.heading_rad - beta);
     (theta_a, theta_a - 2.0 * psi, psi)
 }
+
+/// The end rotation from its chord (rad) beyond which an element is outside the range its model
+/// holds: an axle turned more than a right angle from the frame's chord. The plant counts the
+/// steps that pass it (`PlantCounters::frame_out_of_range_steps`).
+pub const FRAME_RANGE_RAD: f64 = std::f64::consts::FRAC_PI_2;
+
+/// The S-shape's foreshortening: an inextensible module whose ends turn by delta the same way
+/// (an S) has, bent as the shallow cubic of beam theory, the chord L / (1 + delta^2 / 10) (the
+/// arc length of y with y' = delta at both ends is L (1 + (2 t0^2 - t0 t1 + 2 t1^2) / 30) for end
+/// slopes t0, t1; pure bending, t0 = -t1 = psi, gives the circle's L sin(psi) / psi to the same
+/// order and S-bending, t0 = t1 = delta, this).
+const S_FORESHORTENING: f64 = 0.1;
 
 /// A frame element with its stiffness constants precomputed.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -297,6 +325,11 @@ impl FrameElement {
         cos_psi: f64,
     ) -> Chord {
         let (sinc, slope) = sinc_and_slope(psi, sin_psi, cos_psi);
+        // The chord of the bent module: the arc's L sin(psi) / psi, foreshortened by the S part
+        // delta = (theta_a + theta_b) / 2 of the end rotations.
+        let delta = theta_a - psi;
+        let s_inv = 1.0 / (1.0 + S_FORESHORTENING * delta * delta);
+        let arc_chord_m = self.length_m * sinc * s_inv;
         Chord {
             e_x: d_x * inv_l,
             e_y: d_y * inv_l,
@@ -304,8 +337,9 @@ impl FrameElement {
             inv_l_per_m: inv_l,
             theta_a,
             theta_b,
-            arc_chord_m: self.length_m * sinc,
-            arc_chord_slope_m: self.length_m * slope,
+            arc_chord_m,
+            arc_chord_slope_m: self.length_m * slope * s_inv,
+            arc_chord_s_slope_m: -2.0 * S_FORESHORTENING * delta * arc_chord_m * s_inv,
         }
     }
 
@@ -331,24 +365,32 @@ impl FrameElement {
     #[inline]
     pub(crate) fn forces_at(&self, c: &Chord, a: &FrameNode, b: &FrameNode) -> FrameElementForces {
         let u = c.l_m - c.arc_chord_m;
-        // u_dot = e . (v_a - v_b) - L_c'/2 (omega_a - omega_b), from du/dq below.
-        let u_dot = c.e_x * (a.vx_mps - b.vx_mps) + c.e_y * (a.vy_mps - b.vy_mps)
-            - 0.5 * c.arc_chord_slope_m * (a.yaw_rate_radps - b.yaw_rate_radps);
+        let n_x = -c.e_y;
+        let n_y = c.e_x;
+        // With psi = (phi_a - phi_b) / 2 and delta = (phi_a + phi_b) / 2 - beta (dbeta/dp_a =
+        // n / l): du/dp_a = e + (L_c,delta / l) n = -du/dp_b, du/dphi_a = -(L_c,psi +
+        // L_c,delta) / 2 and du/dphi_b = (L_c,psi - L_c,delta) / 2.
+        let s_slope = c.arc_chord_s_slope_m;
+        let lateral = s_slope * c.inv_l_per_m;
+        let (dvx, dvy) = (a.vx_mps - b.vx_mps, a.vy_mps - b.vy_mps);
+        let u_dot = c.e_x * dvx + c.e_y * dvy + lateral * (n_x * dvx + n_y * dvy)
+            - 0.5 * c.arc_chord_slope_m * (a.yaw_rate_radps - b.yaw_rate_radps)
+            - 0.5 * s_slope * (a.yaw_rate_radps + b.yaw_rate_radps);
         let axial = self.axial_stiffness_n_per_m * u + self.axial_damping_ns_per_m * u_dot;
         let k_b = self.rotation_stiffness_nm_per_rad;
         let m_a = k_b * (2.0 * c.theta_a + c.theta_b);
         let m_b = k_b * (c.theta_a + 2.0 * c.theta_b);
-        // dbeta/dp_a = n / l, so the bending energy pulls p_a along n with (M_a + M_b) / l (a shear).
-        let shear = (m_a + m_b) * c.inv_l_per_m;
-        let n_x = -c.e_y;
-        let n_y = c.e_x;
+        // The bending energy pulls p_a along n with (M_a + M_b) / l (a shear); the S part of
+        // the chord adds the axial force's N L_c,delta / l against it.
+        let shear = (m_a + m_b) * c.inv_l_per_m - axial * lateral;
         // grad_{p_a} U = N e - shear n; the force is its negative, and the rear node gets the opposite.
         let f_x = -(axial * c.e_x - shear * n_x);
         let f_y = -(axial * c.e_y - shear * n_y);
         let half_slope_force = 0.5 * axial * c.arc_chord_slope_m;
+        let half_s_force = 0.5 * axial * s_slope;
         FrameElementForces {
-            on_front: [f_x, f_y, -(m_a - half_slope_force)],
-            on_rear: [-f_x, -f_y, -(m_b + half_slope_force)],
+            on_front: [f_x, f_y, -(m_a - half_slope_force - half_s_force)],
+            on_rear: [-f_x, -f_y, -(m_b + half_slope_force - half_s_force)],
             axial_force_n: axial,
             front_moment_nm: m_a,
             rear_moment_nm: m_b,
@@ -478,6 +520,63 @@ mod tests {
         for psi in [0.0, 1.0e-7, -3.0e-5, 2.0e-4, 9.9e-4, 1.01e-3] {
             let (a, b) = pair(0.3, -0.2, 0.4, 0.999, 0.01 + psi, 0.01 - psi);
             assert!(check_gradient(&el, &a, &b).is_ok(), "psi = {psi}");
+        }
+    }
+
+    /// The bend is half the unwrapped relative heading: a symmetric bend swept through a
+    /// relative heading of pi (to 3.8 rad) changes the energy and the forces smoothly. Half the
+    /// wrapped difference flipped psi from +pi/2 to -pi/2 there, and the bending energy jumped
+    /// by 2 k_b pi^2 / 4 (2.8 J) in one thousandth of a radian.
+    #[test]
+    fn the_bend_is_continuous_through_a_relative_heading_of_pi() {
+        let el = element();
+        // The chord of the pure bend at a relative heading of pi: 0.35 sin(pi/2) / (pi/2).
+        let half = 0.5 * 0.35 * std::f64::consts::FRAC_2_PI;
+        let at = |rel: f64| {
+            let (a, b) = (node(half, 0.0, 0.5 * rel), node(-half, 0.0, -0.5 * rel));
+            (el.energy_j(&a, &b), el.forces(&a, &b))
+        };
+        let step = 1e-3;
+        let (mut u, mut f) = at(2.5);
+        let mut rel = 2.5;
+        while rel < 3.8 {
+            rel += step;
+            let (u1, f1) = at(rel);
+            // dU/d(rel) stays below 40 J/rad here (bending k_b rel / 2, and the axial spring as
+            // the bend leaves this chord's) and the forces' rates below 400 N/rad; the wrapped
+            // bend jumped by 20 J and 3.6 N m.
+            assert!((u1 - u).abs() < 4e-2, "energy at {rel}: {u} -> {u1}");
+            for (p, q) in f
+                .on_front
+                .iter()
+                .chain(&f.on_rear)
+                .zip(f1.on_front.iter().chain(&f1.on_rear))
+            {
+                assert!((p - q).abs() < 0.4, "forces at {rel}: {f:?} -> {f1:?}");
+            }
+            (u, f) = (u1, f1);
+        }
+    }
+
+    /// An S-bent module (both ends turned by delta the same way) is foreshortened like the
+    /// shallow cubic it bends into, L / (1 + delta^2 / 10): at that chord it carries no axial
+    /// force. The arc's chord alone, L, pushed its axles apart.
+    #[test]
+    fn an_s_bend_is_foreshortened_like_the_beam() {
+        let el = element();
+        for delta in [-0.4, -0.1, 0.05, 0.3] {
+            let stretch = 1.0 / (1.0 + 0.1 * delta * delta);
+            let (a, b) = pair(0.1, 0.2, 0.3, stretch, delta, delta);
+            let f = el.forces(&a, &b);
+            assert!(f.axial_force_n.abs() < 1e-9, "delta {delta}: {f:?}");
+            let (a, b) = pair(0.1, 0.2, 0.3, 1.0, delta, delta);
+            let longer = el.forces(&a, &b).axial_force_n;
+            let k = PlantParams::default().frame.axial_stiffness_n_per_m;
+            let expected = k * 0.35 * (1.0 - stretch);
+            assert!(
+                (longer - expected).abs() < 1e-9 * expected.max(1.0),
+                "delta {delta}: {longer} vs {expected}"
+            );
         }
     }
 

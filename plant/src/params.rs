@@ -147,7 +147,7 @@ impl Default for PlantParams {
             frame: FrameParams {
                 length_m: 0.35,
                 bending_stiffness_nm2: 0.1,
-                axial_stiffness_n_per_m: 500.0,
+                axial_stiffness_n_per_m: 1900.0,
                 axial_damping_ns_per_m: 50.0,
             },
             disturbance: DisturbanceParams {

@@ -31,7 +31,7 @@
 //! and `exp` agree (Rust's std calls the platform math library for those).
 
 use crate::disturbance::Disturbances;
-use crate::frame::{ChordBase, FrameElement, FrameNode, NearAngle};
+use crate::frame::{ChordBase, FRAME_RANGE_RAD, FrameElement, FrameNode, NearAngle};
 use crate::geometry::{Pose, centre_pose};
 use crate::params::{PlantParams, PlantParamsError};
 use crate::readings::{AxleSensors, AxleTruth};
@@ -58,6 +58,9 @@ pub struct PlantCounters {
     pub non_finite_commands: u64,
     /// Steps whose torque slice did not have n_axles entries (missing axles got zero torque).
     pub command_length_mismatches: u64,
+    /// Steps that ended with a frame outside its model's range: an axle turned more than
+    /// `frame::FRAME_RANGE_RAD` from its frame's chord (a frame folding up).
+    pub frame_out_of_range_steps: u64,
 }
 
 /// Index of each quantity in an axle's state array.
@@ -105,6 +108,9 @@ struct NodeScratch {
     heading: NearAngle,
     /// Base angles of the frame behind this axle (unused on the rear axle).
     chord: ChordBase,
+    /// The larger end rotation from its chord of the frame behind this axle, at the last
+    /// evaluation (rad; 0 on the rear axle).
+    end_rotation_rad: f64,
 }
 
 /// How a right-hand-side evaluation gets its frame forces.
@@ -188,6 +194,7 @@ impl Dynamics {
                 .element
                 .chord_near(&front, &rear, &mut scratch[j - 1].chord);
             let f = self.element.forces_at(&chord, &front, &rear);
+            scratch[j - 1].end_rotation_rad = chord.max_end_rotation_rad();
             for k in 0..3 {
                 scratch[j - 1].frame[k] += f.on_front[k];
                 scratch[j].frame[k] += f.on_rear[k];
@@ -238,41 +245,64 @@ impl Dynamics {
     }
 }
 
-/// The traction limit of `slip.friction_coefficient` (beyond the paper).
+/// The traction limit of `slip.friction_coefficient` (beyond the paper): a friction circle at
+/// each wheel.
+///
+/// A wheel's contact transmits at most mu m g / 2 in any direction: its longitudinal force and
+/// its half of the lateral force the axle holds against the frame share that circle. Where
+/// their sum is over it, both are scaled back onto it together; the longitudinal rest spins the
+/// wheel and the lateral rest slides the axle. (Capped apart, as before, the combined force could
+/// reach sqrt(2) mu m g / 2.)
 #[derive(Debug, Clone, Copy)]
 struct Traction {
     /// Most force one wheel transmits: mu m g / 2 (N).
     wheel_n: f64,
-    /// Most lateral force the axle's wheels hold: mu m g (N).
-    lateral_n: f64,
+}
+
+/// What the wheels of one axle transmit under a [`Traction`] limit.
+#[derive(Debug, Clone, Copy)]
+struct Grip {
+    /// Longitudinal forces sent, [left, right] (N).
+    sent_n: [f64; 2],
+    /// Longitudinal force over the circle that spins each wheel, lagged one step (N).
+    spin_n: [f64; 2],
+    /// Lateral force over what the wheels hold (N, signed).
+    lateral_excess_n: f64,
 }
 
 impl Traction {
     /// None when there is no limit (mu = 0).
     fn new(params: &PlantParams) -> Option<Self> {
         let mu = params.slip.friction_coefficient;
-        (mu > 0.0).then(|| {
-            let weight_n = params.axle.mass_kg * GRAVITY_MPS2;
-            Self {
-                wheel_n: 0.5 * mu * weight_n,
-                lateral_n: mu * weight_n,
-            }
+        (mu > 0.0).then(|| Self {
+            wheel_n: 0.5 * mu * params.axle.mass_kg * GRAVITY_MPS2,
         })
     }
 
-    /// The forces the wheels transmit of `wheel` (N, [left, right]) and, lagged one step, the
-    /// force over the limit that spins each (from `previous`).
-    fn wheels(self, previous: &[f64; 2], wheel: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-        let excess = |f: f64| f.signum() * (f.abs() - self.wheel_n).max(0.0);
-        (
-            wheel.map(|f| f.clamp(-self.wheel_n, self.wheel_n)),
-            previous.map(excess),
-        )
+    /// The share of (longitudinal `f`, lateral `half_lateral`) a wheel's circle transmits, 1 when
+    /// within it.
+    #[inline]
+    fn share(self, f: f64, half_lateral: f64) -> f64 {
+        let total = (f * f + half_lateral * half_lateral).sqrt();
+        if total > self.wheel_n {
+            self.wheel_n / total
+        } else {
+            1.0
+        }
     }
 
-    /// The lateral force over what the wheels hold (N, signed).
-    fn lateral_excess(self, lateral_n: f64) -> f64 {
-        lateral_n.signum() * (lateral_n.abs() - self.lateral_n).max(0.0)
+    /// The wheels' forces for the longitudinal demand `wheel` (N, [left, right]) with the axle
+    /// holding `lateral_n` sideways; the spin is lagged one step (from `previous`, at the same
+    /// lateral force).
+    fn wheels(self, previous: &[f64; 2], wheel: [f64; 2], lateral_n: f64) -> Grip {
+        let half = 0.5 * lateral_n;
+        let shares = wheel.map(|f| self.share(f, half));
+        let spin_n = [0, 1].map(|w| previous[w] * (1.0 - self.share(previous[w], half)));
+        Grip {
+            sent_n: [wheel[0] * shares[0], wheel[1] * shares[1]],
+            spin_n,
+            lateral_excess_n: half * ((1.0 - shares[0]) + (1.0 - shares[1])),
+        }
     }
 }
 
@@ -440,6 +470,11 @@ impl Plant {
         }
         self.step_count += 1;
         self.update_truth();
+        let folded = self
+            .scratch
+            .iter()
+            .any(|s| s.end_rotation_rad > FRAME_RANGE_RAD);
+        self.counters.frame_out_of_range_steps += u64::from(folded);
         self.update_sensors();
     }
 
@@ -486,13 +521,13 @@ impl Plant {
                 )
             } else {
                 let wheel = [left_nm * inv_r[0], right_nm * inv_r[1]];
-                let (sent, spin) =
-                    traction.map_or((wheel, [0.0; 2]), |t| t.wheels(prev_force, wheel));
+                let grip = traction.map(|t| t.wheels(prev_force, wheel, lateral_n));
                 *prev_force = wheel;
-                if let Some(t) = traction {
-                    wheel_slip_mps[0] += slip.longitudinal_mps_per_n * spin[0];
-                    wheel_slip_mps[1] += slip.longitudinal_mps_per_n * spin[1];
-                    lateral_slip_mps += slip.lateral_mps_per_n * t.lateral_excess(lateral_n);
+                let sent = grip.map_or(wheel, |g| g.sent_n);
+                if let Some(g) = grip {
+                    wheel_slip_mps[0] += slip.longitudinal_mps_per_n * g.spin_n[0];
+                    wheel_slip_mps[1] += slip.longitudinal_mps_per_n * g.spin_n[1];
+                    lateral_slip_mps += slip.lateral_mps_per_n * g.lateral_excess_n;
                 }
                 (sent[0] + sent[1], d * (sent[1] - sent[0]))
             };
@@ -569,6 +604,7 @@ impl Plant {
     fn update_truth(&mut self) {
         self.dynamics
             .frame_forces(&self.state, &self.inputs, &mut self.scratch);
+
         for ((t, x), s) in self.truth.iter_mut().zip(&self.state).zip(&self.scratch) {
             t.pose = Pose::new(x[X], x[Y], x[PHI]);
             t.speed_mps = x[V];

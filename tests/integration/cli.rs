@@ -87,7 +87,7 @@ fn simulate_prints_a_human_summary() {
         "Table 1",
         "manoeuvres: 0",
         "bounds: the law's command max speed",
-        "axles' references max speed",
+        "axles' references speed",
     ] {
         assert!(text.contains(needle), "{needle:?} not in {text}");
     }

@@ -470,3 +470,65 @@ fn a_traction_limit_caps_the_push_and_spins_the_wheels() {
         bits(run_straight(&quiet_params(), 500, 1.0).truth())
     );
 }
+
+/// A frame bent past its model's range (an axle turned more than a right angle from its chord)
+/// is counted at every step it stays there, and its forces stay finite; a straight one is not.
+#[test]
+fn a_frame_folded_past_its_range_is_counted() {
+    let params = quiet_params();
+    let folded = [Pose::new(0.11, 0.0, 1.7), Pose::new(-0.11, 0.0, -1.7)];
+    let mut p = match Plant::with_axle_poses(&params, &folded, 1) {
+        Ok(p) => p,
+        Err(e) => panic!("{e}"),
+    };
+    let still = equal_torques(2, 0.0);
+    for _ in 0..10 {
+        p.step(&still);
+        assert!(
+            p.truth()
+                .iter()
+                .all(|t| t.frame_force.iter().all(|f| f.is_finite()))
+        );
+    }
+    assert_eq!(p.counters().frame_out_of_range_steps, 10);
+    let mut straight = plant(&params, 1);
+    straight.step(&still);
+    assert_eq!(straight.counters().frame_out_of_range_steps, 0);
+}
+
+/// The traction limit is a circle at each wheel: a wheel pushing while its axle holds the frame
+/// sideways transmits less than either alone, and the sum of both never passes mu m g / 2.
+#[test]
+fn traction_is_a_friction_circle_at_each_wheel() {
+    let mut params = quiet_params();
+    params.slip.friction_coefficient = 0.5;
+    let t = match Traction::new(&params) {
+        Some(t) => t,
+        None => panic!("a limit"),
+    };
+    let cap = 0.5 * 0.5 * params.axle.mass_kg * GRAVITY_MPS2;
+    for (push, lateral) in [
+        (1.0, 0.0),
+        (0.0, 2.0),
+        (4.0, 0.0),
+        (4.0, 9.0),
+        (-3.0, -6.0),
+        (0.3, 0.4),
+    ] {
+        let g = t.wheels(&[push, push], [push, push], lateral);
+        for w in 0..2 {
+            let sent_lateral = 0.5 * lateral - 0.5 * g.lateral_excess_n;
+            let total = g.sent_n[w].hypot(sent_lateral);
+            assert!(total <= cap * (1.0 + 1e-12), "{push} {lateral}: {g:?}");
+            if push.hypot(0.5 * lateral) <= cap {
+                assert_eq!((g.sent_n[w], g.lateral_excess_n), (push, 0.0));
+            } else {
+                assert!((total - cap).abs() < 1e-12, "on the circle: {g:?}");
+                assert!((g.sent_n[w] + g.spin_n[w] - push).abs() < 1e-12);
+            }
+        }
+    }
+    // Pushing at the full circle longitudinally leaves the axle no lateral hold: it slides.
+    let g = t.wheels(&[cap, cap], [cap, cap], 1.0);
+    assert!(g.sent_n[0] < cap && g.lateral_excess_n > 0.0, "{g:?}");
+}

@@ -39,6 +39,9 @@ pub struct RunCounters {
     pub plant_torque_saturations: u64,
     /// Non-finite wheel torque commands the plant replaced by 0.
     pub plant_non_finite_commands: u64,
+    /// Plant steps that ended with a frame outside its model's range (an axle turned more than
+    /// a right angle from its frame's chord: the frame folding up).
+    pub plant_frame_out_of_range_steps: u64,
 }
 
 /// One manoeuvre of the supervisor, as reported.
@@ -133,6 +136,7 @@ impl SimulationReport {
                 axle_rejected_inputs: axles[2],
                 plant_torque_saturations: p.torque_saturations,
                 plant_non_finite_commands: p.non_finite_commands,
+                plant_frame_out_of_range_steps: p.frame_out_of_range_steps,
             },
             watchdog: plant.watchdog(),
         }
