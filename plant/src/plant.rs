@@ -274,7 +274,7 @@ impl Traction {
     /// None when there is no limit (mu = 0).
     fn new(params: &PlantParams) -> Option<Self> {
         let mu = params.slip.friction_coefficient;
-        (mu > 0.0).then(|| Self {
+        (mu > 0.0).then_some(Self {
             wheel_n: 0.5 * mu * params.axle.mass_kg * GRAVITY_MPS2,
         })
     }
