@@ -254,18 +254,25 @@ impl Progress {
     }
 }
 
-/// One line of a set of runs' statistics.
+/// One line of a set of runs' statistics, and one of its tails.
 fn stats_line(s: &RunStats) -> String {
     let e = &s.final_error_m;
     format!(
-        "converged {:.2} %  final error p50 {:.4}  p90 {:.4}  p99 {:.4}  max {:.4} m  bound violations {}  torque saturated in {:.3} % of axle steps",
+        "converged {:.2} %  final error p50 {:.4}  p90 {:.4}  p99 {:.4}  max {:.4} m  torque saturated in {:.3} % of axle steps (worst run {:.2} %)\n             out of bounds: {} steps ({} by an axle) in {} runs (worst run {:.2} % of its steps); axles asked to reverse in {} runs (down to {:.3} m/s); a frame out of its model's range in {} runs",
         100.0 * s.converged_share,
         e.p50,
         e.p90,
         e.p99,
         e.max,
+        100.0 * s.saturated_share,
+        100.0 * s.worst_saturated_share,
         s.bound_violations,
-        100.0 * s.saturated_share
+        s.axle_bound_violations,
+        s.runs_with_bound_violations,
+        100.0 * s.worst_bound_violation_share,
+        s.runs_with_reversing_axle,
+        s.min_axle_speed_mps,
+        s.runs_with_frame_out_of_range,
     )
 }
 
@@ -287,6 +294,11 @@ fn print_report(r: &CampaignReport, json: bool) -> anyhow::Result<ExitCode> {
     println!("  all      {}", stats_line(&r.all));
     for (case, s) in &r.per_case {
         println!("  Case {case}   {} ({} runs)", stats_line(s), s.runs);
+    }
+    if r.per_n_axles.len() > 1 {
+        for (n, s) in &r.per_n_axles {
+            println!("  {n:2} axles {} ({} runs)", stats_line(s), s.runs);
+        }
     }
     println!("  worst runs by final error:");
     for w in &r.worst {

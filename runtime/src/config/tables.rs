@@ -540,6 +540,18 @@ pub struct CampaignConfig {
     pub start_heading_rad: [f64; 2],
     /// The interaction cases drawn from, each 1, 2 or 3, distinct.
     pub cases: Vec<u8>,
+    /// The train lengths drawn from, each 2-16 axles, distinct; left out: `robot.n_axles`.
+    pub n_axles: Option<Vec<usize>>,
+    /// Range of each encoder reading's noise (counts) [lo, hi]; left out: `[sensors]`'s.
+    pub encoder_noise_counts: Option<[f64; 2]>,
+    /// Range of the counts lost per reading while a wheel turns [lo, hi]; left out: `[sensors]`'s.
+    pub encoder_miss_rate: Option<[f64; 2]>,
+    /// Range of the traction limit mu [lo, hi] (0: none); left out: `slip.friction_coefficient`.
+    pub friction_coefficient: Option<[f64; 2]>,
+    /// Range of each wheel's own radius scale [lo, hi], drawn for the left and the right wheel
+    /// apart (a tyre worn or inflated; an error the encoders cannot observe); left out:
+    /// `robot.wheel_radius_scale`.
+    pub tyre_scale: Option<[f64; 2]>,
     /// Run length of each run (s).
     pub duration_s: f64,
     /// Worker threads (0: one per core).
@@ -561,6 +573,11 @@ impl Default for CampaignConfig {
             start_bearing_rad: [-PI, PI],
             start_heading_rad: [-PI, PI],
             cases: vec![1, 2, 3],
+            n_axles: None,
+            encoder_noise_counts: None,
+            encoder_miss_rate: None,
+            friction_coefficient: None,
+            tyre_scale: None,
             duration_s: 60.0,
             threads: 0,
         }

@@ -456,6 +456,50 @@ impl super::CampaignConfig {
                 "must be a non-empty list of distinct cases from 1, 2, 3",
             ));
         }
+        if let Some(n) = &self.n_axles {
+            let distinct = n.iter().enumerate().all(|(i, a)| !n[..i].contains(a));
+            if n.is_empty() || !distinct || n.iter().any(|a| !(2..=MAX_AXLES).contains(a)) {
+                return Err(invalid(
+                    "campaign.n_axles",
+                    format!("{n:?}"),
+                    format!(
+                        "must be a non-empty list of distinct axle counts from 2 to {MAX_AXLES}"
+                    ),
+                ));
+            }
+        }
+        for (key, range, hi_max) in [
+            (
+                "campaign.encoder_noise_counts",
+                self.encoder_noise_counts,
+                1000.0,
+            ),
+            ("campaign.encoder_miss_rate", self.encoder_miss_rate, 100.0),
+            (
+                "campaign.friction_coefficient",
+                self.friction_coefficient,
+                10.0,
+            ),
+        ] {
+            if let Some(r) = range
+                && !(range_ok(r) && r[0] >= 0.0 && r[1] <= hi_max)
+            {
+                return Err(invalid(
+                    key,
+                    format!("{r:?}"),
+                    format!("must be [lo, hi] with 0 <= lo <= hi <= {hi_max}"),
+                ));
+            }
+        }
+        if let Some(r) = self.tyre_scale
+            && !(range_ok(r) && r[0] >= 0.5 && r[1] <= 1.5)
+        {
+            return Err(invalid(
+                "campaign.tyre_scale",
+                format!("{r:?}"),
+                "must be [lo, hi] with 0.5 <= lo <= hi <= 1.5",
+            ));
+        }
         run_length("campaign.duration_s", self.duration_s, config)?;
         within(
             "campaign.threads",

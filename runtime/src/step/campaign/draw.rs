@@ -12,7 +12,10 @@
 //! `half_track_scale`, `disturbance_scale`, `start_distance_m`, `start_bearing_rad`,
 //! `start_heading_rad`, each lo + (hi - lo) u; then the case, `cases[floor(len * w / 2^64)]` for a
 //! `next_u64` w; then the disturbance seed, the top 63 bits of a `next_u64` (TOML integers are
-//! signed 64-bit).
+//! signed 64-bit); then, drawn whether or not their range is given (so a range set or left out
+//! moves no other draw), the train length `n_axles[floor(len * w / 2^64)]` for a `next_u64` w,
+//! `encoder_noise_counts`, `encoder_miss_rate`, `friction_coefficient`, and `tyre_scale` twice
+//! (left, then right), each lo + (hi - lo) u.
 //!
 //! **The overrides.** The scales apply to what the plant is (the truth), the controllers keep
 //! the nominal values: `robot.mass_kg`, `robot.inertia_kgm2`, `robot.wheel_radius_m` and
@@ -21,8 +24,12 @@
 //! holds what the controllers believe. `scenario.start` is the target's position plus the distance
 //! at the bearing, the bearing measured from the target's heading (in the target's frame, as
 //! `cfmmr scan` does); the start heading is the drawn one, in the world frame. `scenario.case`,
-//! `scenario.seed` and `scenario.duration_s` (= `campaign.duration_s`) complete the run. Floats
-//! are printed with `{:?}`, Rust's shortest representation that reads back to the same bits.
+//! `scenario.seed` and `scenario.duration_s` (= `campaign.duration_s`) complete the run. A range
+//! given among the later draws adds its override: `robot.n_axles`, `sensors.encoder_noise_counts`,
+//! `sensors.encoder_miss_rate`, `slip.friction_coefficient`, `robot.wheel_radius_scale=[l, r]`;
+//! one left out adds none (the base config's value holds, and reproduce lines stay as they
+//! were). Floats are printed with `{:?}`, Rust's shortest representation that reads back to the
+//! same bits.
 
 use crate::config::Config;
 use rand::{RngCore, SeedableRng};
@@ -77,6 +84,27 @@ pub struct RunDraw {
     pub case: u8,
     /// Seed of the run's disturbances (below 2^63).
     pub disturbance_seed: u64,
+    /// The train's length (`campaign.n_axles`).
+    pub n_axles: Option<usize>,
+    /// Encoder noise (counts).
+    pub encoder_noise_counts: Option<f64>,
+    /// Counts lost per reading.
+    pub encoder_miss_rate: Option<f64>,
+    /// The traction limit mu.
+    pub friction_coefficient: Option<f64>,
+    /// Each wheel's radius scale [left, right].
+    pub tyre_scale: Option<[f64; 2]>,
+}
+
+/// `lo + (hi - lo) u` of a range given, `u` drawn either way.
+fn maybe(rng: &mut ChaCha8Rng, range: Option<[f64; 2]>) -> Option<f64> {
+    let u = unit(rng);
+    range.map(|[lo, hi]| lo + (hi - lo) * u)
+}
+
+/// An index below `len` from one `next_u64` (`len` > 0).
+fn pick(rng: &mut ChaCha8Rng, len: usize) -> usize {
+    ((u128::from(rng.next_u64()) * len as u128) >> 64) as usize
 }
 
 impl RunDraw {
@@ -93,9 +121,20 @@ impl RunDraw {
         let start_bearing_rad = uniform(&mut rng, c.start_bearing_rad);
         let start_heading_rad = uniform(&mut rng, c.start_heading_rad);
         // Invariant: `cases` is not empty (validated), so the index is below its length.
-        let pick = ((u128::from(rng.next_u64()) * c.cases.len() as u128) >> 64) as usize;
-        let case = c.cases.get(pick).copied().unwrap_or(1);
+        let case = c
+            .cases
+            .get(pick(&mut rng, c.cases.len()))
+            .copied()
+            .unwrap_or(1);
         let disturbance_seed = rng.next_u64() >> 1;
+        let lengths = c.n_axles.as_deref().unwrap_or(&[]);
+        let n = pick(&mut rng, lengths.len().max(1));
+        let n_axles = lengths.get(n).copied();
+        let encoder_noise_counts = maybe(&mut rng, c.encoder_noise_counts);
+        let encoder_miss_rate = maybe(&mut rng, c.encoder_miss_rate);
+        let friction_coefficient = maybe(&mut rng, c.friction_coefficient);
+        let left = maybe(&mut rng, c.tyre_scale);
+        let right = maybe(&mut rng, c.tyre_scale);
         Self {
             mass_scale,
             inertia_scale,
@@ -107,6 +146,11 @@ impl RunDraw {
             start_heading_rad,
             case,
             disturbance_seed,
+            n_axles,
+            encoder_noise_counts,
+            encoder_miss_rate,
+            friction_coefficient,
+            tyre_scale: left.zip(right).map(|(l, r)| [l, r]),
         }
     }
 
@@ -157,6 +201,21 @@ impl RunDraw {
             format!("scenario.seed={}", self.disturbance_seed),
             format!("scenario.duration_s={:?}", base.campaign.duration_s),
         ]);
+        if let Some(n) = self.n_axles {
+            sets.push(format!("robot.n_axles={n}"));
+        }
+        for (key, value) in [
+            ("sensors.encoder_noise_counts", self.encoder_noise_counts),
+            ("sensors.encoder_miss_rate", self.encoder_miss_rate),
+            ("slip.friction_coefficient", self.friction_coefficient),
+        ] {
+            if let Some(v) = value {
+                sets.push(format!("{key}={v:?}"));
+            }
+        }
+        if let Some([l, r]) = self.tyre_scale {
+            sets.push(format!("robot.wheel_radius_scale=[{l:?}, {r:?}]"));
+        }
         sets
     }
 }

@@ -25,8 +25,16 @@ pub struct RunRecord {
     pub converged: bool,
     /// |actual_x_m, actual_y_m| of the run's `final` (m).
     pub final_error_m: f64,
+    /// The run's number of axles.
+    pub n_axles: usize,
     /// The run summary's `bound_violations`.
     pub bound_violations: u64,
+    /// Of those, the steps where an axle's reference left its bounds.
+    pub axle_bound_violations: u64,
+    /// The smallest reference speed of any axle (m/s): below 0, an axle was asked to reverse.
+    pub min_axle_speed_mps: f64,
+    /// Plant steps with a frame outside its model's range (`plant_frame_out_of_range_steps`).
+    pub frame_out_of_range_steps: u64,
     /// Axle controller steps whose torque saturated (`counters.axle_torque_saturations`).
     pub saturated_axle_steps: u64,
     /// Axle controller steps, all axles: one per axle every plant_hz / axle_hz plant steps
@@ -82,8 +90,22 @@ pub struct RunStats {
     pub final_error_m: ErrorPercentiles,
     /// Steps that broke a bound, summed over the runs.
     pub bound_violations: u64,
+    /// Of those, steps where an axle's reference left its bounds, summed over the runs.
+    pub axle_bound_violations: u64,
+    /// Runs with any step out of bounds.
+    pub runs_with_bound_violations: usize,
+    /// The largest share of one run's plant steps out of bounds.
+    pub worst_bound_violation_share: f64,
+    /// The smallest reference speed of any axle in any run (m/s; below 0: asked to reverse).
+    pub min_axle_speed_mps: f64,
+    /// Runs where an axle was asked to reverse.
+    pub runs_with_reversing_axle: usize,
     /// Axle steps with a saturated torque over all axle steps.
     pub saturated_share: f64,
+    /// The largest share of one run's axle steps with a saturated torque.
+    pub worst_saturated_share: f64,
+    /// Runs whose frame left its model's range at any step.
+    pub runs_with_frame_out_of_range: usize,
     /// Plant steps, summed over the runs.
     pub plant_steps: u64,
 }
@@ -96,12 +118,26 @@ impl RunStats {
         let mut errors: Vec<f64> = records.clone().map(|r| r.final_error_m).collect();
         let saturated: u64 = records.clone().map(|r| r.saturated_axle_steps).sum();
         let axle_steps: u64 = records.clone().map(|r| r.axle_steps).sum();
+        let share = |part: u64, whole: u64| part as f64 / whole.max(1) as f64;
+        let worst = |f: &dyn Fn(&RunRecord) -> f64| records.clone().map(f).fold(0.0, f64::max);
+        let count = |f: &dyn Fn(&RunRecord) -> bool| records.clone().filter(|r| f(r)).count();
         Self {
             runs,
             converged_share: converged as f64 / runs.max(1) as f64,
             final_error_m: ErrorPercentiles::of(&mut errors),
             bound_violations: records.clone().map(|r| r.bound_violations).sum(),
-            saturated_share: saturated as f64 / axle_steps.max(1) as f64,
+            axle_bound_violations: records.clone().map(|r| r.axle_bound_violations).sum(),
+            runs_with_bound_violations: count(&|r| r.bound_violations > 0),
+            worst_bound_violation_share: worst(&|r| share(r.bound_violations, r.plant_steps)),
+            min_axle_speed_mps: records
+                .clone()
+                .map(|r| r.min_axle_speed_mps)
+                .fold(f64::INFINITY, f64::min)
+                .min(0.0),
+            runs_with_reversing_axle: count(&|r| r.min_axle_speed_mps < 0.0),
+            saturated_share: share(saturated, axle_steps),
+            worst_saturated_share: worst(&|r| share(r.saturated_axle_steps, r.axle_steps)),
+            runs_with_frame_out_of_range: count(&|r| r.frame_out_of_range_steps > 0),
             plant_steps: records.map(|r| r.plant_steps).sum(),
         }
     }
@@ -130,6 +166,8 @@ pub struct CampaignReport {
     pub all: RunStats,
     /// The same per Case, keyed by case number (only Cases that ran).
     pub per_case: BTreeMap<u8, RunStats>,
+    /// The same per train length, keyed by its number of axles (only lengths that ran).
+    pub per_n_axles: BTreeMap<usize, RunStats>,
     /// The [`WORST_RUNS`] largest final errors, worst first.
     pub worst: Vec<WorstRun>,
     /// `campaign.seed`.
@@ -193,6 +231,22 @@ pub fn worst_runs(
             case: r.case,
             converged: r.converged,
             reproduce: reproduce(r),
+        })
+        .collect()
+}
+
+/// The statistics per train length of `records`.
+pub fn per_n_axles(records: &[RunRecord]) -> BTreeMap<usize, RunStats> {
+    let mut lengths: Vec<usize> = records.iter().map(|r| r.n_axles).collect();
+    lengths.sort_unstable();
+    lengths.dedup();
+    lengths
+        .into_iter()
+        .map(|n| {
+            (
+                n,
+                RunStats::of(records.iter().filter(move |r| r.n_axles == n)),
+            )
         })
         .collect()
 }

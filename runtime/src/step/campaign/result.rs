@@ -8,14 +8,16 @@
 //! file. Every run of the campaign must be in exactly one file, in the file of its shard.
 
 use super::Shard;
-use super::report::{CampaignReport, RunRecord, RunStats, per_case, reproduce_line, worst_runs};
+use super::report::{
+    CampaignReport, RunRecord, RunStats, per_case, per_n_axles, reproduce_line, worst_runs,
+};
 use crate::config::Config;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use thiserror::Error;
 
 /// What a result file says it is in its `format` field.
-pub const RESULT_FORMAT: &str = "cfmmr-campaign-result/1";
+pub const RESULT_FORMAT: &str = "cfmmr-campaign-result/2";
 
 /// FNV-1a, 64 bits, of `bytes`: an identity check between files of one campaign (not a
 /// defence against a forged file).
@@ -91,6 +93,7 @@ impl CampaignResult {
         let wall = self.wall_time_s.max(f64::MIN_POSITIVE);
         CampaignReport {
             per_case: per_case(&self.records),
+            per_n_axles: per_n_axles(&self.records),
             worst: worst_runs(&self.records, |r| self.campaign.reproduce(r)),
             seed: self.campaign.seed,
             config: self.campaign.config.clone(),

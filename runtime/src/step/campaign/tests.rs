@@ -72,6 +72,67 @@ fn campaign_draws_are_a_function_of_seed_and_index_within_the_ranges() {
     }
 }
 
+/// The sensors, traction, tyres and train length are drawn only where `[campaign]` gives their
+/// range: then each run sets them (and only them beside the rest), with the other draws as
+/// they were; left out, the base config's values hold and no override is added.
+#[test]
+fn campaign_sensor_tyre_and_train_draws_join_only_where_given() {
+    let plain = scout(&[]);
+    let given = scout(&[
+        "campaign.n_axles=[3, 4]",
+        "campaign.encoder_noise_counts=[0.0, 10.0]",
+        "campaign.encoder_miss_rate=[0.0, 0.1]",
+        "campaign.friction_coefficient=[0.5, 1.0]",
+        "campaign.tyre_scale=[0.99, 1.01]",
+    ]);
+    let mut lengths = [0; 2];
+    for run in 0..200 {
+        let (a, b) = (RunDraw::new(&plain, run), RunDraw::new(&given, run));
+        assert_eq!(
+            (a.mass_scale, a.case, a.disturbance_seed),
+            (b.mass_scale, b.case, b.disturbance_seed)
+        );
+        assert_eq!(
+            a.overrides(&plain),
+            RunDraw::new(&plain, run).overrides(&plain)
+        );
+        assert!(
+            a.overrides(&plain)
+                .iter()
+                .all(|s| !s.starts_with("sensors.") && !s.starts_with("robot.n_axles"))
+        );
+        let n = b.n_axles.unwrap_or(0);
+        lengths[usize::from(n == 4)] += 1;
+        assert!(n == 3 || n == 4, "{b:?}");
+        let noise = b.encoder_noise_counts.unwrap_or(f64::NAN);
+        let miss = b.encoder_miss_rate.unwrap_or(f64::NAN);
+        let mu = b.friction_coefficient.unwrap_or(f64::NAN);
+        let [l, r] = b.tyre_scale.unwrap_or([f64::NAN; 2]);
+        assert!(
+            (0.0..10.0).contains(&noise) && (0.0..0.1).contains(&miss),
+            "{b:?}"
+        );
+        assert!(
+            (0.5..1.0).contains(&mu) && (0.99..1.01).contains(&l) && (0.99..1.01).contains(&r),
+            "{b:?}"
+        );
+        assert_ne!(l, r, "each wheel its own");
+        let sets = b.overrides(&given);
+        let tail = &sets[sets.len() - 5..];
+        assert_eq!(
+            tail,
+            [
+                format!("robot.n_axles={n}"),
+                format!("sensors.encoder_noise_counts={noise:?}"),
+                format!("sensors.encoder_miss_rate={miss:?}"),
+                format!("slip.friction_coefficient={mu:?}"),
+                format!("robot.wheel_radius_scale=[{l:?}, {r:?}]"),
+            ]
+        );
+    }
+    assert!(lengths.iter().all(|&k| k > 70), "{lengths:?}");
+}
+
 #[test]
 fn campaign_draws_are_pinned() {
     // The draws of run 0 of the default campaign: identical on every machine (a change of the
@@ -130,6 +191,11 @@ const PINNED_RUN_0: RunDraw = RunDraw {
     start_heading_rad: 2.453349985695712,
     case: 1,
     disturbance_seed: 1_816_052_243_386_550_209,
+    n_axles: None,
+    encoder_noise_counts: None,
+    encoder_miss_rate: None,
+    friction_coefficient: None,
+    tyre_scale: None,
 };
 
 #[test]
@@ -525,7 +591,11 @@ fn synthetic(runs: u32, shard: Shard, seed: u64) -> CampaignResult {
             case: (run % 3 + 1) as u8,
             converged: run % 4 != 0,
             final_error_m: f64::from((run * 7919) % 101) / 1000.0,
+            n_axles: 2 + (run % 2) as usize,
             bound_violations: u64::from(run % 5),
+            axle_bound_violations: u64::from(run % 3),
+            min_axle_speed_mps: if run % 7 == 0 { -0.1 } else { 0.0 },
+            frame_out_of_range_steps: u64::from(run % 11 == 0),
             saturated_axle_steps: u64::from(run),
             axle_steps: 1000,
             plant_steps: 500,
@@ -624,8 +694,14 @@ fn campaign_merge_equals_the_whole_and_refuses_what_is_not_one_campaign() {
             "f is not a cfmmr campaign result file: not JSON",
         ),
         (
-            "{\"format\": \"cfmmr-campaign-result/1\", \"records\": []}",
+            "{\"format\": \"cfmmr-campaign-result/2\", \"records\": []}",
             "f is not a cfmmr campaign result file: missing field",
+        ),
+        // A file of the format before its records held the axles' tails is not merged with
+        // today's.
+        (
+            "{\"format\": \"cfmmr-campaign-result/1\", \"records\": []}",
+            "f is not a cfmmr campaign result file: no \"format\": \"cfmmr-campaign-result/2\"",
         ),
     ] {
         let msg = CampaignResult::from_json(text, "f")
