@@ -20,7 +20,7 @@ pub use frame::{FrameElement, FrameElementForces, FrameNode, frame_element_force
 pub use geometry::{Pose, centre_pose, wrap_angle};
 pub use params::{
     AxleParams, DisturbanceParams, EncoderParams, FrameParams, OdometryParams, PlantParams,
-    PlantParamsError, SlipParams,
+    PlantParamsError, PoseFixParams, SlipParams,
 };
 pub use plant::{Plant, PlantCounters, WheelTorques};
 pub use readings::{AxleSensors, AxleTruth};

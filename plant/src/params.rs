@@ -88,6 +88,33 @@ pub struct EncoderParams {
     pub miss_rate: f64,
 }
 
+/// Beyond the paper: an absolute pose fix of every axle (motion capture, a localisation system)
+/// fused into its odometry, so that what encoders cannot observe (a tyre's radius, a track, a
+/// wheel that spun) does not stay in the pose the controllers see.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseFixParams {
+    /// Plant steps between fixes; 0: no fix.
+    pub every_steps: u64,
+    /// Standard deviation of a fix's position noise, per axis (m; seeded, Gaussian).
+    pub noise_m: f64,
+    /// Standard deviation of a fix's heading noise (rad).
+    pub noise_rad: f64,
+    /// The share of the difference between the fix and the odometry each fix takes, (0, 1]:
+    /// a complementary filter, the odometry between fixes, the fixes over many.
+    pub gain: f64,
+}
+
+impl Default for PoseFixParams {
+    fn default() -> Self {
+        Self {
+            every_steps: 0,
+            noise_m: 0.005,
+            noise_rad: 0.01,
+            gain: 0.1,
+        }
+    }
+}
+
 /// What the robot's odometry believes of its wheels (the controllers' model, not the truth).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OdometryParams {
@@ -114,6 +141,8 @@ pub struct PlantParams {
     pub encoder: EncoderParams,
     /// The odometry's model of the wheels.
     pub odometry: OdometryParams,
+    /// An absolute pose fix fused into the odometry (off by default).
+    pub pose_fix: PoseFixParams,
     /// Plant step: inputs are held and sensors sampled once per step (s).
     pub dt_s: f64,
     /// RK4 substeps per plant step (at least 1).
@@ -123,9 +152,9 @@ pub struct PlantParams {
 impl Default for PlantParams {
     /// A plausible two-axle scout. The paper gives no numbers, so these are chosen, not quoted:
     /// a 2 kg axle module with 45 mm wheels on a 0.2 m track, a 0.35 m spring-steel frame
-    /// (EI = 0.1 N m^2), a soft, damped axial mode (500 N/m: the frame is a post-buckled strip, whose
-    /// chord gives way far more easily than EA / L says; with 2e4 N/m the two independent axle
-    /// controllers' millimetre disagreements load the frame with tens of newtons), a motor encoder of 60000 counts per wheel
+    /// (EI = 0.1 N m^2), a damped axial mode of 1900 N/m (the frame is a bent strip, whose chord gives
+    /// way far more easily than EA / L says: 180 EI / (L^3 psi^2) at the most bent shape the law
+    /// can command, psi = 0.468 rad), a motor encoder of 60000 counts per wheel
     /// revolution behind a gearbox, and a 1 kHz plant step. The RK4 stability check passes with one
     /// substep for these values (omega * h is about 0.2).
     fn default() -> Self {
@@ -171,6 +200,7 @@ impl Default for PlantParams {
                 wheel_radius_m: 0.045,
                 half_track_m: 0.10,
             },
+            pose_fix: PoseFixParams::default(),
             dt_s: 0.001,
             substeps: 1,
         }
@@ -335,6 +365,16 @@ impl PlantParams {
             (0.0, 100.0),
             "in [0, 100]",
         )?;
+        let fix = &self.pose_fix;
+        within("pose_fix.noise_m", fix.noise_m, (0.0, 1.0), "in [0, 1]")?;
+        within("pose_fix.noise_rad", fix.noise_rad, (0.0, 1.0), "in [0, 1]")?;
+        if !(fix.gain.is_finite() && fix.gain > 0.0 && fix.gain <= 1.0) {
+            return Err(PlantParamsError::Invalid {
+                key: "pose_fix.gain",
+                value: fix.gain,
+                rule: "in (0, 1]",
+            });
+        }
         positive("odometry.wheel_radius_m", self.odometry.wheel_radius_m)?;
         positive("odometry.half_track_m", self.odometry.half_track_m)?;
         if self.encoder.counts_per_rev == 0 {

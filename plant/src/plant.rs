@@ -426,7 +426,7 @@ impl Plant {
             disturbances: Disturbances::new(&params.disturbance, n, params.dt_s, seed),
             truth: vec![AxleTruth::default(); n],
             sensors: vec![AxleSensors::default(); n],
-            sensing: Sensing::new(&params.encoder, &params.odometry, n, seed),
+            sensing: Sensing::new(&params.encoder, &params.odometry, &params.pose_fix, n, seed),
             counters: PlantCounters::default(),
             step_count: 0,
             substep_s: params.dt_s / f64::from(params.substeps),

@@ -12,6 +12,12 @@
 //! the robot's own model of its wheels ([`OdometryParams`]): a true radius or track that differs
 //! from the model's (a worn tyre) shows as odometry drift, as on a real robot.
 //!
+//! Beyond the paper, an absolute **pose fix** ([`PoseFixParams`], off by default): every so many
+//! readings each axle's true pose, with its own seeded Gaussian noise, pulls the odometry a
+//! share `gain` of the way toward it (a complementary filter: the encoders between fixes, the
+//! fixes over many). It is what removes an error the encoders cannot observe: a tyre's true
+//! radius, a half track, a wheel that spun.
+//!
 //! The random source is ChaCha8 seeded from the plant's seed mixed with a constant, separate from
 //! the disturbances' stream, so turning the imperfections on changes no disturbance.
 
@@ -22,7 +28,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::frame::NearAngle;
 use crate::geometry::floor_to_i64;
-use crate::params::{EncoderParams, OdometryParams};
+use crate::geometry::wrap_angle;
+use crate::params::{EncoderParams, OdometryParams, PoseFixParams};
 use crate::readings::{AxleSensors, AxleTruth};
 
 /// Mixed into the plant's seed for the sensors' stream (the 64-bit golden ratio).
@@ -43,6 +50,9 @@ pub(crate) struct Sensing {
     last_true: Vec<[i64; 2]>,
     /// Sine and cosine bases of each axle's odometry heading.
     headings: Vec<NearAngle>,
+    pose_fix: PoseFixParams,
+    /// Readings taken so far.
+    readings: u64,
 }
 
 /// A uniform in [0, 1) from the top 53 bits (the same on every machine).
@@ -61,6 +71,7 @@ impl Sensing {
     pub(crate) fn new(
         encoder: &EncoderParams,
         odometry: &OdometryParams,
+        pose_fix: &PoseFixParams,
         n_axles: usize,
         seed: u64,
     ) -> Self {
@@ -75,6 +86,8 @@ impl Sensing {
             missed: vec![[0; 2]; n_axles],
             last_true: vec![[0; 2]; n_axles],
             headings: vec![NearAngle::default(); n_axles],
+            pose_fix: *pose_fix,
+            readings: 0,
         }
     }
 
@@ -127,6 +140,19 @@ impl Sensing {
             s.odometry.heading_rad += dphi_rad;
             s.counts = counts;
             s.frame_load = frame_load(&t.frame_force);
+        }
+        self.readings += 1;
+        let fix = self.pose_fix;
+        if fix.every_steps > 0 && self.readings.is_multiple_of(fix.every_steps) {
+            for (s, t) in sensors.iter_mut().zip(truth) {
+                let x = t.pose.x_m + fix.noise_m * gaussian(&mut self.rng);
+                let y = t.pose.y_m + fix.noise_m * gaussian(&mut self.rng);
+                let h = t.pose.heading_rad + fix.noise_rad * gaussian(&mut self.rng);
+                let o = &mut s.odometry;
+                o.x_m += fix.gain * (x - o.x_m);
+                o.y_m += fix.gain * (y - o.y_m);
+                o.heading_rad += fix.gain * wrap_angle(h - o.heading_rad);
+            }
         }
     }
 }

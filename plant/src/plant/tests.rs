@@ -394,6 +394,42 @@ fn run_straight(params: &PlantParams, steps: usize, torque_nm: f64) -> Plant {
     p
 }
 
+/// What the encoders cannot observe, a fix can: with a worn tyre the odometry parts from the
+/// truth by centimetres, and with a 10 Hz pose fix of 5 mm noise it stays within about the
+/// fix's noise; without noise and with gain 1 each fix puts it on the truth.
+#[test]
+fn a_pose_fix_holds_the_odometry_of_a_worn_tyre_to_the_truth() {
+    let mut worn = quiet_params();
+    worn.axle.wheel_radius_scale = [0.98, 1.0];
+    let drift = |p: &Plant| dist(p.truth()[0].pose, p.sensors()[0].odometry);
+    // Pushed gently: 0.23 m/s after the 6 s; the odometry 4.3 cm off, fixed 4.4 mm.
+    let open = run_straight(&worn, 6000, 0.01);
+    let mut fixed = worn;
+    fixed.pose_fix = crate::PoseFixParams {
+        every_steps: 100,
+        noise_m: 0.005,
+        noise_rad: 0.01,
+        gain: 0.1,
+    };
+    let held = run_straight(&fixed, 6000, 0.01);
+    assert!(drift(&open) > 0.02, "{}", drift(&open));
+    assert!(
+        drift(&held) < 0.005,
+        "{} against {}",
+        drift(&held),
+        drift(&open)
+    );
+    // The same truth: a fix changes what the robot believes, not what it does.
+    assert_eq!(bits(open.truth()), bits(held.truth()));
+    let mut exact = fixed;
+    exact.pose_fix.noise_m = 0.0;
+    exact.pose_fix.noise_rad = 0.0;
+    exact.pose_fix.gain = 1.0;
+    let on = run_straight(&exact, 6000, 0.01);
+    let (t, s) = (on.truth()[0].pose, on.sensors()[0].odometry);
+    assert!(dist(t, s) < 1e-12 && (t.heading_rad - s.heading_rad).abs() < 1e-12);
+}
+
 #[test]
 fn a_worn_tyre_curves_the_robot_and_misleads_its_odometry() {
     let ideal = run_straight(&quiet_params(), 3000, 0.05);

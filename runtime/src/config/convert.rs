@@ -9,6 +9,9 @@ use cfmmr_controllers::kinematic::KinematicLimits;
 use cfmmr_controllers::supervisor::SupervisorParams;
 use cfmmr_plant::{PlantParams, PlantParamsError};
 
+/// Gravity, for the wheels' normal load (m/s^2): the plant's.
+const GRAVITY_MPS2: f64 = 9.81;
+
 impl Config {
     /// The interaction case.
     pub fn case(&self) -> Option<Case> {
@@ -63,6 +66,15 @@ impl Config {
             odometry: cfmmr_plant::OdometryParams {
                 wheel_radius_m: model.wheel_radius_m,
                 half_track_m: model.half_track_m,
+            },
+            pose_fix: cfmmr_plant::PoseFixParams {
+                every_steps: match self.sensors.pose_fix_hz {
+                    0 => 0,
+                    hz => u64::from(self.rates.plant_hz / hz),
+                },
+                noise_m: self.sensors.pose_fix_noise_m,
+                noise_rad: self.sensors.pose_fix_noise_rad,
+                gain: self.sensors.pose_fix_gain,
             },
             dt_s: self.plant_dt_s(),
             substeps: self.plant.substeps,
@@ -147,15 +159,37 @@ impl Config {
 
     /// What the axle controllers and the odometry believe of an axle: `[model]`, each key left
     /// out taking the `[robot]` value.
+    ///
+    /// Where a traction limit is believed (`model.friction_coefficient`, else the robot's), the
+    /// torque limit is the lower of the motor's and what a wheel's contact transmits,
+    /// mu m g r_w / 2 (traction control): the nonlinear damping law is high-gain, and asks the
+    /// motors' full torque of wheels that then spin, corrupting the odometry (in Case 2 the
+    /// kinematic law's pose too).
     pub fn axle_model(&self) -> AxleModel {
         let (r, m) = (&self.robot, &self.model);
+        let mass_kg = m.mass_kg.unwrap_or(r.mass_kg);
+        let wheel_radius_m = m.wheel_radius_m.unwrap_or(r.wheel_radius_m);
+        let mu = self.believed_friction_coefficient();
+        let traction_nm = if mu > 0.0 {
+            0.5 * mu * mass_kg * GRAVITY_MPS2 * wheel_radius_m
+        } else {
+            f64::INFINITY
+        };
         AxleModel {
-            mass_kg: m.mass_kg.unwrap_or(r.mass_kg),
+            mass_kg,
             inertia_kgm2: m.inertia_kgm2.unwrap_or(r.inertia_kgm2),
-            wheel_radius_m: m.wheel_radius_m.unwrap_or(r.wheel_radius_m),
+            wheel_radius_m,
             half_track_m: m.half_track_m.unwrap_or(r.half_track_m),
-            torque_max_nm: r.torque_max_nm,
+            torque_max_nm: r.torque_max_nm.min(traction_nm),
         }
+    }
+
+    /// The traction limit the controllers believe: `model.friction_coefficient`, else the
+    /// robot's `slip.friction_coefficient` (0: none).
+    pub fn believed_friction_coefficient(&self) -> f64 {
+        self.model
+            .friction_coefficient
+            .unwrap_or(self.slip.friction_coefficient)
     }
 
     /// Start pose of O.
@@ -187,6 +221,9 @@ pub(super) fn plant_error(e: PlantParamsError) -> ConfigLoadError {
                 "encoder.counts_per_rev" => "plant.encoder_counts_per_rev".to_owned(),
                 "encoder.noise_counts" => "sensors.encoder_noise_counts".to_owned(),
                 "encoder.miss_rate" => "sensors.encoder_miss_rate".to_owned(),
+                "pose_fix.noise_m" => "sensors.pose_fix_noise_m".to_owned(),
+                "pose_fix.noise_rad" => "sensors.pose_fix_noise_rad".to_owned(),
+                "pose_fix.gain" => "sensors.pose_fix_gain".to_owned(),
                 "odometry.wheel_radius_m" => "model.wheel_radius_m".to_owned(),
                 "odometry.half_track_m" => "model.half_track_m".to_owned(),
                 k => k

@@ -51,16 +51,44 @@ pub struct ModelConfig {
     pub wheel_radius_m: Option<f64>,
     /// Believed half track (m): the axle controllers' and the odometry's.
     pub half_track_m: Option<f64>,
+    /// Believed traction limit mu (0: none): the axle controllers hold each wheel's torque to
+    /// mu m g r_w / 2, traction control (the believed mass and radius); left out: the
+    /// `slip.friction_coefficient` of the robot.
+    pub friction_coefficient: Option<f64>,
 }
 
-/// `[sensors]`: the encoders' imperfections (seeded by `scenario.seed`); both 0 by default.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+/// `[sensors]`: the encoders' imperfections (seeded by `scenario.seed`; both 0 by default) and
+/// an optional absolute pose fix fused into the odometry (off by default).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorsConfig {
     /// Standard deviation of each reading's count noise (counts).
     pub encoder_noise_counts: f64,
     /// Counts lost per reading while a wheel turns, on average.
     pub encoder_miss_rate: f64,
+    /// Fixes of every axle's pose a second (motion capture, a localisation system); 0: none.
+    /// Must divide `rates.plant_hz`.
+    pub pose_fix_hz: u32,
+    /// Standard deviation of a fix's position, per axis (m).
+    pub pose_fix_noise_m: f64,
+    /// Standard deviation of a fix's heading (rad).
+    pub pose_fix_noise_rad: f64,
+    /// The share of the fix's difference from the odometry each fix takes, (0, 1].
+    pub pose_fix_gain: f64,
+}
+
+impl Default for SensorsConfig {
+    fn default() -> Self {
+        let fix = cfmmr_plant::PoseFixParams::default();
+        Self {
+            encoder_noise_counts: 0.0,
+            encoder_miss_rate: 0.0,
+            pose_fix_hz: 0,
+            pose_fix_noise_m: fix.noise_m,
+            pose_fix_noise_rad: fix.noise_rad,
+            pose_fix_gain: fix.gain,
+        }
+    }
 }
 
 /// `[frame]`: the compliant frame between neighbouring axles.

@@ -111,6 +111,17 @@ impl Config {
                 ));
             }
         }
+        let fix = self.sensors.pose_fix_hz;
+        if fix > rates.plant_hz || (fix > 0 && !rates.plant_hz.is_multiple_of(fix)) {
+            return Err(invalid(
+                "sensors.pose_fix_hz",
+                fix,
+                format!(
+                    "must be 0 (no fix) or divide rates.plant_hz = {} (a fix comes with a plant step)",
+                    rates.plant_hz
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -137,6 +148,15 @@ impl Config {
                     ),
                 ));
             }
+        }
+        if let Some(mu) = m.friction_coefficient
+            && !(mu.is_finite() && (0.0..=10.0).contains(&mu))
+        {
+            return Err(invalid(
+                "model.friction_coefficient",
+                mu,
+                "must be in [0, 10] (0: no traction control)",
+            ));
         }
         Ok(())
     }

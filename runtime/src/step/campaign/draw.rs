@@ -230,10 +230,16 @@ impl RunDraw {
 /// there would be no mismatch.
 pub fn model_overrides(base: &Config) -> Vec<String> {
     let m = base.axle_model();
-    vec![
+    let mut sets = vec![
         format!("model.mass_kg={:?}", m.mass_kg),
         format!("model.inertia_kgm2={:?}", m.inertia_kgm2),
         format!("model.wheel_radius_m={:?}", m.wheel_radius_m),
         format!("model.half_track_m={:?}", m.half_track_m),
-    ]
+    ];
+    // The traction the controllers believe, where the campaign draws the true one.
+    if base.campaign.friction_coefficient.is_some() {
+        let mu = base.believed_friction_coefficient();
+        sets.push(format!("model.friction_coefficient={mu:?}"));
+    }
+    sets
 }
