@@ -226,6 +226,9 @@ pub struct AxleControllerConfig {
     /// An axle whose newest reference is older than this many kinematic periods holds zero
     /// torque (a safe stop) until a fresh one comes.
     pub reference_timeout_periods: u32,
+    /// Ours: the axle's speed and yaw rate from its counts over this many samples (1: the
+    /// paper's, one step's).
+    pub speed_window_steps: u32,
 }
 
 /// `[scenario]`: what the run does.
@@ -509,6 +512,7 @@ impl Default for AxleControllerConfig {
             reference_filter_s: g.reference_filter_s,
             use_frame_load: g.use_frame_load,
             reference_timeout_periods: 10,
+            speed_window_steps: 1,
         }
     }
 }

@@ -246,6 +246,12 @@ impl Config {
             1..=100_000,
             "must be in [1, 100000] (kinematic periods)",
         )?;
+        within(
+            "axle_controller.speed_window_steps",
+            self.axle_controller.speed_window_steps,
+            1..=1000,
+            "must be in [1, 1000] (1: one step's speed, the paper's)",
+        )?;
         AxleController::new(
             self.axle_gains(),
             self.axle_model(),

@@ -1,7 +1,7 @@
 //! One axle's robust controller as a node step: its sensor sample and its newest reference in,
 //! its wheel torques out.
 
-use super::{pose, xyh};
+use super::{CountSpeeds, pose, xyh};
 use crate::config::{Config, ConfigLoadError};
 use crate::wire::{AxleReferenceMsg, SensorSample, TorqueCommand};
 use cfmmr_controllers::Pose;
@@ -16,6 +16,11 @@ pub struct AxleStep {
     reference: AxleReference,
     reference_stamp_ns: u64,
     started: bool,
+    /// The last `axle_controller.speed_window_steps` samples' steps and counts (a ring, sized
+    /// once): the speeds are taken over the window.
+    window: Vec<(u64, [i64; 2])>,
+    window_next: usize,
+    speeds: CountSpeeds,
 }
 
 impl AxleStep {
@@ -38,6 +43,9 @@ impl AxleStep {
             reference: AxleReference::default(),
             reference_stamp_ns: 0,
             started: false,
+            window: Vec::with_capacity(config.axle_controller.speed_window_steps as usize),
+            window_next: 0,
+            speeds: CountSpeeds::new(config),
         })
     }
 
@@ -64,10 +72,11 @@ impl AxleStep {
 
     /// One step from the axle's own sensor sample, at monotonic time `now_ns` (0 in-process).
     pub fn step(&mut self, s: &SensorSample, now_ns: u64) -> TorqueCommand {
+        let (speed_mps, yaw_rate_radps) = self.window_speeds(s);
         let m = AxleMeasurement {
             pose: pose(s.odometry),
-            speed_mps: s.speed_mps,
-            yaw_rate_radps: s.yaw_rate_radps,
+            speed_mps,
+            yaw_rate_radps,
             frame_load: s.frame_load,
         };
         let (cmd, diag) = self.controller.step(&self.reference, &m);
@@ -77,6 +86,34 @@ impl AxleStep {
             xi_sq: diag.xi_sq,
             ..self.command(s, now_ns, cmd.left_nm, cmd.right_nm)
         }
+    }
+
+    /// The speeds over the window ending at `s` (the sample's own with a window of one, or
+    /// before a second sample), and `s` taken into the window.
+    ///
+    /// Beyond the paper (`axle_controller.speed_window_steps`): (29) multiplies the velocity
+    /// error by K ||xi||^2 (up to 400 N per m/s at the xi clamp), and one step's count noise is
+    /// about 24 mm/s at 5 counts; over w steps the counts' increments telescope, the noise falls
+    /// w-fold for a lag of w/2 steps.
+    fn window_speeds(&mut self, s: &SensorSample) -> (f64, f64) {
+        let capacity = self.window.capacity();
+        if capacity <= 1 {
+            return (s.speed_mps, s.yaw_rate_radps);
+        }
+        // The oldest entry is the one about to be overwritten, once the ring is full.
+        let oldest = if self.window.len() < capacity {
+            self.window.first().copied()
+        } else {
+            self.window.get(self.window_next).copied()
+        };
+        let speeds = self.speeds.since(s, oldest);
+        if self.window.len() < capacity {
+            self.window.push((s.step, s.counts));
+        } else if let Some(slot) = self.window.get_mut(self.window_next) {
+            *slot = (s.step, s.counts);
+        }
+        self.window_next = (self.window_next + 1) % capacity;
+        speeds
     }
 
     /// The command of torques `left_nm`, `right_nm` for sensor sample `s`: its step and stamps,

@@ -1,7 +1,7 @@
 //! The kinematic layer as a node step: the sensor samples of every axle in, one reference per
 //! axle and the layer's status out.
 
-use super::{pose, xyh};
+use super::{CountSpeeds, pose, xyh};
 use crate::config::{Config, ConfigLoadError};
 use crate::wire::{AxleReferenceMsg, KinematicStatus, SensorSample};
 use cfmmr_controllers::Pose;
@@ -65,6 +65,14 @@ pub struct KinematicStep {
     measurements: Vec<AxleMeasurement>,
     references: Vec<AxleReference>,
     poses: Vec<Pose>,
+    /// Each axle's plant step and counts at the last step, for the speeds over the period.
+    ///
+    /// A kinematic layer slower than the plant sees one sample in k: the last step's speed,
+    /// whose count noise (about 24 mm/s at 5 counts) Case 2 then integrated over k steps, a
+    /// random walk (0.13 rad of heading in 30 s at 100 Hz). Over the whole period the
+    /// increments telescope: what the encoders say the axle moved in it.
+    last_counts: Vec<Option<(u64, [i64; 2])>>,
+    speeds: CountSpeeds,
 }
 
 impl KinematicStep {
@@ -82,6 +90,8 @@ impl KinematicStep {
             measurements: vec![AxleMeasurement::default(); n],
             references: vec![AxleReference::default(); n],
             poses: vec![Pose::default(); n],
+            last_counts: vec![None; n],
+            speeds: CountSpeeds::new(config),
         })
     }
 
@@ -97,11 +107,20 @@ impl KinematicStep {
         sensors: &[SensorSample],
         out: &mut [AxleReferenceMsg],
     ) -> KinematicStatus {
-        for (m, s) in self.measurements.iter_mut().zip(sensors) {
+        for ((m, s), last) in self
+            .measurements
+            .iter_mut()
+            .zip(sensors)
+            .zip(self.last_counts.iter_mut())
+        {
+            let (speed_mps, yaw_rate_radps) = self.speeds.since(s, *last);
+            if last.is_none_or(|(step, _)| s.step > step) {
+                *last = Some((s.step, s.counts));
+            }
             *m = AxleMeasurement {
                 pose: pose(s.odometry),
-                speed_mps: s.speed_mps,
-                yaw_rate_radps: s.yaw_rate_radps,
+                speed_mps,
+                yaw_rate_radps,
                 frame_load: s.frame_load,
             };
         }
