@@ -457,10 +457,13 @@ impl KinematicController {
             // e / horizon of the distance per second would need longer than the horizon to
             // arrive: a creep, which staging and a straight approach end in seconds.
             // Within twice the done radius the last centimetres of a sound approach are slow
-            // too (and a measured pose's noise is their size): left to the first rule.
+            // too (and a measured pose's noise is their size), and so is the straight final
+            // approach a train's staging sets up, facing the target (|alpha| within the
+            // manifold's tolerance): both are left to the first rule.
             let horizon = self.sup.progress_horizon_s;
             let creeping = horizon > 0.0
                 && e_at_t0 > 2.0 * self.sup.done_radius_m
+                && err.alpha_rad.abs() > MANIFOLD_TOLERANCE_RAD
                 && progress < e_at_t0 * self.sup.progress_window_s / horizon;
             if progress < self.sup.progress_min_m && (off_manifold || facing_away || inside)
                 || creeping
