@@ -190,8 +190,16 @@ impl KinematicLayer {
                 ..p.supervisor
             };
             let front = front_slot(target, p.frame_length_m, p.n_axles);
+            // The curvature's hold at rest (`KinematicLimits::rest_speed_mps`) is for the two
+            // axles' bend: a train's references follow the path its leader laid and never see
+            // the leader's curvature at rest, and the hold slowed the leader's last centimetres
+            // (a campaign of trains: 94.9 % converged with it at 0.01 m/s, 95.7 % without).
+            let limits = KinematicLimits {
+                rest_speed_mps: 0.0,
+                ..p.limits
+            };
             (
-                KinematicController::new(p.limits, sup, front),
+                KinematicController::new(limits, sup, front),
                 Generator::Train {
                     follow: FollowTheLeader::new(
                         p.n_axles,

@@ -181,30 +181,92 @@ fn campaign_worst_runs_reproduce_lines_give_the_same_final_error() {
     }
 }
 
-/// The README's figure: the default campaign of the scout (+-10 % mass and inertia, 0.5-2 times
-/// the disturbances, any start 0.5-1.5 m away, Cases 1-3, 60 s) converges, judged as a whole (O,
-/// heading, every axle), in at least 95 % of its 256 runs, and in every Case at least 90 %.
+/// The README's figure, the scout's default campaign (+-10 % mass and inertia, 0.5-2 times the
+/// disturbances, any start 0.5-1.5 m away, Cases 1-3, 60 s), with its tails: at least 95 % of
+/// its 256 runs converge, judged whole (every one did on seeds 11-13), at least 90 % in every
+/// Case, the worst ends within 5 cm, no axle is asked to reverse, no frame leaves its model's
+/// range, under 5 % of steps have an axle's reference out of bounds and under 1 % of axle steps
+/// a saturated torque (the paper's law, for the record: 91-96 % converged, worst 13-118 cm,
+/// 20 % of steps out of bounds; docs/results.md).
 #[test]
-fn campaign_of_the_scout_converges_in_95_percent_of_256_runs() {
+fn campaign_of_the_scout_converges_with_its_tails_held() {
     let _machine = shared_machine();
-    let args = [
-        "campaign",
-        &scout().display().to_string(),
-        "--set",
-        "campaign.runs=256",
-        "--json",
-    ]
-    .map(str::to_owned);
+    let args = ["campaign", &scout().display().to_string(), "--json"].map(str::to_owned);
     let report = parse(&ok(&args));
     assert_eq!(report["runs"], 256, "{report}");
-    let share = report["converged_share"].as_f64().unwrap_or(0.0);
-    assert!(share >= 0.95, "converged {share}: {report}");
+    assert!(
+        report["converged_share"]
+            .as_f64()
+            .is_some_and(|s| s >= 0.95),
+        "{report}"
+    );
+    assert!(
+        report["final_error_m"]["max"]
+            .as_f64()
+            .is_some_and(|e| e < 0.05),
+        "{report}"
+    );
+    assert_eq!(report["runs_with_reversing_axle"], 0, "{report}");
+    assert_eq!(report["runs_with_frame_out_of_range"], 0, "{report}");
+    let out_of_bounds = report["bound_violations"].as_f64().unwrap_or(f64::NAN)
+        / report["plant_steps"].as_f64().unwrap_or(f64::NAN);
+    assert!(out_of_bounds < 0.05, "{out_of_bounds}: {report}");
+    assert!(
+        report["saturated_share"].as_f64().is_some_and(|s| s < 0.01),
+        "{report}"
+    );
     for case in ["1", "2", "3"] {
         let share = report["per_case"][case]["converged_share"]
             .as_f64()
             .unwrap_or(0.0);
         assert!(share >= 0.9, "Case {case} converged {share}: {report}");
     }
+}
+
+/// `configs/campaign-trains.toml`: 256 trains of 3 to 16 axles with the realistic profile's
+/// encoders and twice them, from starts all around, in every Case: at least 95 % converge,
+/// judged whole, and no axle's reference leaves its bounds.
+#[test]
+fn campaign_of_trains_with_noisy_encoders_converges_in_95_percent() {
+    let _machine = shared_machine();
+    let config = root().join("configs/campaign-trains.toml");
+    let args = ["campaign", &config.display().to_string(), "--json"].map(str::to_owned);
+    let report = parse(&ok(&args));
+    assert_eq!(report["runs"], 256, "{report}");
+    assert!(
+        report["converged_share"]
+            .as_f64()
+            .is_some_and(|s| s >= 0.95),
+        "{report}"
+    );
+    assert_eq!(report["bound_violations"], 0, "{report}");
+    assert_eq!(report["runs_with_reversing_axle"], 0, "{report}");
+    let lengths = report["per_n_axles"].as_object().map_or(0, |m| m.len());
+    assert_eq!(lengths, 6, "every train length ran: {report}");
+    for case in ["1", "2", "3"] {
+        let share = report["per_case"][case]["converged_share"]
+            .as_f64()
+            .unwrap_or(0.0);
+        assert!(share >= 0.9, "Case {case} converged {share}: {report}");
+    }
+}
+
+/// `configs/campaign-realistic.toml`: 256 scouts with the realistic profile's sensing, odometry
+/// errors, traction and disturbances, and a pose fix, in Cases 1 and 3: at least 95 % converge.
+#[test]
+fn campaign_of_the_realistic_scout_converges_in_95_percent() {
+    let _machine = shared_machine();
+    let config = root().join("configs/campaign-realistic.toml");
+    let args = ["campaign", &config.display().to_string(), "--json"].map(str::to_owned);
+    let report = parse(&ok(&args));
+    assert_eq!(report["runs"], 256, "{report}");
+    assert!(
+        report["converged_share"]
+            .as_f64()
+            .is_some_and(|s| s >= 0.95),
+        "{report}"
+    );
+    assert_eq!(report["runs_with_reversing_axle"], 0, "{report}");
 }
 
 /// Runs `args`, expects exit status 2 and one line on standard error holding `expected`.

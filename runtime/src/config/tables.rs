@@ -485,7 +485,7 @@ impl Default for KinematicConfig {
             v_des_mps: l.v_des_mps,
             kappa_des_per_m: l.kappa_des_per_m,
             psi_filter_s: 0.05,
-            rest_speed_mps: 0.005,
+            rest_speed_mps: 0.01,
             bend_rate_per_m: 30.0,
             supervisor: s.enabled,
             supervisor_standoff_m: s.standoff_m,
