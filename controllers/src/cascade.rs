@@ -138,8 +138,6 @@ pub struct Cascade {
     n_axles: usize,
     filter_s: f64,
     bend_limit: Option<BendLimit>,
-    /// Steps the bend limit held psi_dot back from the filter's, or O's speed.
-    bend_limited: u64,
     psi_prev: Option<f64>,
     psi_dot: f64,
     psi: f64,
@@ -162,7 +160,6 @@ impl Cascade {
             n_axles,
             filter_s: psi_filter_s,
             bend_limit: None,
-            bend_limited: 0,
             psi_prev: None,
             psi_dot: 0.0,
             psi: 0.0,
@@ -177,11 +174,6 @@ impl Cascade {
     pub fn with_bend_limit(mut self, limit: BendLimit) -> Self {
         self.bend_limit = Some(limit);
         self
-    }
-
-    /// Steps the bend limit held psi_dot back from the filter's, or O's speed.
-    pub fn bend_limited_steps(&self) -> u64 {
-        self.bend_limited
     }
 
     /// The relative steering angle psi of the last step (rad).
@@ -306,7 +298,6 @@ impl Cascade {
             psi_dot
         });
         let v_centre = v / cos_b_psi;
-        self.bend_limited += u64::from(psi_dot != wanted || v < cmd.v_mps);
         self.psi_dot = psi_dot;
         self.psi = psi;
         self.cos_b_psi = cos_b_psi;
